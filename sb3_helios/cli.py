@@ -1,0 +1,57 @@
+"""``helios-sb3``: the command-line entry point.
+
+Each sub-command lives in ``sb3_helios/commands/<name>.py`` with two functions:
+``add_parser(subparsers)`` (argument parsing only) and ``run(args) -> int`` (calls one
+library function). Bad input surfaces as a one-line ``error: ...`` and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from sb3_helios.common.errors import HeliosError
+
+COMMANDS = ("collect", "pretrain", "train", "evaluate", "bench")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one sub-parser per command."""
+    from sb3_helios import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="helios-sb3",
+        description="HELIOS for Stable-Baselines3: Dirichlet-process skill priors for long-horizon RL.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"sb3_helios.commands.{name}")
+        except ModuleNotFoundError as exc:  # a command whose module is not installed
+            if exc.name != f"sb3_helios.commands.{name}":
+                raise
+            continue
+        sub = module.add_parser(subparsers)
+        sub.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen command; return the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except HeliosError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Shared helpers: errors, atomic file writes, seeding."""

@@ -1,0 +1,1 @@
+"""Kitchen play data: the scripted controller and skills, and Minari dataset collection."""

@@ -1,0 +1,1 @@
+"""Environments: the kitchen factory and the skill-level wrapper."""

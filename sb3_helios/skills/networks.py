@@ -1,0 +1,136 @@
+"""Phase I networks: recurrent skill encoder, closed-loop skill decoder, skill prior."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class ObsNormalizer(nn.Module):
+    """Fixed affine map ``(obs - mean) / std`` with statistics of the pretraining data.
+
+    Identity until :meth:`set` is called. Each network owns one, so a copy of the prior (the
+    RL policy's initialisation) carries the normalisation with it.
+    """
+
+    def __init__(self, obs_dim: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(obs_dim))
+        self.register_buffer("std", torch.ones(obs_dim))
+
+    def set(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Use ``mean`` and ``std`` (clamped away from zero) from now on."""
+        self.mean.copy_(torch.as_tensor(mean, dtype=self.mean.dtype))
+        self.std.copy_(torch.as_tensor(std, dtype=self.std.dtype).clamp_min(1e-3))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.mean) / self.std
+
+
+def mlp(
+    in_dim: int,
+    out_dim: int,
+    hidden_size: int,
+    n_hidden: int,
+    batch_norm: bool,
+    negative_slope: float = 0.2,
+) -> nn.Sequential:
+    """``n_hidden`` layers of Linear (+ BatchNorm) + LeakyReLU, then a linear head (the reference MLP)."""
+    layers: list[nn.Module] = []
+    last = in_dim
+    for _ in range(n_hidden):
+        layers.append(nn.Linear(last, hidden_size))
+        if batch_norm:
+            layers.append(nn.BatchNorm1d(hidden_size))
+        layers.append(nn.LeakyReLU(negative_slope))
+        last = hidden_size
+    layers.append(nn.Linear(last, out_dim))
+    return nn.Sequential(*layers)
+
+
+class SkillEncoder(nn.Module):
+    """q(z | a_{0:L}, s_{0:L}): a one-layer GRU (or LSTM) over the window, then (mu, log_std).
+
+    :param use_states: feed ``concat(a_t, s_t)`` per step, as the reference does; else ``a_t`` only.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        hidden_size: int = 128,
+        cell: str = "gru",
+        use_states: bool = True,
+        log_std_bounds: tuple[float, float] = (-10.0, 2.0),
+    ) -> None:
+        super().__init__()
+        if cell not in ("gru", "lstm"):
+            raise ValueError(f"encoder cell must be 'gru' or 'lstm', not {cell!r}")
+        self.use_states = use_states
+        self.log_std_bounds = tuple(log_std_bounds)
+        self.obs_norm = ObsNormalizer(obs_dim)
+        in_dim = action_dim + (obs_dim if use_states else 0)
+        rnn_cls = nn.GRU if cell == "gru" else nn.LSTM
+        self.rnn = rnn_cls(in_dim, hidden_size, num_layers=1, batch_first=True)
+        self.head = nn.Linear(hidden_size, 2 * latent_dim)
+
+    def forward(self, states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return (mu, log_std) of q; ``states`` (B, >=L, S), ``actions`` (B, L, A)."""
+        x = actions
+        if self.use_states:
+            x = torch.cat([actions, self.obs_norm(states[:, : actions.shape[1]])], dim=-1)
+        out, _ = self.rnn(x)
+        mu, log_std = self.head(out[:, -1]).chunk(2, dim=-1)
+        return mu, log_std.clamp(*self.log_std_bounds)
+
+
+class SkillDecoder(nn.Module):
+    """p(a_t | z, s_t): a closed-loop MLP on ``concat(s_t, z)``.
+
+    With ``squash`` the output passes through tanh, in training and at run time alike, so the
+    decoder never emits actions outside the env's [-1, 1] box that it was not trained on.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        hidden_size: int = 128,
+        n_hidden: int = 5,
+        batch_norm: bool = True,
+        squash: bool = True,
+    ) -> None:
+        super().__init__()
+        self.squash = squash
+        self.obs_norm = ObsNormalizer(obs_dim)
+        self.net = mlp(obs_dim + latent_dim, action_dim, hidden_size, n_hidden, batch_norm)
+
+    def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Actions for ``obs`` (N, S) under skills ``z`` (N, nz)."""
+        out = self.net(torch.cat([self.obs_norm(obs), z], dim=-1))
+        return torch.tanh(out) if self.squash else out
+
+
+class SkillPrior(nn.Module):
+    """p(z | s_0): a diagonal Gaussian from an MLP on the first state of the skill."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        latent_dim: int,
+        hidden_size: int = 128,
+        n_hidden: int = 6,
+        batch_norm: bool = True,
+        log_std_bounds: tuple[float, float] = (-10.0, 2.0),
+    ) -> None:
+        super().__init__()
+        self.log_std_bounds = tuple(log_std_bounds)
+        self.obs_norm = ObsNormalizer(obs_dim)
+        self.net = mlp(obs_dim, 2 * latent_dim, hidden_size, n_hidden, batch_norm)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return (mu, log_std) of p(z | obs)."""
+        mu, log_std = self.net(self.obs_norm(obs)).chunk(2, dim=-1)
+        return mu, log_std.clamp(*self.log_std_bounds)

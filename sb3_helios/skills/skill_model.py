@@ -1,0 +1,227 @@
+"""The skill-model artifact: encoder, decoder, prior and DPM in one validated file.
+
+Phase II needs only this object: :meth:`SkillModel.decode` runs the frozen decoder,
+:meth:`SkillModel.prior_params` gives p(z | s), and :attr:`SkillModel.dpm` the skill clusters.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import pickle
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_torch_save
+from sb3_helios.skills.networks import SkillDecoder, SkillEncoder, SkillPrior
+
+ARTIFACT_FORMAT = "sb3-helios-skill-model"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class SkillNetConfig:
+    """Architecture of the three networks (reference values as defaults)."""
+
+    latent_dim: int = 10
+    horizon: int = 10
+    hidden_size: int = 128
+    encoder_cell: str = "gru"
+    encoder_uses_states: bool = True
+    decoder_layers: int = 5
+    prior_layers: int = 6
+    batch_norm: bool = True
+    squash_actions: bool = True
+    log_std_bounds: tuple[float, float] = (-10.0, 2.0)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "SkillNetConfig":
+        """Build from a config mapping, refusing unknown keys by name."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise HeliosError(f"unknown network config key(s) {unknown}; known keys: {sorted(known)}")
+        values = dict(values)
+        if "log_std_bounds" in values:
+            values["log_std_bounds"] = tuple(float(v) for v in values["log_std_bounds"])
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["log_std_bounds"] = list(self.log_std_bounds)
+        return out
+
+
+class SkillModel(nn.Module):
+    """Encoder q(z|s,a), closed-loop decoder p(a|z,s), prior p(z|s_0) and a DPM over z.
+
+    :param obs_dim: size of the flat observation vector.
+    :param action_dim: size of the action vector (actions in [-1, 1]).
+    :param net_config: architecture; see :class:`SkillNetConfig`.
+    :param dpm: the fitted :class:`~sb3_helios.skills.dpm.DirichletProcessMixture`, or None
+        for a single-Gaussian (SPIRL) model.
+    :param metadata: free-form facts (dataset, epochs, training config) kept in the artifact.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        net_config: SkillNetConfig | None = None,
+        dpm: Any | None = None,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        cfg = net_config or SkillNetConfig()
+        self.obs_dim = int(obs_dim)
+        self.action_dim = int(action_dim)
+        self.net_config = cfg
+        self.dpm = dpm
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        self.encoder = SkillEncoder(
+            obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.encoder_cell,
+            cfg.encoder_uses_states, cfg.log_std_bounds,
+        )
+        self.decoder = SkillDecoder(
+            obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.decoder_layers,
+            cfg.batch_norm, cfg.squash_actions,
+        )
+        self.prior = SkillPrior(
+            obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
+            cfg.log_std_bounds,
+        )
+
+    # ----------------------------------------------------------------- dimensions
+    @property
+    def latent_dim(self) -> int:
+        return self.net_config.latent_dim
+
+    @property
+    def horizon(self) -> int:
+        """L: the number of actions one skill runs for."""
+        return self.net_config.horizon
+
+    @property
+    def n_components(self) -> int:
+        """Number of DPM components (1 for a single-Gaussian model)."""
+        return 1 if self.dpm is None else int(self.dpm.n_components_)
+
+    # ----------------------------------------------------------------- networks
+    def set_obs_normalization(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
+        """Normalise observations with these statistics in all three networks."""
+        mean = torch.as_tensor(np.asarray(mean), dtype=torch.float32)
+        std = torch.as_tensor(np.asarray(std), dtype=torch.float32)
+        for net in (self.encoder, self.decoder, self.prior):
+            net.obs_norm.set(mean, std)
+
+    def encode(self, states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu, log_std) of q(z | window); states (B, L+1, S), actions (B, L, A)."""
+        return self.encoder(states, actions)
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Decoder actions for ``obs`` (N, S) under skills ``z`` (N, nz)."""
+        return self.decoder(obs, z)
+
+    def reconstruct(self, states: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Closed-loop reconstruction of a window: decode z on each of the first L states."""
+        batch, length = states.shape[0], self.horizon
+        obs = states[:, :length].reshape(batch * length, -1)
+        z_rep = z.unsqueeze(1).expand(batch, length, z.shape[-1]).reshape(batch * length, -1)
+        return self.decoder(obs, z_rep).reshape(batch, length, -1)
+
+    def prior_params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu, log_std) of the skill prior p(z | obs)."""
+        return self.prior(obs)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Run the frozen decoder on numpy inputs (one or a batch); returns float64 actions."""
+        was_training = self.training
+        self.eval()
+        device = next(self.parameters()).device
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=device)
+        z_t = torch.as_tensor(np.asarray(z, dtype=np.float32), device=device)
+        single = obs_t.ndim == 1
+        if single:
+            obs_t, z_t = obs_t[None], z_t[None]
+        action = self.decoder(obs_t, z_t).cpu().numpy().astype(np.float64)
+        self.train(was_training)
+        return action[0] if single else action
+
+    # ----------------------------------------------------------------- serialisation
+    def to_spec(self) -> dict[str, Any]:
+        """Everything but the weights (dims, architecture, DPM state, metadata), as plain data."""
+        return {
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "net_config": self.net_config.to_dict(),
+            "dpm": None if self.dpm is None else self.dpm.get_state(),
+            "metadata": copy.deepcopy(self.metadata),
+        }
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> "SkillModel":
+        """A model with the architecture and DPM of ``spec``; weights are freshly initialised."""
+        dpm = None
+        if spec.get("dpm") is not None:
+            from sb3_helios.skills.dpm import DirichletProcessMixture
+
+            dpm = DirichletProcessMixture.from_state(spec["dpm"])
+        return cls(
+            spec["obs_dim"], spec["action_dim"], SkillNetConfig.from_dict(spec["net_config"]),
+            dpm=dpm, metadata=spec.get("metadata"),
+        )
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the artifact atomically (temp file, then rename); returns the path."""
+        payload = {
+            "format": ARTIFACT_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "spec": self.to_spec(),
+            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+        }
+        atomic_torch_save(payload, path)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> "SkillModel":
+        """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
+        path = Path(path)
+        if not path.is_file():
+            raise HeliosError(f"skill model {str(path)!r} does not exist; pass the skill_model.pt written by `helios-sb3 pretrain`")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=False)
+        except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise HeliosError(
+                f"{str(path)!r} is not a readable skill model ({type(exc).__name__}); it may be truncated or of another kind"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
+            raise HeliosError(f"{str(path)!r} is not an sb3-helios skill model (no {ARTIFACT_FORMAT!r} header)")
+        version = payload.get("format_version")
+        if version != FORMAT_VERSION:
+            raise HeliosError(
+                f"{str(path)!r} has skill-model format version {version}; this sb3-helios reads version {FORMAT_VERSION}"
+            )
+        try:
+            model = cls.from_spec(payload["spec"])
+            model.load_state_dict(payload["state_dict"])
+        except (KeyError, RuntimeError, TypeError) as exc:
+            raise HeliosError(f"{str(path)!r} is a damaged skill model: {exc}") from None
+        return model.to(device).eval()
+
+
+def gaussian_kl(
+    mu_q: torch.Tensor, log_std_q: torch.Tensor, mu_p: torch.Tensor, log_std_p: torch.Tensor
+) -> torch.Tensor:
+    """Elementwise KL(N(mu_q, std_q^2) || N(mu_p, std_p^2)) of diagonal Gaussians (sum it yourself)."""
+    var_q = torch.exp(2 * log_std_q)
+    var_p = torch.exp(2 * log_std_p)
+    return log_std_p - log_std_q + (var_q + (mu_q - mu_p) ** 2) / (2 * var_p) - 0.5
