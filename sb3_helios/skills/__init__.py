@@ -1,0 +1,1 @@
+"""Skill models and the Dirichlet-process prior over the skill latent space."""
