@@ -1,0 +1,25 @@
+"""Phase II: HeliosSAC, prior-regularised SAC in the skill space of a pretrained SkillModel."""
+
+from sb3_helios.helios_sac.buffers import SkillReplayBuffer
+from sb3_helios.helios_sac.callbacks import SkillStatsCallback
+from sb3_helios.helios_sac.helios_sac import HeliosSAC
+from sb3_helios.helios_sac.policies import (
+    HeliosSACPolicy,
+    LeakyReLU02,
+    MlpPolicy,
+    SkillPriorActor,
+    analytic_kl,
+    monte_carlo_kl,
+)
+
+__all__ = [
+    "HeliosSAC",
+    "HeliosSACPolicy",
+    "LeakyReLU02",
+    "MlpPolicy",
+    "SkillPriorActor",
+    "SkillReplayBuffer",
+    "SkillStatsCallback",
+    "analytic_kl",
+    "monte_carlo_kl",
+]

@@ -1,0 +1,372 @@
+"""HeliosSAC: SAC in skill space, regularised towards the frozen skill prior instead of by entropy."""
+
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+from sb3_helios.helios_sac.buffers import SkillReplayBuffer
+from sb3_helios.helios_sac.callbacks import SkillStatsCallback
+from sb3_helios.helios_sac.policies import HeliosSACPolicy, analytic_kl, monte_carlo_kl
+from sb3_helios.skills.skill_model import SkillModel
+
+SelfHeliosSAC = TypeVar("SelfHeliosSAC", bound="HeliosSAC")
+
+KL_ESTIMATORS = ("analytic", "mc")
+REGULARIZATIONS = ("prior", "entropy")
+#: The reference clamps the divergence to this range.
+MAX_DIVERGENCE = 100.0
+
+
+class HeliosSAC(SAC):
+    """SAC over latent skills with the KL to a learned skill prior in place of the entropy.
+
+    With D(s) = KL(pi(.|s) || p(.|s)) (summed over latent dims, clamped to +-100):
+    actor loss ``mean(alpha * D - min Q)``, critic target
+    ``r + (1 - d) * gamma**k * (min Q' - alpha * D(s'))`` with k the env steps the skill ran,
+    temperature loss ``-log_alpha * (D - delta)`` (SAC's rule with target_entropy = -delta).
+    ``regularization="entropy"`` is plain entropy SAC in skill space (the SSP baseline).
+
+    The env must be a :class:`SkillActionWrapper` (its steps report ``skill_steps``). SB3's
+    counters (``total_timesteps``, ``learning_starts``, ``train_freq``, ``buffer_size``) count
+    skill steps; env steps are logged as ``time/env_steps`` by :class:`SkillStatsCallback`,
+    which :meth:`learn` adds.
+
+    :param skill_model: the Phase I :class:`SkillModel` or the path of its artifact (not needed
+        when loading: the zip holds its weights and spec).
+    :param target_divergence: delta, the KL (nats, summed over latent dims) the temperature aims at.
+    :param kl_estimator: ``"analytic"`` (closed form) or ``"mc"`` (``n_kl_samples`` reparametrised draws).
+    :param n_kl_samples: samples per state of the Monte-Carlo estimate.
+    :param regularization: ``"prior"`` (HELIOS / SPIRL) or ``"entropy"`` (SSP: SAC's entropy,
+        ``target_entropy`` applies, the actor starts untrained unless policy_kwargs say otherwise).
+    :param prior_warmup: sample warm-up skills (before ``learning_starts``) from the prior instead
+        of uniformly from the box; ``None`` = only with ``regularization="prior"``.
+    :param gamma: discount per env step; a skill of k steps is discounted by gamma**k. The
+        reference discounts 0.99 per skill, i.e. gamma = 0.99 ** (1 / L) per env step.
+    The other parameters are SAC's; ``ent_coef`` defaults to ``"auto_1.0"`` (alpha_0 = 1).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": HeliosSACPolicy}
+    policy: HeliosSACPolicy
+
+    def __init__(
+        self,
+        policy: str | type[HeliosSACPolicy],
+        env: GymEnv | str,
+        skill_model: SkillModel | str | os.PathLike | None = None,
+        target_divergence: float = 5.0,
+        kl_estimator: str = "analytic",
+        n_kl_samples: int = 10,
+        regularization: str = "prior",
+        prior_warmup: bool | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto_1.0",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if regularization not in REGULARIZATIONS:
+            raise HeliosError(f"regularization must be one of {REGULARIZATIONS}, got {regularization!r}")
+        if kl_estimator not in KL_ESTIMATORS:
+            raise HeliosError(f"kl_estimator must be one of {KL_ESTIMATORS}, got {kl_estimator!r}")
+        if int(n_kl_samples) < 1:
+            raise HeliosError(f"n_kl_samples must be at least 1, got {n_kl_samples}")
+        try:
+            target_divergence = float(target_divergence)
+        except (TypeError, ValueError):
+            target_divergence = float("nan")
+        if not np.isfinite(target_divergence):
+            raise HeliosError(f"target_divergence must be a finite number, got {target_divergence}")
+        if regularization == "prior" and target_entropy != "auto":
+            raise HeliosError("with regularization='prior' set target_divergence, not target_entropy")
+        if use_sde:
+            raise HeliosError("HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian")
+        if n_steps != 1:
+            raise HeliosError("HeliosSAC does not combine n-step returns (n_steps > 1) with skill transitions; use n_steps=1")
+        if skill_model is not None and not isinstance(skill_model, SkillModel):
+            skill_model = SkillModel.load(skill_model)
+        # Used once by _setup_model, then the weights live in the policy (and in policy.pth).
+        self._skill_model = skill_model
+        self.target_divergence = float(target_divergence)
+        self.kl_estimator = kl_estimator
+        self.n_kl_samples = int(n_kl_samples)
+        self.regularization = regularization
+        self.prior_warmup = (regularization == "prior") if prior_warmup is None else bool(prior_warmup)
+        #: Env steps taken so far (kept up to date by SkillStatsCallback; saved with the model).
+        self.num_env_steps = 0
+        self.skill_wrapper_kwargs: dict[str, Any] = {}
+        # SB3 keeps (and edits) these dicts as given; copies keep the caller's untouched.
+        policy_kwargs = dict(policy_kwargs or {})
+        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        super().__init__(
+            policy, env, learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
+            batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
+            action_noise=action_noise, replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs, optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps, ent_coef=ent_coef, target_update_interval=target_update_interval,
+            target_entropy=target_entropy, use_sde=use_sde, sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
+            device=device, _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        if self._skill_model is not None:
+            self.policy_kwargs["skill_model_spec"] = self._skill_model.to_spec()
+        if "skill_model_spec" not in self.policy_kwargs:
+            raise HeliosError("HeliosSAC needs skill_model=<SkillModel or path of skill_model.pt>")
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HeliosSACPolicy)):
+            raise HeliosError(f"HeliosSAC needs a HeliosSACPolicy ('MlpPolicy'), got {self.policy_class}")
+        self.policy_kwargs.setdefault("init_actor_from_prior", self.regularization == "prior")
+        if self.env is not None:
+            self._check_env()
+        if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
+            raise HeliosError(
+                "the skill prior normalises observations itself; use VecNormalize(norm_obs=False) (reward only)"
+            )
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = SkillReplayBuffer
+        elif not issubclass(self.replay_buffer_class, SkillReplayBuffer):
+            raise HeliosError(
+                f"replay_buffer_class {self.replay_buffer_class.__name__} does not store skill steps; "
+                "use (a subclass of) sb3_helios.helios_sac.SkillReplayBuffer"
+            )
+        if self.replay_buffer_kwargs.get("gamma", self.gamma) != self.gamma:
+            raise HeliosError("replay_buffer_kwargs['gamma'] must equal gamma; set only gamma")
+        self.replay_buffer_kwargs["gamma"] = self.gamma
+        if self.regularization == "prior":
+            # SAC's temperature rule -log_alpha * (log_prob + target_entropy) becomes
+            # -log_alpha * (D - delta) once D stands where log_prob stood.
+            self.target_entropy = -self.target_divergence
+        super()._setup_model()
+        if self._skill_model is not None:
+            self.policy.load_skill_model(self._skill_model)
+            self._skill_model = None
+
+    def _check_env(self) -> None:
+        """Refuse envs whose spaces do not fit the skill model; remember the skill wrapper's settings."""
+        assert self.env is not None
+        spec = self.policy_kwargs["skill_model_spec"]
+        nz = int(spec["net_config"]["latent_dim"])
+        act, obs = self.env.action_space, self.env.observation_space
+        if not isinstance(act, spaces.Box) or act.shape != (nz,):
+            raise HeliosError(
+                f"the env's action space {act} is not the {nz}-D latent box of the skill model; wrap the env "
+                "with SkillActionWrapper(env, skill_model) (or model.wrap_env(env))"
+            )
+        if not isinstance(obs, spaces.Box) or obs.shape != (int(spec["obs_dim"]),):
+            raise HeliosError(
+                f"the env's observation space {obs} does not match the skill model's {spec['obs_dim']}-D observations"
+            )
+        if not self.env.has_attr("skill_wrapper_config"):
+            raise HeliosError(
+                "HeliosSAC needs its env wrapped in SkillActionWrapper (the steps must report skill_steps); "
+                "wrap it with SkillActionWrapper(env, skill_model)"
+            )
+        self.skill_wrapper_kwargs = dict(self.env.get_attr("skill_wrapper_config")[0])
+
+    # ------------------------------------------------------------------ the skill model
+    @property
+    def skill_model(self) -> SkillModel:
+        """The frozen skill model (prior, decoder, DPM) the policy holds."""
+        return self.policy.skill_model
+
+    def wrap_env(self, env: Any, **overrides: Any) -> SkillActionWrapper:
+        """Wrap ``env`` in the SkillActionWrapper this model was trained with (a CPU copy of its skill model)."""
+        kwargs = {**self.skill_wrapper_kwargs, **overrides}
+        return SkillActionWrapper(env, copy.deepcopy(self.policy.skill_model).cpu(), **kwargs)
+
+    # ------------------------------------------------------------------ the regulariser
+    def _actions_and_regularizer(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Squashed actions a ~ pi(.|obs) and, per state, the term that stands where SAC has log pi(a|s).
+
+        ``"prior"``: D = KL(pi(.|s) || p(.|s)) of the pre-tanh Gaussians, clamped to +-100;
+        ``"entropy"``: log pi(a|s) (SAC itself).
+        """
+        mean, log_std, _ = self.actor.get_action_dist_params(obs)
+        actions, log_prob = self.actor.action_dist.log_prob_from_params(mean, log_std)
+        if self.regularization == "entropy":
+            return actions, log_prob.reshape(-1, 1)
+        prior_mean, prior_log_std = self.policy.prior_params(obs)
+        if self.kl_estimator == "analytic":
+            divergence = analytic_kl(mean, log_std, prior_mean, prior_log_std)
+        else:
+            divergence = monte_carlo_kl(mean, log_std, prior_mean, prior_log_std, self.n_kl_samples)
+        return actions, divergence.clamp(-MAX_DIVERGENCE, MAX_DIVERGENCE).reshape(-1, 1)
+
+    # ------------------------------------------------------------------ the update
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        alpha_losses, alphas, actor_losses, critic_losses, regs = [], [], [], [], []
+        for gradient_step in range(gradient_steps):
+            # 1. Sample. Rewards are sums over the skill's k env steps, discounts gamma**k.
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = data.discounts
+
+            # 2. The swap: reg(s) is D(s) = KL(pi || prior) (or SAC's log pi for "entropy"); it
+            #    stands where SAC has log pi in the temperature, critic-target and actor losses.
+            actions_pi, reg = self._actions_and_regularizer(data.observations)
+            with th.no_grad():
+                next_actions, next_reg = self._actions_and_regularizer(data.next_observations)
+            regs.append(reg.mean().item())
+
+            # 3. Temperature: -log_alpha * (reg + target_entropy), target_entropy = -delta for the prior.
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                alpha = th.exp(self.log_ent_coef.detach())
+                alpha_loss = -(self.log_ent_coef * (reg + self.target_entropy).detach()).mean()
+                alpha_losses.append(alpha_loss.item())
+                self.ent_coef_optimizer.zero_grad()
+                alpha_loss.backward()
+                self.ent_coef_optimizer.step()
+            else:
+                alpha = self.ent_coef_tensor
+            alphas.append(alpha.item())
+
+            # 4. Critic: target r + (1 - d) * gamma**k * (min Q'(s', a') - alpha * reg(s')).
+            with th.no_grad():
+                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+                next_q, _ = th.min(next_q, dim=1, keepdim=True)
+                target_q = data.rewards + (1 - data.dones) * discounts * (next_q - alpha * next_reg)
+            current_q = self.critic(data.observations, data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+            assert isinstance(critic_loss, th.Tensor)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            # 5. Actor: mean(alpha * reg(s) - min Q(s, a)), a ~ pi.
+            q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
+            min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+            actor_loss = (alpha * reg - min_q_pi).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            # 6. Target critics.
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        # 7. Log.
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/alpha", np.mean(alphas))
+        self.logger.record("train/ent_coef", np.mean(alphas))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if self.regularization == "prior":
+            self.logger.record("train/kl_prior", np.mean(regs))
+        else:
+            self.logger.record("train/entropy", -np.mean(regs))
+        if alpha_losses:
+            self.logger.record("train/ent_coef_loss", np.mean(alpha_losses))
+
+    # ------------------------------------------------------------------ rollouts
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Before ``learning_starts`` draw u ~ p(z|s) and act b * tanh(u) (with ``prior_warmup``); else SAC's."""
+        if not (self.prior_warmup and self.num_timesteps < learning_starts):
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        assert self._last_obs is not None, "self._last_obs was not set"
+        obs, _ = self.policy.obs_to_tensor(self._last_obs)
+        with th.no_grad():
+            mean, log_std = self.policy.prior_params(obs)  # type: ignore[arg-type]
+            u = mean + log_std.exp() * th.randn_like(mean)
+        # Box coordinates in [-1, 1], as SAC stores them; same squashing as the actor.
+        scaled_action = th.tanh(u).cpu().numpy().reshape(n_envs, -1)
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def learn(
+        self: SelfHeliosSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "HeliosSAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfHeliosSAC:
+        """SAC's ``learn`` (``total_timesteps`` in skill steps) with a :class:`SkillStatsCallback` added."""
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=self._with_skill_stats(callback, reset_num_timesteps),
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _with_skill_stats(self, callback: MaybeCallback, reset_num_timesteps: bool) -> BaseCallback:
+        if reset_num_timesteps:
+            self.num_env_steps = 0
+        if callback is None:
+            callbacks: list[BaseCallback] = []
+        elif isinstance(callback, list):
+            callbacks = list(callback)
+        elif isinstance(callback, BaseCallback):
+            callbacks = [callback]
+        else:
+            callbacks = [ConvertCallback(callback)]
+
+        def has_stats(cbs: list[BaseCallback]) -> bool:
+            return any(isinstance(c, SkillStatsCallback) or (isinstance(c, CallbackList) and has_stats(c.callbacks))
+                       for c in cbs)
+
+        if not has_stats(callbacks):
+            callbacks.insert(0, SkillStatsCallback(stats_window_size=self._stats_window_size))
+        return CallbackList(callbacks)
+
+    # ------------------------------------------------------------------ saving
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_skill_model"]

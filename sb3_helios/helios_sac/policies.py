@@ -1,0 +1,258 @@
+"""HeliosSAC's policy: an actor initialised from the skill prior, SAC's critics, the frozen skill model.
+
+The skill model (prior and decoder) is a frozen submodule of the policy, so its weights travel in
+``policy.pth`` and a saved HeliosSAC zip needs no other file. Its architecture (and DPM) is
+rebuilt from ``skill_model_spec`` (plain data, kept in ``policy_kwargs``).
+
+KL convention: the policy's pre-tanh Gaussian N(mu, sigma) and the prior p(z|s) are compared
+as distributions over the same variable (SAC's pre-tanh u, which the skill wrapper decodes as
+z = u by default); D = KL(pi || p) is **summed over the latent dimensions** (the KL of the joint
+diagonal Gaussians), so ``target_divergence`` is in nats per skill, not per dimension.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch import nn
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.skills.networks import SkillPrior
+from sb3_helios.skills.skill_model import SkillModel, gaussian_kl
+
+#: The reference critic: 6 hidden layers of 256.
+DEFAULT_CRITIC_ARCH: list[int] = [256] * 6
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+class LeakyReLU02(nn.LeakyReLU):
+    """LeakyReLU with the reference's slope 0.2 (SB3 builds ``activation_fn()`` without arguments)."""
+
+    def __init__(self, negative_slope: float = 0.2, inplace: bool = False) -> None:
+        super().__init__(negative_slope, inplace)
+
+
+def analytic_kl(
+    mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor, prior_log_std: th.Tensor
+) -> th.Tensor:
+    """KL(N(mean, std) || N(prior_mean, prior_std)) of diagonal Gaussians, summed over the last dim."""
+    return gaussian_kl(mean, log_std, prior_mean, prior_log_std).sum(dim=-1)
+
+
+def _diag_log_prob(u: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    return (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * _LOG_2PI).sum(dim=-1)
+
+
+def monte_carlo_kl(
+    mean: th.Tensor,
+    log_std: th.Tensor,
+    prior_mean: th.Tensor,
+    prior_log_std: th.Tensor,
+    n_samples: int = 10,
+) -> th.Tensor:
+    """Monte-Carlo estimate of the KL of :func:`analytic_kl` from ``n_samples`` reparametrised draws.
+
+    It estimates E[log pi(a) - log p(a)] over squashed actions a = b tanh(u), u ~ pi. Both
+    densities of a carry the same change-of-variables term -log|da/du|, which cancels in the
+    difference, so the estimate is computed on u and is unbiased for the analytic value.
+    """
+    noise = th.randn((n_samples, *mean.shape), device=mean.device, dtype=mean.dtype)
+    u = mean + log_std.exp() * noise
+    return (_diag_log_prob(u, mean, log_std) - _diag_log_prob(u, prior_mean, prior_log_std)).mean(dim=0)
+
+
+def _keep_batch_norm_eval(module: nn.Module) -> None:
+    # BatchNorm statistics come from Phase I; batch statistics of replay data would shift them.
+    for sub in module.modules():
+        if isinstance(sub, nn.modules.batchnorm._BatchNorm):
+            sub.eval()
+
+
+class SkillPriorActor(Actor):
+    """SAC actor whose Gaussian head is a copy of the skill-prior network (incl. its ObsNormalizer).
+
+    Same tanh squashing and Box rescaling as SB3's :class:`Actor`; its BatchNorm layers stay in
+    eval mode while training.
+
+    :param prior_net: the network producing (mu, log_std); it reads the raw flat observation.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        prior_net: SkillPrior,
+        features_extractor: nn.Module,
+        features_dim: int,
+        normalize_images: bool = True,
+    ) -> None:
+        # Actor.__init__ would build SB3's MLP head; the prior copy replaces it.
+        BasePolicy.__init__(
+            self, observation_space, action_space, features_extractor=features_extractor,
+            normalize_images=normalize_images, squash_output=True,
+        )
+        self.use_sde = False
+        self.sde_features_extractor = None
+        self.net_arch: list[int] = []
+        self.features_dim = features_dim
+        self.activation_fn = nn.LeakyReLU
+        self.log_std_init = 0.0
+        self.use_expln = False
+        self.full_std = True
+        self.clip_mean = 0.0
+        self.prior_net = prior_net
+        # From the start: a forward pass in train mode would already move the running statistics.
+        _keep_batch_norm_eval(self.prior_net)
+        self.action_dist = SquashedDiagGaussianDistribution(int(action_space.shape[0]))  # type: ignore[assignment]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = BasePolicy._get_constructor_parameters(self)
+        data.update(prior_net=self.prior_net, features_extractor=self.features_extractor, features_dim=self.features_dim)
+        return data
+
+    def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        features = self.extract_features(obs, self.features_extractor)
+        mean, log_std = self.prior_net(features)
+        return mean, log_std, {}
+
+    def train(self, mode: bool = True) -> SkillPriorActor:
+        super().train(mode)
+        _keep_batch_norm_eval(self)
+        return self
+
+
+class HeliosSACPolicy(SACPolicy):
+    """SAC policy for skill space: prior-initialised actor, SAC critics, frozen skill model.
+
+    The optimisers cover the actor and the critic only; ``skill_model`` (prior, decoder,
+    encoder) never trains and stays in eval mode.
+
+    :param skill_model_spec: :meth:`SkillModel.to_spec` of the skill model (architecture + DPM);
+        HeliosSAC fills it in. Weights are copied in by :meth:`load_skill_model` or from ``policy.pth``.
+    :param init_actor_from_prior: start the actor as an exact copy of the prior network; else only
+        its observation normaliser is copied and its weights are freshly initialised.
+    :param net_arch: the critic's hidden layers (a list, or ``dict(qf=[...])``); default 6 x 256.
+        The actor's architecture is the prior's and cannot be set.
+    :param activation_fn: the critic's activation; default LeakyReLU(0.2).
+    """
+
+    actor: SkillPriorActor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        skill_model_spec: dict[str, Any] | None = None,
+        init_actor_from_prior: bool = True,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = LeakyReLU02,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+    ) -> None:
+        if skill_model_spec is None:
+            raise HeliosError("HeliosSACPolicy needs skill_model_spec (HeliosSAC sets it from skill_model=...)")
+        if use_sde:
+            raise HeliosError("HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian")
+        if net_arch is None:
+            net_arch = list(DEFAULT_CRITIC_ARCH)
+        if isinstance(net_arch, dict):
+            if net_arch.get("pi"):
+                raise HeliosError(
+                    "net_arch['pi'] cannot be set: the actor copies the skill prior's architecture; set only net_arch['qf']"
+                )
+            critic_arch = list(net_arch.get("qf", DEFAULT_CRITIC_ARCH))
+        else:
+            critic_arch = list(net_arch)
+        # Plain attributes, read by _build() which SACPolicy.__init__ calls.
+        self.skill_model_spec = skill_model_spec
+        self.init_actor_from_prior = bool(init_actor_from_prior)
+        super().__init__(
+            observation_space, action_space, lr_schedule, dict(pi=[], qf=critic_arch), activation_fn,
+            use_sde, log_std_init, use_expln, clip_mean, features_extractor_class, features_extractor_kwargs,
+            normalize_images, optimizer_class, optimizer_kwargs, n_critics, share_features_extractor,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        skill_model = SkillModel.from_spec(self.skill_model_spec)
+        obs_space, act_space = self.observation_space, self.action_space
+        if not isinstance(obs_space, spaces.Box) or obs_space.shape != (skill_model.obs_dim,):
+            raise HeliosError(
+                f"the observation space {obs_space} does not match the skill model's {skill_model.obs_dim}-D "
+                "observations; wrap the env with SkillActionWrapper"
+            )
+        if not isinstance(act_space, spaces.Box) or act_space.shape != (skill_model.latent_dim,):
+            raise HeliosError(
+                f"the action space {act_space} is not the skill model's {skill_model.latent_dim}-D latent box; "
+                "wrap the env with SkillActionWrapper"
+            )
+        # Frozen before _build creates the optimisers (which only see actor and critic anyway).
+        skill_model.requires_grad_(False)
+        self.skill_model = skill_model.eval()
+        super()._build(lr_schedule)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SkillPriorActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        if actor_kwargs["features_dim"] != self.skill_model.obs_dim:
+            raise HeliosError(
+                "the actor is a copy of the skill prior, which reads the raw flat observation; "
+                "keep the default features extractor (FlattenExtractor)"
+            )
+        cfg = self.skill_model.net_config
+        prior_net = SkillPrior(
+            self.skill_model.obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
+            cfg.log_std_bounds,
+        )
+        return SkillPriorActor(
+            self.observation_space, self.action_space, prior_net, actor_kwargs["features_extractor"],
+            actor_kwargs["features_dim"], normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(skill_model_spec=self.skill_model_spec, init_actor_from_prior=self.init_actor_from_prior)
+        return data
+
+    @th.no_grad()
+    def load_skill_model(self, skill_model: SkillModel) -> None:
+        """Copy ``skill_model``'s weights into the frozen submodule and (re)initialise the actor from its prior."""
+        self.skill_model.load_state_dict(skill_model.state_dict())
+        if self.init_actor_from_prior:
+            self.actor.prior_net.load_state_dict(self.skill_model.prior.state_dict())
+        else:
+            self.actor.prior_net.obs_norm.load_state_dict(self.skill_model.prior.obs_norm.state_dict())
+
+    @th.no_grad()
+    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(mu, log_std) of the frozen prior p(z | obs)."""
+        return self.skill_model.prior_params(obs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        self.skill_model.eval()
+
+    def train(self, mode: bool = True) -> HeliosSACPolicy:
+        super().train(mode)
+        self.skill_model.eval()
+        _keep_batch_norm_eval(self.actor)
+        return self
+
+
+MlpPolicy = HeliosSACPolicy
