@@ -1,0 +1,59 @@
+"""``helios-sb3 pretrain``: Phase I, the skill model and its Dirichlet-process prior."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register the ``pretrain`` sub-command."""
+    parser = subparsers.add_parser(
+        "pretrain",
+        help="Phase I: pretrain the skill encoder/decoder/prior and the DPM on a Minari dataset",
+        description=(
+            "Train the skill model on windows of a Minari dataset and write OUT/skill_model.pt, "
+            "OUT/metrics.csv, OUT/checkpoint.pt and OUT/plots/."
+        ),
+    )
+    parser.add_argument(
+        "--dataset", default=None,
+        help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory "
+        "(default: the scripted kitchen dataset, collected if missing)",
+    )
+    parser.add_argument("--out", required=True, help="run directory")
+    parser.add_argument(
+        "--config", default=None,
+        help="YAML file merged onto the reference defaults, or a packaged name: kitchen, spirl, flat_prior",
+    )
+    parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
+    parser.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--force", action="store_true", help="overwrite a run already in --out")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run :func:`sb3_helios.skills.pretrain.pretrain` with the parsed arguments."""
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.skills.pretrain import MODEL_NAME, pretrain
+
+    if args.resume and args.force:
+        raise HeliosError("--resume and --force contradict each other; pass one of them")
+    dataset = args.dataset
+    if dataset is None:
+        from sb3_helios.data.collect import ensure_default_dataset
+
+        dataset = ensure_default_dataset()
+    model = pretrain(
+        dataset, args.out, config=args.config, epochs=args.epochs, seed=args.seed, device=args.device,
+        resume=args.resume, force=args.force, progress=not args.no_progress, threads=args.threads,
+    )
+    print(
+        f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} "
+        f"(metrics.csv, plots/ beside it)"
+    )
+    return 0

@@ -1,0 +1,282 @@
+"""Minari play data for Phase I: loading, validation, the episode split and skill windows.
+
+A skill window is ``L + 1`` consecutive states ``s_0..s_L`` and the ``L`` actions
+``a_0..a_{L-1}`` between them, always inside one episode. :class:`SkillWindows` is the one
+place that turns episodes into windows; it samples them like the reference (an episode
+uniformly, then a start uniformly) from a seeded ``torch.Generator``.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sb3_helios.common.errors import HeliosError
+
+
+@dataclass
+class Episodes:
+    """Episodes of a dataset as float32 arrays in memory.
+
+    :param observations: per episode, states of shape (T_e + 1, obs_dim).
+    :param actions: per episode, actions of shape (T_e, action_dim).
+    :param episode_ids: the dataset's id of each episode (for messages).
+    :param dataset_id: the Minari id (or path) the episodes came from.
+    """
+
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    episode_ids: list[int]
+    dataset_id: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations[0].shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.actions[0].shape[1])
+
+    @property
+    def n_steps(self) -> int:
+        """Total number of transitions (actions)."""
+        return int(sum(len(a) for a in self.actions))
+
+    def subset(self, indices: np.ndarray | list[int]) -> "Episodes":
+        """The episodes at ``indices`` (positions, not dataset ids)."""
+        idx = [int(i) for i in indices]
+        return Episodes(
+            [self.observations[i] for i in idx],
+            [self.actions[i] for i in idx],
+            [self.episode_ids[i] for i in idx],
+            self.dataset_id,
+            dict(self.info),
+        )
+
+    def obs_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and std of all stored states (float32)."""
+        obs = np.concatenate(self.observations, axis=0).astype(np.float64)
+        return obs.mean(axis=0).astype(np.float32), obs.std(axis=0).astype(np.float32)
+
+
+def _resolve_minari_dataset(dataset: Any) -> Any:
+    """Open ``dataset`` (a Minari id, a dataset directory, or a ``MinariDataset``)."""
+    import minari
+
+    if isinstance(dataset, minari.MinariDataset):
+        return dataset
+    if not isinstance(dataset, (str, os.PathLike)):
+        raise HeliosError(f"dataset must be a Minari id or a path, not {type(dataset).__name__}")
+    text = os.fspath(dataset)
+    path = Path(text).expanduser()
+    if path.exists():
+        # Accept both the dataset root `<dir>` and its `<dir>/data` folder.
+        for candidate in (path / "data", path):
+            if (candidate / "metadata.json").is_file():
+                try:
+                    return minari.MinariDataset(str(candidate))
+                except Exception as exc:  # minari raises ValueError/OSError/KeyError for bad files
+                    raise HeliosError(
+                        f"{text!r} holds a damaged Minari dataset ({type(exc).__name__}: {exc}); recreate it with `helios-sb3 collect`"
+                    ) from None
+        raise HeliosError(
+            f"{text!r} is not a Minari dataset (no data/metadata.json inside); pass a dataset directory or a Minari id"
+        )
+    root = os.environ.get("MINARI_DATASETS_PATH", "~/.minari/datasets")
+    try:
+        return minari.load_dataset(text)
+    except FileNotFoundError:
+        raise HeliosError(
+            f"Minari dataset {text!r} not found under {root}; create it with `helios-sb3 collect` "
+            "or pass --dataset PATH to a dataset directory"
+        ) from None
+    except Exception as exc:  # malformed ids, damaged metadata
+        raise HeliosError(f"cannot load Minari dataset {text!r}: {type(exc).__name__}: {exc}") from None
+
+
+def _flat_array(values: Any, obs_key: str | None, what: str, episode_id: int) -> np.ndarray:
+    """The (T, D) float32 array of an episode's observations or actions."""
+    if isinstance(values, dict) and obs_key is None:
+        raise HeliosError(f"episode {episode_id}: {what} are a dict; Phase I needs flat action vectors")
+    if isinstance(values, dict):
+        if obs_key not in values:
+            raise HeliosError(
+                f"episode {episode_id}: {what} are a dict without key {obs_key!r} (keys: {sorted(values)}); set data.obs_key"
+            )
+        values = values[obs_key]
+        if isinstance(values, dict):
+            raise HeliosError(f"episode {episode_id}: {what}[{obs_key!r}] is a nested dict; set data.obs_key to a vector entry")
+    array = np.asarray(values)
+    if array.ndim == 1:
+        array = array[:, None]
+    if array.ndim != 2 or not np.issubdtype(array.dtype, np.number):
+        raise HeliosError(
+            f"episode {episode_id}: {what} have shape {array.shape} ({array.dtype}); Phase I needs flat numeric vectors"
+        )
+    return np.ascontiguousarray(array, dtype=np.float32)
+
+
+def load_episodes(
+    dataset: Any,
+    obs_key: str = "observation",
+    min_length: int = 1,
+    obs_dim: int | None = None,
+    action_dim: int | None = None,
+) -> Episodes:
+    """Load every episode of a Minari dataset into memory and validate it.
+
+    :param dataset: a Minari id (under ``MINARI_DATASETS_PATH``), a dataset directory
+        (``<dir>`` or ``<dir>/data``) or an open ``minari.MinariDataset``.
+    :param obs_key: the entry of dict observations to use; flat Box observations are used as is.
+    :param min_length: episodes with fewer actions are skipped with a warning (use L).
+    :param obs_dim: if given, the observation size the config expects.
+    :param action_dim: if given, the action size the config expects.
+    """
+    ds = _resolve_minari_dataset(dataset)
+    dataset_id = str(getattr(ds.spec, "dataset_id", None) or dataset)
+    observations, actions, ids, skipped = [], [], [], []
+    for episode in ds.iterate_episodes():
+        eid = int(episode.id)
+        obs = _flat_array(episode.observations, obs_key, "observations", eid)
+        act = _flat_array(episode.actions, None, "actions", eid)
+        if len(obs) != len(act) + 1:
+            raise HeliosError(
+                f"episode {eid} of {dataset_id!r} has {len(obs)} observations for {len(act)} actions (expected one more)"
+            )
+        if not (np.isfinite(obs).all() and np.isfinite(act).all()):
+            bad = "observations" if not np.isfinite(obs).all() else "actions"
+            raise HeliosError(f"episode {eid} of {dataset_id!r} has NaN/inf {bad}; clean or regenerate the dataset")
+        if len(act) < min_length:
+            skipped.append(eid)
+            continue
+        observations.append(obs)
+        actions.append(act)
+        ids.append(eid)
+    if skipped:
+        warnings.warn(
+            f"skipped {len(skipped)} episode(s) of {dataset_id!r} shorter than {min_length} steps: {skipped[:10]}"
+            + (" ..." if len(skipped) > 10 else ""),
+            stacklevel=2,
+        )
+    if not actions:
+        raise HeliosError(
+            f"no episode of {dataset_id!r} has the {min_length} steps a skill window needs"
+            f" ({len(skipped)} too short); use longer episodes or a smaller horizon"
+        )
+    episodes = Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped})
+    if obs_dim is not None and episodes.obs_dim != int(obs_dim):
+        raise HeliosError(
+            f"dataset {dataset_id!r} has {episodes.obs_dim}-D observations but the config expects data.obs_dim={obs_dim}"
+        )
+    if action_dim is not None and episodes.action_dim != int(action_dim):
+        raise HeliosError(
+            f"dataset {dataset_id!r} has {episodes.action_dim}-D actions but the config expects data.action_dim={action_dim}"
+        )
+    if any(o.shape[1] != episodes.obs_dim for o in observations) or any(a.shape[1] != episodes.action_dim for a in actions):
+        raise HeliosError(f"episodes of {dataset_id!r} have differing observation or action sizes")
+    return episodes
+
+
+def split_episodes(
+    episodes: Episodes, val_fraction: float = 0.01, seed: int = 0
+) -> tuple[Episodes, Episodes]:
+    """Split by episode into (train, validation); at least one validation episode when >= 2.
+
+    The split is a seeded permutation, independent of the training seed.
+    """
+    n = len(episodes)
+    if not 0.0 <= val_fraction < 1.0:
+        raise HeliosError(f"data.val_fraction must be in [0, 1), not {val_fraction}")
+    n_val = 0
+    if n >= 2 and val_fraction > 0:
+        n_val = min(n - 1, max(1, int(round(val_fraction * n))))
+    order = np.random.default_rng(seed).permutation(n)
+    return episodes.subset(np.sort(order[n_val:])), episodes.subset(np.sort(order[:n_val]))
+
+
+class SkillWindows(torch.utils.data.Dataset):
+    """All windows (``s_0..s_L``, ``a_0..a_{L-1}``) of some episodes, held as flat tensors.
+
+    Item ``i`` enumerates every valid window once (episode by episode, start by start);
+    :meth:`sample` draws a batch the reference way: an episode uniformly, then a start uniformly.
+    """
+
+    def __init__(self, episodes: Episodes, horizon: int) -> None:
+        if horizon < 1:
+            raise HeliosError(f"the skill horizon must be >= 1, not {horizon}")
+        self.horizon = int(horizon)
+        self.dataset_id = episodes.dataset_id
+        lengths = np.array([len(a) for a in episodes.actions], dtype=np.int64)
+        keep = lengths >= self.horizon
+        if not keep.any():
+            raise HeliosError(f"no episode has the {self.horizon} steps a skill window needs")
+        kept = [i for i in range(len(episodes)) if keep[i]]
+        self.episode_ids = [episodes.episode_ids[i] for i in kept]
+        lengths = lengths[keep]
+        self.n_starts = torch.as_tensor(lengths - self.horizon + 1)
+        # Offsets of each episode in the flat arrays: T_e + 1 states and T_e actions each.
+        self.obs_offsets = torch.as_tensor(np.concatenate([[0], np.cumsum(lengths + 1)[:-1]]))
+        self.act_offsets = torch.as_tensor(np.concatenate([[0], np.cumsum(lengths)[:-1]]))
+        self.window_offsets = torch.as_tensor(np.concatenate([[0], np.cumsum(self.n_starts.numpy())]))
+        self.observations = torch.from_numpy(np.concatenate([episodes.observations[i] for i in kept]))
+        self.actions = torch.from_numpy(np.concatenate([episodes.actions[i] for i in kept]))
+        self._state_steps = torch.arange(self.horizon + 1)
+        self._action_steps = torch.arange(self.horizon)
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.n_starts)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def __len__(self) -> int:
+        return int(self.window_offsets[-1])
+
+    def locate(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(episode position, start step) of flat window indices."""
+        index = torch.as_tensor(index, dtype=torch.long)
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= len(self)):
+            raise IndexError(f"window index out of range [0, {len(self)})")
+        episode = torch.searchsorted(self.window_offsets, index, right=True) - 1
+        return episode, index - self.window_offsets[episode]
+
+    def gather(self, episode: torch.Tensor, start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """States (B, L+1, S) and actions (B, L, A) of the windows at (episode, start)."""
+        obs_idx = (self.obs_offsets[episode] + start)[:, None] + self._state_steps
+        act_idx = (self.act_offsets[episode] + start)[:, None] + self._action_steps
+        return self.observations[obs_idx], self.actions[act_idx]
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        episode, start = self.locate(torch.tensor([index]))
+        states, actions = self.gather(episode, start)
+        return states[0], actions[0]
+
+    def windows(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batched :meth:`__getitem__` for a tensor of flat window indices."""
+        return self.gather(*self.locate(index))
+
+    def sample_locations(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(episode, start) of ``batch_size`` windows: episode uniformly, then start uniformly."""
+        episode = torch.randint(self.n_episodes, (batch_size,), generator=generator)
+        start = (torch.rand(batch_size, generator=generator, dtype=torch.float64) * self.n_starts[episode]).long()
+        return episode, start
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """A batch of windows drawn like the reference; see :meth:`sample_locations`."""
+        return self.gather(*self.sample_locations(batch_size, generator))

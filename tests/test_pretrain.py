@@ -1,0 +1,262 @@
+"""Phase I: losses, config, and the pretraining loop end to end (sb3_helios.skills.pretrain)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from torch.distributions import Normal, kl_divergence
+
+from sb3_helios.cli import main
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.skills.losses import LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
+from sb3_helios.skills.pretrain import (
+    CONFIG_DIR, METRIC_COLUMNS, PretrainConfig, load_config, pretrain,
+)
+from sb3_helios.skills.skill_model import SkillModel, gaussian_kl
+
+torch.set_num_threads(1)
+
+# A tiny network and short epochs: the loop, not the model, is under test.
+TINY = {
+    "net": {"hidden_size": 32, "latent_dim": 4, "horizon": 5, "decoder_layers": 2, "prior_layers": 2},
+    "optim": {"batch_size": 32, "steps_per_epoch": 15},
+    "dpm": {"min_birth_atoms": 40, "refit_epochs": [0, 1, 2, 3, 5]},
+    "plots": {"enabled": False},
+}
+
+
+def _config(tmp_path: Path, extra: dict | None = None, name: str = "tiny.yml") -> Path:
+    values = {k: dict(v) for k, v in TINY.items()}
+    for section, entries in (extra or {}).items():
+        values.setdefault(section, {}).update(entries)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(values))
+    return path
+
+
+def _rows(out: Path) -> list[dict[str, str]]:
+    with open(out / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+# --------------------------------------------------------------------------- losses
+def test_gaussian_kl_matches_torch_distributions():
+    gen = torch.Generator().manual_seed(0)
+    mu_q, mu_p = torch.randn(5, 3, generator=gen), torch.randn(5, 3, generator=gen)
+    ls_q, ls_p = 0.5 * torch.randn(5, 3, generator=gen), 0.5 * torch.randn(5, 3, generator=gen)
+    expected = kl_divergence(Normal(mu_q, ls_q.exp()), Normal(mu_p, ls_p.exp()))
+    torch.testing.assert_close(gaussian_kl(mu_q, ls_q, mu_p, ls_p), expected)
+    standard = kl_divergence(Normal(mu_q, ls_q.exp()), Normal(0.0, 1.0))
+    torch.testing.assert_close(kl_standard_normal(mu_q, ls_q, "sum"), standard.sum(-1).mean())
+    torch.testing.assert_close(kl_standard_normal(mu_q, ls_q, "mean"), standard.mean())
+    torch.testing.assert_close(kl_prior(mu_q, ls_q, mu_p, ls_p, "sum"), expected.sum(-1).mean())
+
+
+def test_mixture_kl_is_the_responsibility_weighted_sum():
+    gen = torch.Generator().manual_seed(1)
+    batch, k, nz = 6, 3, 4
+    mu = torch.randn(batch, nz, generator=gen, requires_grad=True)
+    log_std = (0.3 * torch.randn(batch, nz, generator=gen)).requires_grad_()
+    means = torch.randn(k, nz, generator=gen, requires_grad=True)
+    variances = (torch.rand(k, nz, generator=gen) + 0.2).requires_grad_()
+    resp = torch.softmax(torch.randn(batch, k, generator=gen), -1).requires_grad_()
+    q = Normal(mu[:, None], log_std.exp()[:, None])
+    p = Normal(means[None], variances.sqrt()[None])
+    per_component = kl_divergence(q, p).sum(-1)  # (B, K)
+    expected = (resp * per_component).sum(-1).mean()
+    value = kl_mixture(mu, log_std, means, variances, resp, "sum")
+    torch.testing.assert_close(value, expected)
+    # one-hot responsibilities pick a single component's KL
+    one_hot = torch.nn.functional.one_hot(torch.tensor([2] * batch), k).float()
+    torch.testing.assert_close(kl_mixture(mu, log_std, means, variances, one_hot),
+                               per_component[:, 2].mean())
+    # DPM parameters and responsibilities are constants: gradients reach the posterior only
+    value.backward()
+    assert mu.grad is not None and log_std.grad is not None and mu.grad.abs().sum() > 0
+    assert means.grad is None and variances.grad is None and resp.grad is None
+
+
+def test_skill_loss_terms_and_gradients():
+    gen = torch.Generator().manual_seed(2)
+    mu = torch.randn(8, 4, generator=gen, requires_grad=True)
+    log_std = torch.zeros(8, 4, requires_grad=True)
+    prior_mu = torch.zeros(8, 4, requires_grad=True)
+    prior_log_std = torch.zeros(8, 4, requires_grad=True)
+    recon, actions = torch.randn(8, 5, 2, generator=gen), torch.randn(8, 5, 2, generator=gen)
+    cfg = LossConfig()
+    loss = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, cfg)
+    torch.testing.assert_close(loss.rec, ((recon - actions) ** 2).mean())
+    torch.testing.assert_close(loss.kl, kl_standard_normal(mu, log_std, "mean"))
+    torch.testing.assert_close(loss.total, loss.rec + 5e-4 * loss.kl + loss.prior)
+    # the prior KL trains the prior only: without the middle term, q gets no gradient
+    no_kl = LossConfig(rec_weight=0.0, kl_weight=0.0)
+    skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, no_kl).total.backward()
+    assert mu.grad is None or mu.grad.abs().sum() == 0
+    assert prior_mu.grad.abs().sum() > 0
+    with pytest.raises(HeliosError, match="reduction"):
+        LossConfig(dpm_kl_reduction="max")
+
+
+# --------------------------------------------------------------------------- config
+def test_config_defaults_schedule_and_packaged_files():
+    defaults = PretrainConfig()
+    assert defaults.optim.lr == 1e-3 and defaults.optim.batch_size == 128 and defaults.optim.epochs == 100
+    assert defaults.loss.kl_weight == 5e-4 and defaults.net.latent_dim == 10 and defaults.net.horizon == 10
+    fits = [e for e in range(100) if defaults.dpm.refits_after(e)]
+    assert len(fits) == 33 and fits[:19] == list(range(19))
+    kitchen = yaml.safe_load((CONFIG_DIR / "kitchen.yml").read_text())
+    assert load_config("kitchen").to_dict() == PretrainConfig.from_dict(
+        {"data": {"obs_dim": 59, "action_dim": 9}}).to_dict()
+    assert kitchen["dpm"]["gamma0"] == 5.0
+    spirl = load_config("spirl")
+    assert not spirl.dpm.enabled and not any(spirl.dpm.refits_after(e) for e in range(100))
+    assert load_config("flat_prior").net.horizon == 1
+    explicit = load_config({"dpm": {"refit_epochs": [3]}})
+    assert [e for e in range(10) if explicit.dpm.refits_after(e)] == [3]
+    assert load_config({"optim": {"lr": "1e-3"}}).optim.lr == 1e-3
+
+
+def test_config_errors_name_the_valid_keys(tmp_path):
+    with pytest.raises(HeliosError, match=r"unknown key\(s\) \['lr_rate'\].*valid keys: \[.*'lr'"):
+        load_config({"optim": {"lr_rate": 1.0}})
+    with pytest.raises(HeliosError, match=r"unknown pretrain config section\(s\) \['optimizer'\]"):
+        load_config({"optimizer": {}})
+    with pytest.raises(HeliosError, match=r"unknown key\(s\) \['width'\] in pretrain config section 'net'"):
+        load_config({"net": {"width": 3}})
+    with pytest.raises(HeliosError, match="optim.batch_size=.*wrong type"):
+        load_config({"optim": {"batch_size": "big"}})
+    with pytest.raises(HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, spirl"):
+        load_config(tmp_path / "missing.yml")
+
+
+# --------------------------------------------------------------------------- the loop
+def test_cli_end_to_end_on_kitchen_data(kitchen_dataset, tmp_path, capsys):
+    out = tmp_path / "run"
+    cfg = _config(tmp_path, {"plots": {"enabled": True, "tsne_samples": 60}, "dpm": {"samples": "windows"},
+                             "data": {"obs_dim": 59, "action_dim": 9}})
+    code = main(["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--config", str(cfg),
+                 "--epochs", "2", "--seed", "1", "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    assert "skill_model.pt" in capsys.readouterr().out
+    rows = _rows(out)
+    assert len(rows) == 2 and list(rows[0]) == list(METRIC_COLUMNS)
+    for name in ("epoch", "loss", "rec_loss", "kl_dpm", "kl_prior", "num_clusters", "val_rec_loss", "time_s"):
+        assert rows[-1][name] != ""
+    assert all(np.isfinite(float(r["loss"])) for r in rows) and rows[0]["dpm_refit"] == "1"
+    for plot in ("loss.png", "num_clusters.png", "latent_tsne.png"):
+        path = out / "plots" / plot
+        assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
+
+    model = SkillModel.load(out / "skill_model.pt")
+    assert model.obs_dim == 59 and model.action_dim == 9 and model.horizon == 5
+    assert model.metadata["dataset_id"] == "tests/kitchen-random-v0" and model.metadata["epochs"] == 2
+    assert model.metadata["num_clusters"] == model.n_components == int(rows[-1]["num_clusters"])
+    assert model.dpm is not None
+    # the artifact decodes exactly like the trained model in the last checkpoint
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    fresh = SkillModel.from_spec(model.to_spec())
+    fresh.load_state_dict(ckpt["model"])
+    fresh.eval()
+    obs, z = torch.randn(7, 59), torch.randn(7, 4)
+    torch.testing.assert_close(model.decode(obs, z), fresh.decode(obs, z), rtol=0, atol=0)
+    reloaded = SkillModel.load(out / "skill_model.pt")
+    torch.testing.assert_close(model.decode(obs, z), reloaded.decode(obs, z), rtol=0, atol=0)
+    # states are normalised with train-data statistics
+    assert model.encoder.obs_norm.std.min() < 0.5 and model.decoder.obs_norm.mean.abs().max() > 0
+
+
+def test_existing_run_is_refused_without_resume_or_force(synthetic_dataset, tmp_path, capsys):
+    out = tmp_path / "run"
+    cfg = str(_config(tmp_path))
+    args = ["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", cfg,
+            "--epochs", "1", "--no-progress"]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "--resume" in err and "--force" in err and err.count("\n") == 1
+    assert main(args + ["--force"]) == 0
+    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(tmp_path / "none"),
+                 "--resume", "--no-progress"]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    other = str(_config(tmp_path, {"optim": {"lr": 3e-4}}, "other.yml"))
+    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", other,
+                 "--epochs", "2", "--resume", "--no-progress"]) == 2
+    assert "optim.lr" in capsys.readouterr().err
+    # --force with a bad config leaves the old run in place
+    bad = str(_config(tmp_path, {"optim": {"lr_rate": 1.0}}, "bad.yml"))
+    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", bad,
+                 "--force", "--no-progress"]) == 2
+    assert "lr_rate" in capsys.readouterr().err and (out / "skill_model.pt").is_file()
+    if not torch.cuda.is_available():
+        assert main(args + ["--force", "--device", "cuda"]) == 2
+        assert "no CUDA GPU" in capsys.readouterr().err
+
+
+def _weights(model: SkillModel) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def test_resume_equals_uninterrupted_and_seed_repeats(synthetic_dataset, tmp_path):
+    cfg = _config(tmp_path)
+    straight = pretrain(synthetic_dataset.path, tmp_path / "a", cfg, epochs=4, seed=3, progress=False)
+    pretrain(synthetic_dataset.path, tmp_path / "b", cfg, epochs=2, seed=3, progress=False)
+    resumed = pretrain(synthetic_dataset.path, tmp_path / "b", None, epochs=4, resume=True, progress=False)
+    again = pretrain(synthetic_dataset.path, tmp_path / "c", cfg, epochs=4, seed=3, progress=False)
+    other = pretrain(synthetic_dataset.path, tmp_path / "d", cfg, epochs=4, seed=4, progress=False)
+    ref = _weights(straight)
+    assert straight.dpm is not None and straight.dpm.n_refits_ == 4
+    for model in (resumed, again):
+        weights = _weights(model)
+        assert all(torch.equal(ref[k], weights[k]) for k in ref)
+        np.testing.assert_array_equal(model.dpm.means_, straight.dpm.means_)
+    assert not all(torch.equal(ref[k], v) for k, v in _weights(other).items())
+    drop_time = lambda rows: [{k: v for k, v in r.items() if not k.endswith("time_s")} for r in rows]  # noqa: E731
+    assert drop_time(_rows(tmp_path / "a")) == drop_time(_rows(tmp_path / "b"))
+    with pytest.raises(HeliosError, match="already has 4 epochs"):
+        pretrain(synthetic_dataset.path, tmp_path / "b", None, epochs=3, resume=True, progress=False)
+
+
+def test_reconstruction_improves_on_structured_data(synthetic_dataset, tmp_path):
+    cfg = _config(tmp_path, {"optim": {"steps_per_epoch": 60, "batch_size": 64}})
+    pretrain(synthetic_dataset.path, tmp_path / "run", cfg, epochs=6, seed=0, progress=False)
+    rows = _rows(tmp_path / "run")
+    first, last = float(rows[0]["rec_loss"]), float(rows[-1]["rec_loss"])
+    assert last < 0.4 * first, (first, last)
+    assert float(rows[-1]["val_rec_loss"]) < 0.5 * float(rows[0]["val_rec_loss"])
+
+
+def test_spirl_config_has_no_dpm(synthetic_dataset, tmp_path):
+    cfg = _config(tmp_path, {"dpm": {"enabled": False}})
+    model = pretrain(synthetic_dataset.path, tmp_path / "run", cfg, epochs=2, progress=False)
+    assert model.dpm is None and model.n_components == 1
+    rows = _rows(tmp_path / "run")
+    assert {r["num_clusters"] for r in rows} == {"1"} and {r["dpm_refit"] for r in rows} == {"0"}
+
+
+def test_data_that_does_not_fit_the_config(synthetic_dataset, tmp_path):
+    with pytest.raises(HeliosError, match="data.obs_dim=59"):
+        pretrain(synthetic_dataset.path, tmp_path / "run", "kitchen", epochs=1, progress=False)
+    with pytest.warns(UserWarning, match="skipped 12"), pytest.raises(HeliosError, match="no episode .* has the 100 steps"):
+        pretrain(synthetic_dataset.path, tmp_path / "run", {"net": {"horizon": 100}}, epochs=1, progress=False)
+    assert not (tmp_path / "run" / "skill_model.pt").exists()
+
+
+def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monkeypatch):
+    calls = []
+
+    def ensure_default_dataset():
+        calls.append(1)
+        return str(synthetic_dataset.path)
+
+    collect = pytest.importorskip("sb3_helios.data.collect")
+    monkeypatch.setattr(collect, "ensure_default_dataset", ensure_default_dataset)
+    code = main(["pretrain", "--out", str(tmp_path / "run"), "--config", str(_config(tmp_path)),
+                 "--epochs", "1", "--no-progress", "--threads", "1"])
+    assert code == 0 and calls == [1]
+    assert SkillModel.load(tmp_path / "run" / "skill_model.pt").metadata["dataset_id"] == "tests/synthetic-v0"

@@ -1,0 +1,47 @@
+# Phase I baseline SPIRL: the same skill model with one Gaussian prior (no DPM):
+# the KL term pulls q toward N(0, I) throughout.
+# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v0 --out runs/spirl --config spirl
+
+data:
+  obs_key: observation    # the 59-D vector of FrankaKitchen-v1's dict observation
+  obs_dim: 59             # refuse data of another size (null: take the dataset's)
+  action_dim: 9
+  val_fraction: 0.01      # 99 % / 1 % split by episode (>= 1 validation episode)
+  split_seed: 0
+  normalize_obs: true     # deviation: the reference does not normalise states
+  val_windows: 2048
+
+net:
+  latent_dim: 10          # nz
+  horizon: 10             # L actions per skill (windows of L + 1 states)
+  hidden_size: 128
+  encoder_cell: gru       # the paper's GRU (the stored reference code has an LSTM)
+  encoder_uses_states: true   # concat(a_t, s_t) per encoder step, as the reference
+  decoder_layers: 5       # closed-loop MLP on concat(s_t, z), BatchNorm + LeakyReLU(0.2)
+  prior_layers: 6         # p(z | s_0): MLP
+  batch_norm: true
+  squash_actions: true    # tanh in training and at run time (the reference only at run time)
+  log_std_bounds: [-10.0, 2.0]
+
+optim:
+  lr: 1.0e-3              # RAdam
+  batch_size: 128
+  epochs: 100
+  steps_per_epoch: null   # null: train steps // batch_size (one pass over the data's steps)
+  weight_decay: 0.0
+  grad_clip_norm: null
+
+loss:
+  rec_weight: 1.0         # zeta1: MSE of the reconstructed actions
+  kl_weight: 5.0e-4       # zeta2 = beta: KL(q || DPM), N(0, I) before the first fit
+  prior_weight: 1.0       # zeta3: KL(q.detach() || p(z | s_0))
+  dpm_kl_reduction: sum   # over latent dims, then mean over the batch (HELIOS)
+  normal_kl_reduction: mean   # mean over batch x dims (SPIRL)
+  prior_kl_reduction: mean
+
+dpm:
+  enabled: false          # SPIRL: no mixture, KL to N(0, I)
+
+plots:
+  enabled: true
+  tsne_samples: 2000
