@@ -243,9 +243,10 @@ class HeliosSAC(SAC):
 
         alpha_losses, alphas, actor_losses, critic_losses, regs = [], [], [], [], []
         for gradient_step in range(gradient_steps):
-            # 1. Sample. Rewards are sums over the skill's k env steps, discounts gamma**k.
+            # 1. Sample. Rewards are sums over the skill's k env steps, discounts gamma**k; a buffer
+            #    without discounts (flat actions, one env step each) discounts by gamma, as SAC does.
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            discounts = data.discounts
+            discounts = data.discounts if data.discounts is not None else self.gamma
 
             # 2. The swap: reg(s) is D(s) = KL(pi || prior) (or SAC's log pi for "entropy"); it
             #    stands where SAC has log pi in the temperature, critic-target and actor losses.

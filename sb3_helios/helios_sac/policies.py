@@ -69,6 +69,22 @@ def monte_carlo_kl(
     return (_diag_log_prob(u, mean, log_std) - _diag_log_prob(u, prior_mean, prior_log_std)).mean(dim=0)
 
 
+def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None, actor_source: str) -> list[int]:
+    """The critic's hidden layers from SAC-style ``net_arch``; refuses ``pi``, which a prior copy fixes.
+
+    :param actor_source: what the actor copies, for the message (e.g. ``"the skill prior"``).
+    """
+    if net_arch is None:
+        return list(DEFAULT_CRITIC_ARCH)
+    if isinstance(net_arch, dict):
+        if net_arch.get("pi"):
+            raise HeliosError(
+                f"net_arch['pi'] cannot be set: the actor copies {actor_source}'s architecture; set only net_arch['qf']"
+            )
+        return list(net_arch.get("qf", DEFAULT_CRITIC_ARCH))
+    return list(net_arch)
+
+
 def _keep_batch_norm_eval(module: nn.Module) -> None:
     # BatchNorm statistics come from Phase I; batch statistics of replay data would shift them.
     for sub in module.modules():
@@ -171,16 +187,7 @@ class HeliosSACPolicy(SACPolicy):
             raise HeliosError("HeliosSACPolicy needs skill_model_spec (HeliosSAC sets it from skill_model=...)")
         if use_sde:
             raise HeliosError("HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian")
-        if net_arch is None:
-            net_arch = list(DEFAULT_CRITIC_ARCH)
-        if isinstance(net_arch, dict):
-            if net_arch.get("pi"):
-                raise HeliosError(
-                    "net_arch['pi'] cannot be set: the actor copies the skill prior's architecture; set only net_arch['qf']"
-                )
-            critic_arch = list(net_arch.get("qf", DEFAULT_CRITIC_ARCH))
-        else:
-            critic_arch = list(net_arch)
+        critic_arch = critic_net_arch(net_arch, "the skill prior")
         # Plain attributes, read by _build() which SACPolicy.__init__ calls.
         self.skill_model_spec = skill_model_spec
         self.init_actor_from_prior = bool(init_actor_from_prior)

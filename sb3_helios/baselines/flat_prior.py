@@ -1,0 +1,669 @@
+"""The flat-prior baseline: a single-step action prior p(a | s) and SAC on raw actions regularised towards it.
+
+Phase I (:func:`pretrain_flat_prior`): a diagonal Gaussian over the pre-tanh action
+``u = atanh(clip(a, -1 + eps, 1 - eps))``, from an MLP on the state (the skill prior's network,
+:class:`~sb3_helios.skills.networks.SkillPrior`, with its ObsNormalizer), fit by maximum
+likelihood to the (s, a) pairs of the play data. Phase II (:class:`FlatPriorSAC`): HeliosSAC's
+update on the raw env, with D = KL(pi(.|s) || p(.|s)) summed over the action dimensions in
+place of the entropy, the actor initialised from the prior and warm-up actions drawn from it.
+
+SAC's actor emits ``a = tanh(u)`` on a [-1, 1] box, so the prior and the policy are Gaussians
+over the same variable u and the analytic KL is the exact KL of the two squashed policies.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import time
+import zipfile
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_torch_save
+from sb3_helios.helios_sac.helios_sac import HeliosSAC
+from sb3_helios.helios_sac.policies import (
+    LeakyReLU02,
+    SkillPriorActor,
+    _keep_batch_norm_eval,
+    critic_net_arch,
+)
+from sb3_helios.skills.networks import SkillPrior
+
+SelfFlatPriorSAC = TypeVar("SelfFlatPriorSAC", bound="FlatPriorSAC")
+
+ARTIFACT_FORMAT = "sb3-helios-flat-action-prior"
+FORMAT_VERSION = 1
+#: Data actions are clipped to [-1 + eps, 1 - eps] before atanh: saturated actions (|a| = 1,
+#: common in scripted play data) map to |u| = atanh(0.999) ~ 3.8 instead of infinity.
+ACTION_EPS = 1e-3
+PRIOR_NAME = "flat_prior.pt"
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+# --------------------------------------------------------------------------- the prior
+class FlatActionPrior(nn.Module):
+    """p(a | s): a diagonal Gaussian over the pre-tanh action u = atanh(a), from an MLP on the state.
+
+    :param obs_dim: size of the flat observation vector.
+    :param action_dim: size of the action vector (actions in [-1, 1]).
+    :param hidden_size: width of the hidden layers (reference: 128).
+    :param n_hidden: number of hidden layers (reference: 6, as the skill prior).
+    :param batch_norm: BatchNorm after each hidden Linear (then LeakyReLU(0.2)).
+    :param log_std_bounds: clamp of the predicted log standard deviation.
+    :param action_eps: data actions are clipped to ``[-1 + eps, 1 - eps]`` before atanh.
+    :param metadata: free-form facts (dataset, training config, metrics) kept in the artifact.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden_size: int = 128,
+        n_hidden: int = 6,
+        batch_norm: bool = True,
+        log_std_bounds: tuple[float, float] = (-10.0, 2.0),
+        action_eps: float = ACTION_EPS,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        if not 0.0 < float(action_eps) < 1.0:
+            raise HeliosError(f"action_eps must be in (0, 1), not {action_eps}")
+        self.obs_dim = int(obs_dim)
+        self.action_dim = int(action_dim)
+        self.hidden_size = int(hidden_size)
+        self.n_hidden = int(n_hidden)
+        self.batch_norm = bool(batch_norm)
+        self.log_std_bounds = (float(log_std_bounds[0]), float(log_std_bounds[1]))
+        self.action_eps = float(action_eps)
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        # The skill prior's network with the action as its "latent": same MLP, same normaliser.
+        self.net = self.make_network()
+
+    def make_network(self) -> SkillPrior:
+        """A fresh network of this prior's architecture (the RL actor is one, with the prior's weights)."""
+        return SkillPrior(self.obs_dim, self.action_dim, self.hidden_size, self.n_hidden, self.batch_norm,
+                          self.log_std_bounds)  # fmt: skip
+
+    def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(mu, log_std) of the Gaussian over u for ``obs`` (N, obs_dim)."""
+        return self.net(obs)
+
+    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(mu, log_std) of p(u | obs); the same call as :meth:`SkillModel.prior_params`."""
+        return self.net(obs)
+
+    def set_obs_normalization(self, mean: np.ndarray | th.Tensor, std: np.ndarray | th.Tensor) -> None:
+        """Normalise observations with these statistics from now on."""
+        self.net.obs_norm.set(th.as_tensor(np.asarray(mean), dtype=th.float32),
+                              th.as_tensor(np.asarray(std), dtype=th.float32))  # fmt: skip
+
+    def pre_tanh(self, actions: th.Tensor) -> th.Tensor:
+        """u = atanh(clip(a, -1 + eps, 1 - eps)): the variable the Gaussian is over."""
+        bound = 1.0 - self.action_eps
+        return th.atanh(actions.clamp(-bound, bound))
+
+    def log_prob(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """log p(u | s) of the data actions' pre-tanh values, summed over action dims (one per sample).
+
+        It is the density of u; the density of a differs by -sum log(1 - a**2), which does not
+        depend on the network, so both give the same maximum-likelihood fit.
+        """
+        mean, log_std = self.net(obs)
+        u = self.pre_tanh(actions)
+        return (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * _LOG_2PI).sum(dim=-1)
+
+    def nll(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Mean negative log-likelihood of a batch (nats per transition): the training loss."""
+        return -self.log_prob(obs, actions).mean()
+
+    @th.no_grad()
+    def sample(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """Actions a = tanh(u), u ~ p(u | obs) (or its mean)."""
+        mean, log_std = self.net(obs)
+        u = mean if deterministic else mean + log_std.exp() * th.randn_like(mean)
+        return th.tanh(u)
+
+    # ----------------------------------------------------------------- serialisation
+    def to_spec(self) -> dict[str, Any]:
+        """Everything but the weights, as plain data (kept in a FlatPriorSAC's policy_kwargs)."""
+        return {
+            "format": ARTIFACT_FORMAT,
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "hidden_size": self.hidden_size,
+            "n_hidden": self.n_hidden,
+            "batch_norm": self.batch_norm,
+            "log_std_bounds": list(self.log_std_bounds),
+            "action_eps": self.action_eps,
+            "metadata": dict(self.metadata),
+        }
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> FlatActionPrior:
+        """A prior with the architecture of ``spec``; weights freshly initialised."""
+        if not isinstance(spec, dict) or spec.get("format") != ARTIFACT_FORMAT:
+            raise HeliosError("the flat-prior spec is not one written by FlatActionPrior.to_spec()")
+        return cls(
+            spec["obs_dim"], spec["action_dim"], spec["hidden_size"], spec["n_hidden"], spec["batch_norm"],
+            tuple(spec["log_std_bounds"]), spec["action_eps"], spec.get("metadata"),
+        )  # fmt: skip
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the artifact atomically (temp file, then rename); returns the path."""
+        payload = {
+            "format": ARTIFACT_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "spec": self.to_spec(),
+            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+        }
+        atomic_torch_save(payload, path)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | th.device = "cpu") -> FlatActionPrior:
+        """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
+        path = Path(path)
+        if not path.is_file():
+            raise HeliosError(
+                f"flat prior {str(path)!r} does not exist; pass the {PRIOR_NAME} written by pretrain_flat_prior"
+            )
+        try:
+            payload = th.load(path, map_location="cpu", weights_only=False)
+        except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise HeliosError(
+                f"{str(path)!r} is not a readable flat prior ({type(exc).__name__}); it may be truncated or of another kind"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
+            hint = " (it is a skill model: use it with --algo helios/spirl/ssp)" if isinstance(payload, dict) and \
+                payload.get("format") == "sb3-helios-skill-model" else ""  # fmt: skip
+            raise HeliosError(f"{str(path)!r} is not an sb3-helios flat action prior (no {ARTIFACT_FORMAT!r} header){hint}")
+        if payload.get("format_version") != FORMAT_VERSION:
+            raise HeliosError(
+                f"{str(path)!r} has flat-prior format version {payload.get('format_version')}; "
+                f"this sb3-helios reads version {FORMAT_VERSION}"
+            )
+        try:
+            prior = cls.from_spec(payload["spec"])
+            prior.load_state_dict(payload["state_dict"])
+        except (KeyError, RuntimeError, TypeError, HeliosError) as exc:
+            raise HeliosError(f"{str(path)!r} is a damaged flat prior: {exc}") from None
+        return prior.to(device).eval()
+
+
+def as_flat_prior(prior: FlatActionPrior | str | os.PathLike) -> FlatActionPrior:
+    """``prior`` itself, or the artifact at that path."""
+    if isinstance(prior, FlatActionPrior):
+        return prior
+    if not isinstance(prior, (str, os.PathLike)):
+        raise HeliosError(f"prior must be a FlatActionPrior or the path of {PRIOR_NAME}, not {type(prior).__name__}")
+    return FlatActionPrior.load(prior)
+
+
+# --------------------------------------------------------------------------- Phase I: fitting
+def fit_flat_prior(
+    prior: FlatActionPrior,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    epochs: int = 100,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+    steps_per_epoch: int | None = None,
+    weight_decay: float = 0.0,
+    grad_clip_norm: float | None = None,
+    val_observations: np.ndarray | None = None,
+    val_actions: np.ndarray | None = None,
+    device: str | th.device = "cpu",
+) -> list[dict[str, float]]:
+    """Maximum-likelihood fit of ``prior`` to (s, a) pairs with RAdam (the Phase I optimiser); returns per-epoch metrics.
+
+    Batches are drawn uniformly from the pairs by a seeded generator. The prior is left in eval mode.
+
+    :param steps_per_epoch: gradient steps per epoch (None: ``len(pairs) // batch_size``, at least 1).
+    :param val_observations: held-out pairs whose NLL is reported as ``val_nll`` after each epoch.
+    """
+    obs_t, act_t = _pairs_to_tensors(observations, actions, prior.obs_dim, prior.action_dim, "training")
+    val = None
+    if val_observations is not None and val_actions is not None and len(val_observations):
+        val = _pairs_to_tensors(val_observations, val_actions, prior.obs_dim, prior.action_dim, "validation")
+    if int(epochs) < 1 or int(batch_size) < 1:
+        raise HeliosError(f"epochs and batch_size must be >= 1 (got {epochs}, {batch_size})")
+    if not float(lr) > 0.0:
+        raise HeliosError(f"the learning rate must be > 0, not {lr}")
+    dev = th.device(device)
+    prior.to(dev)
+    n = len(obs_t)
+    steps = int(steps_per_epoch or max(1, n // int(batch_size)))
+    gen = th.Generator().manual_seed(int(seed))
+    # BatchNorm needs two samples per batch in training mode.
+    batch = min(int(batch_size), n) if n > 1 else 1
+    if batch < 2 and prior.batch_norm:
+        raise HeliosError("the flat prior has BatchNorm layers and needs at least 2 training pairs")
+    optimizer = th.optim.RAdam(prior.parameters(), lr=float(lr), weight_decay=float(weight_decay))
+    history: list[dict[str, float]] = []
+    for epoch in range(int(epochs)):
+        t0 = time.perf_counter()
+        prior.train()
+        total = 0.0
+        for step in range(steps):
+            idx = th.randint(n, (batch,), generator=gen)
+            loss = prior.nll(obs_t[idx].to(dev), act_t[idx].to(dev))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if grad_clip_norm is not None:
+                nn.utils.clip_grad_norm_(prior.parameters(), float(grad_clip_norm))
+            optimizer.step()
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise HeliosError(
+                    f"the flat-prior NLL became non-finite at epoch {epoch}, step {step}; lower the learning rate "
+                    "or set a gradient clip norm"
+                )
+            total += value
+        row = {"epoch": epoch, "nll": total / steps, "val_nll": math.nan}
+        prior.eval()
+        if val is not None:
+            row["val_nll"] = evaluate_nll(prior, *val)
+        row["time_s"] = round(time.perf_counter() - t0, 3)
+        history.append(row)
+    prior.eval()
+    return history
+
+
+@th.no_grad()
+def evaluate_nll(prior: FlatActionPrior, observations: Any, actions: Any, chunk: int = 8192) -> float:
+    """Mean NLL (nats per transition) of (s, a) pairs under ``prior`` in eval mode."""
+    obs_t, act_t = _pairs_to_tensors(observations, actions, prior.obs_dim, prior.action_dim, "evaluation")
+    was_training = prior.training
+    prior.eval()
+    dev = next(prior.parameters()).device
+    total = 0.0
+    for i in range(0, len(obs_t), chunk):
+        total += float(-prior.log_prob(obs_t[i:i + chunk].to(dev), act_t[i:i + chunk].to(dev)).sum())
+    prior.train(was_training)
+    return total / len(obs_t)
+
+
+def _pairs_to_tensors(observations: Any, actions: Any, obs_dim: int, action_dim: int,
+                      what: str) -> tuple[th.Tensor, th.Tensor]:
+    """Validated float32 tensors (N, obs_dim), (N, action_dim) of (s, a) pairs with actions in [-1, 1]."""
+    obs = np.asarray(observations.cpu() if isinstance(observations, th.Tensor) else observations, dtype=np.float32)
+    act = np.asarray(actions.cpu() if isinstance(actions, th.Tensor) else actions, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1] != obs_dim:
+        raise HeliosError(f"{what} observations have shape {obs.shape}; expected (N, {obs_dim})")
+    if act.ndim != 2 or act.shape[1] != action_dim:
+        raise HeliosError(f"{what} actions have shape {act.shape}; expected (N, {action_dim})")
+    if len(obs) != len(act) or len(obs) == 0:
+        raise HeliosError(f"{what} data has {len(obs)} observations for {len(act)} actions; expected as many, at least one")
+    if not (np.isfinite(obs).all() and np.isfinite(act).all()):
+        raise HeliosError(f"{what} data has NaN/inf values; clean or regenerate the dataset")
+    peak = float(np.abs(act).max())
+    if peak > 1.0 + 1e-5:
+        raise HeliosError(
+            f"{what} actions reach {peak:.3g} in magnitude; the flat prior models tanh-squashed actions in [-1, 1]: "
+            "rescale them to the [-1, 1] box"
+        )
+    return th.from_numpy(obs), th.from_numpy(act)
+
+
+def episode_pairs(episodes: Any) -> tuple[np.ndarray, np.ndarray]:
+    """All (s_t, a_t) pairs of :class:`~sb3_helios.data.minari_data.Episodes` (the final states have no action)."""
+    obs = np.concatenate([o[:-1] for o in episodes.observations], axis=0)
+    act = np.concatenate(episodes.actions, axis=0)
+    return obs, act
+
+
+def pretrain_flat_prior(
+    dataset: Any,
+    out_path: str | os.PathLike,
+    config: Any = "flat_prior",
+    epochs: int | None = None,
+    seed: int = 0,
+    device: str | th.device = "cpu",
+    force: bool = False,
+    threads: int | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> FlatActionPrior:
+    """Fit the flat action prior to a Minari dataset and write it atomically to ``out_path``.
+
+    The config is a Phase I pretraining config (:func:`sb3_helios.skills.pretrain.load_config`;
+    default the packaged ``flat_prior``). Used: ``data`` (obs key, expected sizes, the split by
+    episode, observation normalisation), ``net.hidden_size``, ``net.prior_layers``,
+    ``net.batch_norm``, ``net.log_std_bounds`` and ``optim`` (RAdam lr, batch size, epochs, steps
+    per epoch, weight decay, gradient clip); the skill-model keys (encoder, decoder, latent size,
+    losses, DPM, plots) do not apply to a single-step action prior.
+
+    :param out_path: the artifact file (an existing directory gets ``flat_prior.pt`` inside).
+    :param epochs: overrides ``optim.epochs``.
+    :param force: replace an existing artifact.
+    :param threads: ``torch.set_num_threads`` for this process (None: leave as is).
+    :param overrides: config sections merged on top (e.g. ``{"optim": {"epochs": 3}}``).
+    """
+    from sb3_helios.data.minari_data import load_episodes, split_episodes
+    from sb3_helios.skills.pretrain import load_config
+
+    cfg = load_config(config, overrides)
+    out = Path(out_path)
+    if out.is_dir():
+        out = out / PRIOR_NAME
+    if out.exists() and not force:
+        raise HeliosError(f"{str(out)!r} already exists; pass force=True (--force) to replace it")
+    if threads is not None:
+        if int(threads) < 1:
+            raise HeliosError(f"threads must be >= 1, not {threads}")
+        th.set_num_threads(int(threads))
+    if int(seed) < 0:
+        raise HeliosError(f"seed must be >= 0, not {seed}")
+    if epochs is not None:
+        if int(epochs) < 1:
+            raise HeliosError(f"epochs must be >= 1, not {epochs}")
+        cfg.optim.epochs = int(epochs)
+    try:
+        dev = th.device(device)
+    except (RuntimeError, TypeError):
+        raise HeliosError(f"unknown device {device!r}; use cpu or cuda") from None
+    if dev.type == "cuda" and not th.cuda.is_available():
+        raise HeliosError("device cuda requested but no CUDA GPU is available; use --device cpu")
+
+    episodes = load_episodes(dataset, cfg.data.obs_key, 1, cfg.data.obs_dim, cfg.data.action_dim)
+    train_eps, val_eps = split_episodes(episodes, cfg.data.val_fraction, cfg.data.split_seed)
+    obs, act = episode_pairs(train_eps)
+    val_obs, val_act = episode_pairs(val_eps) if len(val_eps) else (None, None)
+
+    th.manual_seed(int(seed))  # the network's initial weights
+    net = cfg.net
+    prior = FlatActionPrior(episodes.obs_dim, episodes.action_dim, net.hidden_size, net.prior_layers,
+                            net.batch_norm, net.log_std_bounds)  # fmt: skip
+    if cfg.data.normalize_obs:
+        prior.set_obs_normalization(*train_eps.obs_stats())
+    optim = cfg.optim
+    history = fit_flat_prior(
+        prior, obs, act, epochs=optim.epochs, batch_size=optim.batch_size, lr=optim.lr, seed=int(seed),
+        steps_per_epoch=optim.steps_per_epoch, weight_decay=optim.weight_decay, grad_clip_norm=optim.grad_clip_norm,
+        val_observations=val_obs, val_actions=val_act, device=dev,
+    )  # fmt: skip
+    prior.metadata.update(
+        dataset_id=episodes.dataset_id, n_episodes=len(episodes), n_steps=episodes.n_steps,
+        train_episodes=train_eps.episode_ids, val_episodes=val_eps.episode_ids, seed=int(seed),
+        config={"data": vars(cfg.data).copy(), "optim": vars(optim).copy(),
+                "net": {"hidden_size": net.hidden_size, "prior_layers": net.prior_layers,
+                        "batch_norm": net.batch_norm, "log_std_bounds": list(net.log_std_bounds)}},
+        metrics=history,
+    )  # fmt: skip
+    prior.cpu().save(out)
+    return prior.eval()
+
+
+# --------------------------------------------------------------------------- Phase II: the policy
+class FlatPriorSACPolicy(SACPolicy):
+    """SAC policy on raw actions: actor initialised from the flat prior, SAC's critics, the frozen prior.
+
+    The prior is a frozen submodule, so its weights travel in ``policy.pth`` and a saved
+    :class:`FlatPriorSAC` zip needs no other file; its architecture is rebuilt from
+    ``flat_prior_spec`` (plain data, kept in ``policy_kwargs``).
+
+    :param flat_prior_spec: :meth:`FlatActionPrior.to_spec`; FlatPriorSAC fills it in.
+    :param init_actor_from_prior: start the actor as an exact copy of the prior network; else only
+        its observation normaliser is copied.
+    :param net_arch: the critic's hidden layers (a list, or ``dict(qf=[...])``); default 6 x 256.
+        The actor's architecture is the prior's.
+    :param activation_fn: the critic's activation; default LeakyReLU(0.2).
+    """
+
+    actor: SkillPriorActor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        flat_prior_spec: dict[str, Any] | None = None,
+        init_actor_from_prior: bool = True,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = LeakyReLU02,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+    ) -> None:
+        if flat_prior_spec is None:
+            raise HeliosError("FlatPriorSACPolicy needs flat_prior_spec (FlatPriorSAC sets it from prior=...)")
+        if use_sde:
+            raise HeliosError("FlatPriorSAC does not support gSDE (use_sde=True): its actor is the prior's Gaussian")
+        critic_arch = critic_net_arch(net_arch, "the flat prior")
+        # Plain attributes, read by _build() which SACPolicy.__init__ calls.
+        self.flat_prior_spec = flat_prior_spec
+        self.init_actor_from_prior = bool(init_actor_from_prior)
+        super().__init__(
+            observation_space, action_space, lr_schedule, dict(pi=[], qf=critic_arch), activation_fn,
+            use_sde, log_std_init, use_expln, clip_mean, features_extractor_class, features_extractor_kwargs,
+            normalize_images, optimizer_class, optimizer_kwargs, n_critics, share_features_extractor,
+        )  # fmt: skip
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        prior = FlatActionPrior.from_spec(self.flat_prior_spec)
+        check_flat_spaces(self.observation_space, self.action_space, prior.obs_dim, prior.action_dim)
+        prior.requires_grad_(False)
+        self.flat_prior = prior.eval()
+        super()._build(lr_schedule)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SkillPriorActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        if actor_kwargs["features_dim"] != self.flat_prior.obs_dim:
+            raise HeliosError(
+                "the actor is a copy of the flat prior, which reads the raw flat observation; "
+                "keep the default features extractor (FlattenExtractor)"
+            )
+        return SkillPriorActor(
+            self.observation_space, self.action_space, self.flat_prior.make_network(),  # type: ignore[arg-type]
+            actor_kwargs["features_extractor"], actor_kwargs["features_dim"], normalize_images=self.normalize_images,
+        ).to(self.device)  # fmt: skip
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(flat_prior_spec=self.flat_prior_spec, init_actor_from_prior=self.init_actor_from_prior)
+        return data
+
+    @th.no_grad()
+    def load_flat_prior(self, prior: FlatActionPrior) -> None:
+        """Copy ``prior``'s weights into the frozen submodule and (re)initialise the actor from it."""
+        self.flat_prior.load_state_dict(prior.state_dict())
+        if self.init_actor_from_prior:
+            self.actor.prior_net.load_state_dict(self.flat_prior.net.state_dict())
+        else:
+            self.actor.prior_net.obs_norm.load_state_dict(self.flat_prior.net.obs_norm.state_dict())
+
+    @th.no_grad()
+    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(mu, log_std) of the frozen prior p(u | obs), u the pre-tanh action."""
+        return self.flat_prior.prior_params(obs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        self.flat_prior.eval()
+
+    def train(self, mode: bool = True) -> FlatPriorSACPolicy:
+        super().train(mode)
+        self.flat_prior.eval()
+        _keep_batch_norm_eval(self.actor)
+        return self
+
+
+def check_flat_spaces(obs_space: spaces.Space, act_space: spaces.Space, obs_dim: int, action_dim: int) -> None:
+    """Refuse spaces that are not the prior's flat observation and its [-1, 1] action box."""
+    if not isinstance(obs_space, spaces.Box) or obs_space.shape != (obs_dim,):
+        raise HeliosError(
+            f"the observation space {obs_space} does not match the flat prior's {obs_dim}-D observations; "
+            "use the flat observation vector (KitchenObservation / make_kitchen_env(flat_observation=True))"
+        )
+    if not isinstance(act_space, spaces.Box) or act_space.shape != (action_dim,):
+        raise HeliosError(f"the action space {act_space} is not the flat prior's {action_dim}-D action box")
+    if not (np.allclose(act_space.low, -1.0) and np.allclose(act_space.high, 1.0)):
+        raise HeliosError(
+            f"the action space {act_space} is not the [-1, 1] box the flat prior models; "
+            "wrap the env in gymnasium.wrappers.RescaleAction(env, -1, 1) and rescale the data alike"
+        )
+
+
+# --------------------------------------------------------------------------- Phase II: the algorithm
+class FlatPriorSAC(HeliosSAC):
+    """SAC on raw (flat) actions with D = KL(pi(.|s) || p(.|s)) to a single-step action prior in place of the entropy.
+
+    HeliosSAC's update (:meth:`HeliosSAC.train`) on the raw env: actor loss
+    ``mean(alpha * D - min Q)``, critic target ``r + (1 - d) * gamma * (min Q' - alpha * D(s'))``
+    (one env step per transition, so SB3's plain :class:`ReplayBuffer` and the discount gamma),
+    temperature loss ``-log_alpha * (D - delta)``. D is summed over the action dimensions and
+    clamped to +-100. Warm-up actions (before ``learning_starts``) are drawn from the prior.
+
+    :param prior: the :class:`FlatActionPrior` or the path of its artifact (not needed when
+        loading: the zip holds its weights and spec).
+    :param target_divergence: delta, the KL (nats per env step, summed over action dims) the
+        temperature aims at.
+    :param kl_estimator: ``"analytic"`` or ``"mc"`` (``n_kl_samples`` reparametrised draws).
+    :param prior_warmup: sample warm-up actions from the prior instead of uniformly from the box.
+    The other parameters are SAC's, checked as HeliosSAC checks them (no gSDE, no n-step returns,
+    ``target_divergence`` instead of ``target_entropy``); ``ent_coef`` defaults to ``"auto_1.0"``.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": FlatPriorSACPolicy}
+    policy: FlatPriorSACPolicy  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[FlatPriorSACPolicy],
+        env: GymEnv | str,
+        prior: FlatActionPrior | str | os.PathLike | None = None,
+        target_divergence: float = 1.0,
+        kl_estimator: str = "analytic",
+        n_kl_samples: int = 10,
+        prior_warmup: bool = True,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto_1.0",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        # Used once by _setup_model, then the weights live in the policy (and in policy.pth).
+        self._flat_prior = None if prior is None else as_flat_prior(prior)
+        super().__init__(
+            policy, env, skill_model=None, target_divergence=target_divergence, kl_estimator=kl_estimator,
+            n_kl_samples=n_kl_samples, regularization="prior", prior_warmup=prior_warmup,
+            learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
+            batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
+            action_noise=action_noise, replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs, optimize_memory_usage=optimize_memory_usage, n_steps=n_steps,
+            ent_coef=ent_coef, target_update_interval=target_update_interval, target_entropy=target_entropy,
+            use_sde=use_sde, sde_sample_freq=sde_sample_freq, use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
+            device=device, _init_setup_model=_init_setup_model,
+        )  # fmt: skip
+
+    def _setup_model(self) -> None:
+        if self._flat_prior is not None:
+            self.policy_kwargs["flat_prior_spec"] = self._flat_prior.to_spec()
+        if "flat_prior_spec" not in self.policy_kwargs:
+            raise HeliosError(f"FlatPriorSAC needs prior=<FlatActionPrior or path of {PRIOR_NAME}>")
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, FlatPriorSACPolicy)):
+            raise HeliosError(f"FlatPriorSAC needs a FlatPriorSACPolicy ('MlpPolicy'), got {self.policy_class}")
+        if self.env is not None:
+            self._check_env()
+        if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
+            raise HeliosError("the flat prior normalises observations itself; use VecNormalize(norm_obs=False) (reward only)")
+        # SAC's temperature rule -log_alpha * (log_prob + target_entropy) becomes -log_alpha * (D - delta).
+        self.target_entropy = -self.target_divergence
+        # SAC's own setup (HeliosSAC's adds the skill buffer and wrapper checks a flat env has no use for).
+        SAC._setup_model(self)
+        if self._flat_prior is not None:
+            self.policy.load_flat_prior(self._flat_prior)
+            self._flat_prior = None
+
+    def _check_env(self) -> None:
+        """Refuse envs whose spaces do not fit the prior, and skill-wrapped envs."""
+        assert self.env is not None
+        spec = self.policy_kwargs["flat_prior_spec"]
+        if self.env.has_attr("skill_wrapper_config"):
+            raise HeliosError("FlatPriorSAC acts on the raw env's actions; remove the SkillActionWrapper (or use HeliosSAC)")
+        check_flat_spaces(self.env.observation_space, self.env.action_space, int(spec["obs_dim"]), int(spec["action_dim"]))
+
+    @property
+    def flat_prior(self) -> FlatActionPrior:
+        """The frozen action prior the policy holds."""
+        return self.policy.flat_prior
+
+    @property
+    def skill_model(self) -> Any:  # type: ignore[override]
+        """A flat model has no skill model (``hasattr(model, "skill_model")`` is False)."""
+        raise AttributeError("FlatPriorSAC acts on raw actions and has no skill model; see .flat_prior")
+
+    def wrap_env(self, env: Any, **overrides: Any) -> Any:
+        """Refused: FlatPriorSAC acts on the raw env (pass it as is)."""
+        raise HeliosError("FlatPriorSAC acts on the raw env's actions; use the env without a skill wrapper")
+
+    def learn(
+        self: SelfFlatPriorSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "FlatPriorSAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfFlatPriorSAC:
+        """HeliosSAC's ``learn`` (env steps, subtasks logged); ``total_timesteps`` counts env steps."""
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_flat_prior"]
+
+
+def make_flat_prior_model(env: GymEnv, prior: FlatActionPrior | str | os.PathLike, policy: str = "MlpPolicy",
+                          **hyperparams: Any) -> FlatPriorSAC:
+    """A new :class:`FlatPriorSAC` on ``env`` (raw kitchen env) regularised towards ``prior``.
+
+    :param hyperparams: FlatPriorSAC / SAC keyword arguments (a ``zoo_configs/flat_prior.yml``
+        entry without the zoo keys such as ``n_timesteps``).
+    """
+    return FlatPriorSAC(policy, env, prior=prior, **hyperparams)
