@@ -6,6 +6,8 @@ stand-in and returns an ordinary joint-velocity action in [-1, 1]: it never writ
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -123,49 +125,48 @@ class CartesianController:
         """
         model, data = self.model, self.data
         rot = data.site_xmat[self.site_id].reshape(3, 3)
-        pad = data.site_xpos[self.site_id] + pad_offset * rot[:, 2]
-        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.site_id)
-        jp = self._jacp[:, :_N_ARM]
-        jr = self._jacr[:, :_N_ARM]
-        # The pad point is rigidly offset from the site: v_pad = v_site + w x r.
         r = pad_offset * rot[:, 2]
-        jp = jp - np.cross(r, jr.T).T
+        pad = data.site_xpos[self.site_id] + r
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.site_id)
+        jr = self._jacr[:, :_N_ARM]
+        # The pad point is rigidly offset from the site: v_pad = v_site + w x r = v_site - [r]x w.
+        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        jp = self._jacp[:, :_N_ARM] - skew @ jr
         err_p = np.asarray(target_pos, dtype=float) - pad
-        norm = np.linalg.norm(err_p)
+        norm = math.sqrt(err_p @ err_p)
         if norm > max_step:
-            err_p *= max_step / norm
+            err_p = err_p * (max_step / norm)
         if target_rot is None:
             jac, err = jp, err_p
         else:
             err_r = rotation_error(rot, target_rot)
-            angle = np.linalg.norm(err_r)
+            angle = math.sqrt(err_r @ err_r)
             if angle > max_rot:
-                err_r *= max_rot / angle
+                err_r = err_r * (max_rot / angle)
             jac = np.vstack([jp, rot_weight * jr])
             err = np.concatenate([err_p, rot_weight * err_r])
         q = data.qpos[:_N_ARM]
         null = self.null_gain * (self.q_home - q)
+        low, high = self.q_low - q, self.q_high - q
+        damp = self.damping**2 * np.eye(len(err))
         free = np.ones(_N_ARM, dtype=bool)
-        fixed = np.zeros(_N_ARM)
+        dq = np.zeros(_N_ARM)
         # A joint that the step would push past its limit is pinned there and the task is
         # re-solved with the others (clamping after the fact loses the whole step).
         for _ in range(3):
             jf = jac[:, free]
-            resid = err - jac[:, ~free] @ fixed[~free]
-            jjt = jf @ jf.T
-            jjt[np.diag_indices_from(jjt)] += self.damping**2
-            pinv = jf.T @ np.linalg.solve(jjt, np.eye(len(err)))
-            dq = fixed.copy()
-            dq[free] = pinv @ resid + (np.eye(int(free.sum())) - pinv @ jf) @ null[free]
-            low, high = self.q_low - q, self.q_high - q
+            resid = err - jac[:, ~free] @ dq[~free]
+            # DLS step plus the null-space pull, (I - J+ J) null, from one solve.
+            sol = np.linalg.solve(jf @ jf.T + damp, np.column_stack([resid, jf @ null[free]]))
+            dq[free] = jf.T @ sol[:, 0] + null[free] - jf.T @ sol[:, 1]
             over = free & ((dq < low) | (dq > high))
             if not over.any():
                 break
-            fixed[over] = np.clip(dq[over], low[over], high[over])
+            dq[over] = np.clip(dq[over], low[over], high[over])
             free &= ~over
             if not free.any():
                 break
-        dq = np.clip(dq, self.q_low - q, self.q_high - q)
+        dq = np.clip(dq, low, high)
         # Servo target = last noisy observed qpos + 0.16 * a: aim it at q + dq + bias / kp.
         last_obs = self._robot._last_robot_qpos
         arm = (q - last_obs[:_N_ARM] + dq + data.qfrc_bias[:_N_ARM] / self.kp[:_N_ARM]) / _ACTION_SCALE

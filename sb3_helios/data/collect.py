@@ -1,0 +1,578 @@
+"""Scripted multi-task play data for FrankaKitchen-v1, written as a Minari dataset.
+
+Each episode chains a random subset of the chosen tasks in random order (scripted skills
+with randomised offsets, speeds, action noise and free "explore" motion in between), so the
+data is unstructured play like ``D4RL/kitchen/mixed-v2`` and has the same spaces: dict
+observations (``observation``, ``achieved_goal``, ``desired_goal``), actions Box(-1, 1, (9,)).
+
+Output layout. ``out`` is either
+
+* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v0``): the dataset goes
+  to ``$MINARI_DATASETS_PATH/<id>/data`` and loads with ``minari.load_dataset(id)``; or
+* a filesystem path (anything that is not such an id: absolute, ``./x``, or without the
+  ``-vN`` suffix): a directory holding ``data/`` that loads with
+  ``minari.MinariDataset(Path(out) / "data")`` (or :func:`load_collected`).
+
+Either way ``collect_summary.json`` lies beside ``data/``. Each episode stores its reset seed
+(Minari's episode ``seed``) so that ``env.reset(seed=seed)`` and the stored actions replay it
+exactly; per-episode metadata (``tasks_attempted``, ``tasks_completed``, JSON lists) is in the
+episode attributes (``dataset.storage.get_episode_metadata``), and per-step infos hold the
+running skill (``skill``: index into ``KITCHEN_TASKS``, -1 = explore) and the cumulative
+completion mask over the env's tasks (``tasks_completed``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import multiprocessing as mp
+import os
+import re
+import shutil
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
+from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, SKILL_TYPICAL_STEPS, make_skill
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
+
+DEFAULT_DATASET_ID = "helios/kitchen-scripted-v0"
+DEFAULT_EPISODES = 600
+#: Episode length of the official mixed data.
+DEFAULT_EPISODE_STEPS = 450
+SUMMARY_FILENAME = "collect_summary.json"
+#: ``namespace/name-vN``; relative paths that look like this need a ``./`` prefix.
+_ID_RE = re.compile(r"^[A-Za-z0-9_][-_\w]*(/[-_\w]+)*-v\d+$")
+
+
+@dataclass(frozen=True)
+class PlayConfig:
+    """How play episodes are generated.
+
+    :param tasks: tasks the chains are drawn from.
+    :param episode_steps: step limit of an episode (the env's ``max_episode_steps``).
+    :param action_noise: largest std of the Gaussian noise on the arm actions (drawn per episode).
+    :param explore_prob: chance of a free explore motion before each task and at the end.
+    :param speed_range: range of the per-skill speed factor.
+    """
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    episode_steps: int = DEFAULT_EPISODE_STEPS
+    action_noise: float = 0.1
+    explore_prob: float = 0.5
+    speed_range: tuple[float, float] = (0.85, 1.2)
+
+
+@dataclass
+class EpisodeResult:
+    """One generated episode: Minari buffers plus what the scripts did."""
+
+    index: int
+    seed: int
+    observations: dict[str, Any]
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+    infos: dict[str, np.ndarray]
+    attempted: list[str] = field(default_factory=list)
+    completed: list[str] = field(default_factory=list)
+    #: (task, steps the skill ran, success) per attempt.
+    attempts: list[tuple[str, int, bool]] = field(default_factory=list)
+
+    @property
+    def steps(self) -> int:
+        return int(len(self.actions))
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """Reset seed of episode ``index`` of a collection with ``seed`` (independent of workers)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def make_play_env(tasks: Sequence[str] = DEFAULT_TASKS, episode_steps: int = DEFAULT_EPISODE_STEPS) -> gym.Env:
+    """FrankaKitchen-v1 configured like the official mixed data (dict observations)."""
+    return make_kitchen_env(
+        tasks,
+        max_episode_steps=episode_steps,
+        flat_observation=False,
+        remove_task_when_completed=False,
+        terminate_on_tasks_completed=False,
+    )
+
+
+def check_config(config: PlayConfig) -> PlayConfig:
+    """Validate ``config``: known tasks, and every task fits an episode on its own."""
+    tasks = tuple(validate_tasks(config.tasks))
+    if int(config.episode_steps) <= 0:
+        raise HeliosError(f"--episode-steps must be > 0, got {config.episode_steps}")
+    too_long = [t for t in tasks if SKILL_TYPICAL_STEPS[t] + 20 > config.episode_steps]
+    if too_long:
+        need = max(SKILL_TYPICAL_STEPS[t] for t in too_long) + 20
+        raise HeliosError(
+            f"episodes of {config.episode_steps} steps cannot fit the scripted chain for task(s) "
+            f"{too_long}; use --episode-steps >= {need} or drop those tasks"
+        )
+    if config.action_noise < 0 or not 0 <= config.explore_prob <= 1:
+        raise HeliosError("action_noise must be >= 0 and explore_prob in [0, 1]")
+    return PlayConfig(
+        tasks=tasks,
+        episode_steps=int(config.episode_steps),
+        action_noise=float(config.action_noise),
+        explore_prob=float(config.explore_prob),
+        speed_range=tuple(config.speed_range),
+    )
+
+
+def _explore(controller: CartesianController, rng: np.random.Generator, max_steps: int) -> Iterator[np.ndarray]:
+    """Free motion to a random pose in open space in front of the kitchen."""
+    target = np.array([rng.uniform(-0.55, -0.05), rng.uniform(0.22, 0.42), rng.uniform(2.0, 2.4)])
+    axis = rng.normal(size=3)
+    rot = rot_axis(axis, rng.uniform(0.0, 0.35)) @ HAND_FORWARD
+    finger = float(rng.uniform(0.0, 0.04))
+    step = float(rng.uniform(0.03, 0.06))
+    for _ in range(min(int(rng.integers(6, 20)), max_steps)):
+        yield controller.action(target, rot, finger, max_step=step)
+
+
+def _copy_goal(goal: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: np.array(v, dtype=np.float64, copy=True) for k, v in goal.items()}
+
+
+def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig) -> EpisodeResult:
+    """Generate one play episode in ``env`` (made by :func:`make_play_env`).
+
+    :param index: the episode's index (its Minari id).
+    :param seed: reset seed; it also seeds the scripts' randomisation.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
+    env_tasks = list(env.unwrapped.goal.keys())
+    obs, _ = env.reset(seed=int(seed))
+    controller = CartesianController(env)
+    horizon = config.episode_steps
+    noise = float(rng.uniform(0.0, config.action_noise))
+
+    observations = [obs["observation"].copy()]
+    achieved = [_copy_goal(obs["achieved_goal"])]
+    desired = [_copy_goal(obs["desired_goal"])]
+    actions: list[np.ndarray] = []
+    rewards: list[float] = []
+    terms: list[bool] = []
+    truncs: list[bool] = []
+    skill_ids = [-1]
+    masks = [np.zeros(len(env_tasks), dtype=bool)]
+    completed: list[str] = []
+
+    def step(action: np.ndarray, skill_id: int) -> bool:
+        """Step the env; return True when the episode must end."""
+        action = np.asarray(action, dtype=np.float64).copy()
+        if noise > 0:
+            action[:7] += rng.normal(0.0, noise, size=7)
+        action = np.clip(action, -1.0, 1.0)
+        o, r, term, trunc, info = env.step(action)
+        observations.append(o["observation"].copy())
+        achieved.append(_copy_goal(o["achieved_goal"]))
+        desired.append(_copy_goal(o["desired_goal"]))
+        actions.append(action)
+        rewards.append(float(r))
+        terms.append(bool(term))
+        truncs.append(bool(trunc))
+        skill_ids.append(skill_id)
+        done_tasks = info.get("episode_task_completions", [])
+        for t in done_tasks:
+            if t not in completed:
+                completed.append(t)
+        masks.append(np.array([t in done_tasks for t in env_tasks], dtype=bool))
+        return bool(term or trunc)
+
+    order = list(rng.permutation(len(config.tasks)))
+    chain = [config.tasks[i] for i in order]
+    # Play covers every chain length, most often the full chain.
+    n_tasks = len(chain) if rng.random() < 0.6 else int(rng.integers(1, len(chain) + 1))
+    chain = chain[:n_tasks]
+    attempted: list[str] = []
+    attempts: list[tuple[str, int, bool]] = []
+    ended = False
+    for task in chain:
+        remaining = horizon - len(actions)
+        if ended or remaining < SKILL_TYPICAL_STEPS[task] + 10:
+            continue  # this one cannot fit any more; a shorter one later might
+        if rng.random() < config.explore_prob and remaining > SKILL_TYPICAL_STEPS[task] + 40:
+            for a in _explore(controller, rng, remaining - SKILL_TYPICAL_STEPS[task] - 25):
+                if step(a, -1):
+                    ended = True
+                    break
+        if ended:
+            break
+        skill = make_skill(task, controller, rng=rng, speed=float(rng.uniform(*config.speed_range)))
+        attempted.append(task)
+        skill_id = KITCHEN_TASKS.index(task)
+        n = 0
+        for a in skill.run():
+            n += 1
+            if step(a, skill_id):
+                ended = True
+                break
+            if n >= SKILL_STEP_BUDGET[task]:
+                break
+        attempts.append((task, n, task in completed))
+    if not ended and rng.random() < config.explore_prob:
+        for a in _explore(controller, rng, horizon - len(actions)):
+            if step(a, -1):
+                break
+    if not truncs[-1] and not terms[-1]:
+        # We stop the episode here (the script is finished): mark it as truncated.
+        truncs[-1] = True
+
+    obs_dict = {
+        "observation": np.asarray(observations),
+        "achieved_goal": {t: np.asarray([g[t] for g in achieved]) for t in env_tasks},
+        "desired_goal": {t: np.asarray([g[t] for g in desired]) for t in env_tasks},
+    }
+    return EpisodeResult(
+        index=index,
+        seed=int(seed),
+        observations=obs_dict,
+        actions=np.asarray(actions),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        terminations=np.asarray(terms, dtype=bool),
+        truncations=np.asarray(truncs, dtype=bool),
+        infos={"skill": np.asarray(skill_ids, dtype=np.int64), "tasks_completed": np.asarray(masks)},
+        attempted=attempted,
+        completed=completed,
+        attempts=attempts,
+    )
+
+
+# --- workers ---------------------------------------------------------------------------
+_WORKER_ENV: gym.Env | None = None
+_WORKER_CONFIG: PlayConfig | None = None
+
+
+def _worker_init(config: PlayConfig) -> None:
+    global _WORKER_ENV, _WORKER_CONFIG
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    _WORKER_CONFIG = config
+    _WORKER_ENV = make_play_env(config.tasks, config.episode_steps)
+
+
+def _worker_run(job: tuple[int, int]) -> EpisodeResult:
+    assert _WORKER_ENV is not None and _WORKER_CONFIG is not None
+    index, seed = job
+    return play_episode(_WORKER_ENV, index, seed, _WORKER_CONFIG)
+
+
+def generate_episodes(
+    episodes: int, seed: int, config: PlayConfig, workers: int = 1
+) -> Iterator[EpisodeResult]:
+    """Yield ``episodes`` play episodes in index order; the result does not depend on ``workers``."""
+    jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
+    if workers <= 1:
+        _worker_init(config)
+        for job in jobs:
+            yield _worker_run(job)
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(config,)) as pool:
+        yield from pool.imap(_worker_run, jobs, chunksize=1)
+
+
+# --- output ----------------------------------------------------------------------------
+def is_dataset_id(out: str) -> bool:
+    """Whether ``out`` names a Minari id (``namespace/name-vN``) rather than a path."""
+    out = str(out)
+    return bool(_ID_RE.fullmatch(out)) and not out.startswith((".", "/", "~"))
+
+
+def resolve_output(out: str | os.PathLike) -> tuple[str, Path, bool]:
+    """(dataset id stored in the metadata, dataset directory holding ``data/``, is a Minari id)."""
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    out = str(out)
+    if is_dataset_id(out):
+        return out, Path(get_dataset_path(out)), True
+    path = Path(out).expanduser().resolve()
+    name = re.sub(r"[^-_\w]", "-", path.name) or "kitchen-scripted"
+    if not re.search(r"-v\d+$", name):
+        name += "-v0"
+    return f"helios/{name}", path, False
+
+
+def dataset_exists(path: Path) -> bool:
+    """Whether ``path`` holds a Minari dataset (``data/metadata.json``)."""
+    return (path / "data" / "metadata.json").is_file()
+
+
+def load_collected(out: str | os.PathLike):
+    """Load a dataset written by :func:`collect_dataset` from its id or directory."""
+    import minari
+
+    _, path, is_id = resolve_output(out)
+    if not dataset_exists(path):
+        raise HeliosError(f"no dataset at {path}; run `helios-sb3 collect --out {out}` first")
+    return minari.load_dataset(str(out)) if is_id else minari.MinariDataset(path / "data")
+
+
+@contextlib.contextmanager
+def _minari_root(root: Path) -> Iterator[None]:
+    """Point ``MINARI_DATASETS_PATH`` at ``root`` for the duration (datasets are built aside)."""
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def _buffer(ep: EpisodeResult):
+    from minari.data_collector import EpisodeBuffer
+
+    return EpisodeBuffer(
+        id=ep.index,
+        seed=ep.seed,
+        observations=ep.observations,
+        actions=ep.actions,
+        rewards=ep.rewards,
+        terminations=ep.terminations,
+        truncations=ep.truncations,
+        infos=ep.infos,
+    )
+
+
+class _Stats:
+    """Running per-task counts for the summary."""
+
+    def __init__(self, tasks: Sequence[str]) -> None:
+        self.tasks = list(tasks)
+        self.attempts = dict.fromkeys(self.tasks, 0)
+        self.successes = dict.fromkeys(self.tasks, 0)
+        self.skill_steps: dict[str, list[int]] = {t: [] for t in self.tasks}
+        self.failures: list[dict[str, Any]] = []
+        self.episodes = 0
+        self.steps = 0
+        self.completed_per_episode: list[int] = []
+        self.records: list[dict[str, Any]] = []
+
+    def add(self, ep: EpisodeResult) -> None:
+        self.episodes += 1
+        self.steps += ep.steps
+        self.completed_per_episode.append(len(ep.completed))
+        for task, n, ok in ep.attempts:
+            self.attempts[task] += 1
+            self.successes[task] += int(ok)
+            if ok:
+                self.skill_steps[task].append(n)
+            else:
+                self.failures.append({"episode": ep.index, "seed": ep.seed, "task": task, "steps": n})
+        self.records.append(
+            {"id": ep.index, "seed": ep.seed, "steps": ep.steps, "attempted": ep.attempted, "completed": ep.completed}
+        )
+
+    def summary(self, wall: float, extra: dict[str, Any]) -> dict[str, Any]:
+        per_task = {
+            t: {
+                "attempts": self.attempts[t],
+                "successes": self.successes[t],
+                "success_rate": (self.successes[t] / self.attempts[t]) if self.attempts[t] else None,
+                "mean_steps": float(np.mean(self.skill_steps[t])) if self.skill_steps[t] else None,
+            }
+            for t in self.tasks
+        }
+        hist = np.bincount(self.completed_per_episode, minlength=len(self.tasks) + 1).tolist()
+        return {
+            **extra,
+            "episodes": self.episodes,
+            "steps": self.steps,
+            "mean_episode_steps": self.steps / max(self.episodes, 1),
+            "per_task": per_task,
+            "episodes_by_tasks_completed": hist,
+            "failures": len(self.failures),
+            "failed_attempts": self.failures[:200],
+            "wall_time_s": wall,
+            "steps_per_s": self.steps / max(wall, 1e-9),
+            "episodes_index": self.records,
+        }
+
+
+def collect_dataset(
+    out: str | os.PathLike = DEFAULT_DATASET_ID,
+    episodes: int = DEFAULT_EPISODES,
+    tasks: Sequence[str] = DEFAULT_TASKS,
+    seed: int = 0,
+    workers: int = 1,
+    episode_steps: int = DEFAULT_EPISODE_STEPS,
+    force: bool = False,
+    progress: bool = True,
+    config: PlayConfig | None = None,
+) -> dict[str, Any]:
+    """Generate ``episodes`` scripted play episodes and write them as a Minari dataset.
+
+    :param out: a Minari id (under ``MINARI_DATASETS_PATH``) or a directory path.
+    :param workers: processes generating episodes (the data is identical for any count).
+    :param force: replace an existing dataset at ``out``.
+    :param progress: show a rich progress bar and the summary table.
+    :param config: overrides ``tasks`` and ``episode_steps`` when given.
+    :return: the summary (also saved as ``collect_summary.json`` beside ``data/``).
+    """
+    if int(episodes) <= 0:
+        raise HeliosError(f"--episodes must be > 0, got {episodes}")
+    if int(workers) <= 0:
+        raise HeliosError(f"--workers must be > 0, got {workers}")
+    config = check_config(config or PlayConfig(tasks=tuple(tasks), episode_steps=int(episode_steps)))
+    dataset_id, final, is_id = resolve_output(out)
+    if final.exists():
+        if dataset_exists(final):
+            if not force:
+                raise HeliosError(f"{out} already holds a dataset ({final}); pass --force to overwrite it")
+        elif final.is_file() or any(final.iterdir()):
+            raise HeliosError(f"{final} exists and is not a dataset directory; choose a new or empty directory")
+
+    import minari
+
+    env = make_play_env(config.tasks, config.episode_steps)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp_root = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
+    stats = _Stats(config.tasks)
+    start = time.perf_counter()
+    try:
+        with _minari_root(tmp_root):
+            dataset = minari.create_dataset_from_buffers(
+                dataset_id,
+                [],
+                env=env,
+                eval_env=env.spec,
+                author="sb3-helios",
+                author_email="sb3-helios@users.noreply.github.com",
+                code_permalink="sb3_helios/data/collect.py",
+                algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
+                description=(
+                    f"Scripted multi-task play in FrankaKitchen-v1 (tasks: {', '.join(config.tasks)}); "
+                    "random task subsets and orders, randomised skills, action noise, explore motion."
+                ),
+                requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
+            )
+            storage = dataset.storage
+            tmp_dataset = tmp_root / dataset_id
+        bar = _progress(progress, episodes)
+        with bar as prog:
+            task_id = prog.add_task("collecting play episodes", total=episodes) if prog else None
+            for ep in generate_episodes(int(episodes), int(seed), config, int(workers)):
+                storage.update_episodes([_buffer(ep)])
+                storage.update_episode_metadata(
+                    [{"tasks_attempted": json.dumps(ep.attempted), "tasks_completed": json.dumps(ep.completed)}],
+                    [ep.index],
+                )
+                stats.add(ep)
+                if prog:
+                    prog.update(task_id, advance=1, description=f"collecting ({stats.steps} steps)")
+        wall = time.perf_counter() - start
+        summary = stats.summary(
+            wall,
+            {
+                "dataset_id": dataset_id,
+                "path": str(final),
+                "loaded_by": "id" if is_id else "path",
+                "seed": int(seed),
+                "workers": int(workers),
+                "config": {**asdict(config), "tasks": list(config.tasks)},
+            },
+        )
+        (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
+        _install(tmp_dataset, final)
+    finally:
+        env.close()
+        shutil.rmtree(tmp_root, ignore_errors=True)
+    if is_id:
+        _ensure_namespace(dataset_id)
+    if progress:
+        print_summary(summary)
+    return summary
+
+
+def _progress(enabled: bool, total: int):
+    """A rich progress bar (or a null context)."""
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+
+
+def _install(tmp_dataset: Path, final: Path) -> None:
+    """Move the finished dataset onto ``final``, replacing an old one only now."""
+    old = None
+    if final.exists():
+        old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(final, old)
+    os.replace(tmp_dataset, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _ensure_namespace(dataset_id: str) -> None:
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.namespace import create_namespace, list_local_namespaces
+
+    namespace = parse_dataset_id(dataset_id)[0]
+    if namespace is not None and namespace not in list_local_namespaces():
+        with contextlib.suppress(ValueError):
+            create_namespace(namespace, description="sb3-helios datasets")
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """Print the collection summary as a rich table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{summary['dataset_id']}: {summary['episodes']} episodes, {summary['steps']} steps")
+    for col in ("task", "attempts", "successes", "success rate", "mean steps"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    for task, row in summary["per_task"].items():
+        rate = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f}%"
+        steps = "-" if row["mean_steps"] is None else f"{row['mean_steps']:.0f}"
+        table.add_row(task, str(row["attempts"]), str(row["successes"]), rate, steps)
+    console = Console()
+    console.print(table)
+    console.print(
+        f"failed attempts: {summary['failures']}  |  episodes by #tasks completed: "
+        f"{summary['episodes_by_tasks_completed']}  |  wall {summary['wall_time_s']:.1f} s "
+        f"({summary['steps_per_s']:.0f} steps/s, {summary['workers']} worker(s))  |  {summary['path']}"
+    )
+
+
+def ensure_default_dataset(
+    episodes: int = DEFAULT_EPISODES,
+    dataset_id: str = DEFAULT_DATASET_ID,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = True,
+) -> str:
+    """Return ``dataset_id``, generating the default scripted dataset under MINARI_DATASETS_PATH once.
+
+    :param workers: defaults to the number of CPUs (at most 4).
+    """
+    _, path, _ = resolve_output(dataset_id)
+    if dataset_exists(path):
+        return dataset_id
+    workers = workers or max(1, min(4, os.cpu_count() or 1))
+    collect_dataset(dataset_id, episodes=episodes, seed=seed, workers=workers, progress=progress)
+    return dataset_id

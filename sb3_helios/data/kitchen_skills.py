@@ -1,0 +1,397 @@
+"""Scripted skills for the 7 FrankaKitchen-v1 tasks, closed-loop on the current sim state.
+
+Each skill is a small state machine written as a generator: every ``next()`` reads the
+current state (site poses, joint angles) and yields one joint-velocity action for
+``env.step``. Nothing here writes the simulator state. Randomised approach offsets, push
+extents, turn targets and speeds make the play data diverse.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+
+import numpy as np
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
+    BONUS_THRESH,
+    OBS_ELEMENT_GOALS,
+    OBS_ELEMENT_INDICES,
+)
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.data.kitchen_controller import (
+    FINGER_CLOSED,
+    FINGER_OPEN,
+    HAND_FORWARD,
+    HAND_FORWARD_VERTICAL,
+    CartesianController,
+    rot_axis,
+    rot_y,
+    rot_z,
+    rotation_error,
+)
+
+#: Most env steps a skill may take (its time-out); the chain planner budgets with these.
+SKILL_STEP_BUDGET: dict[str, int] = {
+    "microwave": 160,
+    "kettle": 165,
+    "bottom burner": 110,
+    "top burner": 110,
+    "light switch": 90,
+    "slide cabinet": 100,
+    "hinge cabinet": 300,
+}
+#: Typical steps a skill takes from a neutral pose (measured); used to plan chains.
+SKILL_TYPICAL_STEPS: dict[str, int] = {
+    "microwave": 105,
+    "kettle": 130,
+    "bottom burner": 65,
+    "top burner": 55,
+    "light switch": 60,
+    "slide cabinet": 65,
+    "hinge cabinet": 180,
+}
+
+
+def task_distance(data, task: str) -> float:
+    """Distance of ``task``'s joints to their goal, as the env measures it (true state)."""
+    return float(np.linalg.norm(data.qpos[OBS_ELEMENT_INDICES[task]] - OBS_ELEMENT_GOALS[task]))
+
+
+def task_done(data, task: str, margin: float = 0.0) -> bool:
+    """Whether ``task`` is within the env's success threshold (minus ``margin``)."""
+    return task_distance(data, task) < BONUS_THRESH - margin
+
+
+class ScriptedSkill(ABC):
+    """Base class: waypoint helpers on a :class:`CartesianController`.
+
+    :param controller: the controller bound to the env the skill acts in.
+    :param rng: source of the per-run randomisation.
+    :param speed: scale of the Cartesian step caps (1.0 = nominal).
+    :param randomize: draw approach offsets etc. at random (False: nominal script).
+    """
+
+    task: str = ""
+
+    def __init__(
+        self,
+        controller: CartesianController,
+        rng: np.random.Generator | None = None,
+        speed: float = 1.0,
+        randomize: bool = True,
+    ) -> None:
+        self.c = controller
+        self.data = controller.data
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.speed = float(speed)
+        self.randomize = bool(randomize)
+        self.steps = 0
+
+    # --- randomisation -----------------------------------------------------------------
+    def jitter(self, scale: float, size: int | None = None) -> np.ndarray | float:
+        """Uniform noise in [-scale, scale] (zero when not randomising)."""
+        if not self.randomize:
+            return np.zeros(size) if size else 0.0
+        return self.rng.uniform(-scale, scale, size=size)
+
+    def pick(self, low: float, high: float) -> float:
+        """A value in [low, high]: uniform when randomising, else the middle."""
+        return float(self.rng.uniform(low, high)) if self.randomize else 0.5 * (low + high)
+
+    # --- primitives --------------------------------------------------------------------
+    def act(self, pos, rot, finger: float, step: float = 0.03, **kw) -> np.ndarray:
+        """One controller action (counts the step)."""
+        self.steps += 1
+        return self.c.action(np.asarray(pos, float), rot, finger, max_step=step * self.speed, **kw)
+
+    def move(
+        self,
+        pos,
+        rot,
+        finger: float,
+        tol: float = 0.015,
+        max_steps: int = 40,
+        step: float = 0.04,
+        rot_tol: float = 0.15,
+    ) -> Iterator[np.ndarray]:
+        """Go to a pose; stop when within ``tol`` (and ``rot_tol``) or after ``max_steps``."""
+        pos = np.asarray(pos, float)
+        for _ in range(max_steps):
+            pos_ok = np.linalg.norm(self.c.pad_position() - pos) < tol
+            rot_ok = rot is None or np.linalg.norm(rotation_error(self.c.hand_rotation(), rot)) < rot_tol
+            if pos_ok and rot_ok:
+                return
+            yield self.act(pos, rot, finger, step=step)
+
+    def grip(self, pos, rot, finger: float, n: int = 4) -> Iterator[np.ndarray]:
+        """Hold the pose for ``n`` steps while the fingers go to ``finger``."""
+        for _ in range(n):
+            yield self.act(pos, rot, finger, step=0.02)
+
+    def done(self) -> bool:
+        """Whether this skill's task is currently satisfied."""
+        return task_done(self.data, self.task)
+
+    @abstractmethod
+    def run(self) -> Iterator[np.ndarray]:
+        """Yield the skill's actions until it finishes (or gives up)."""
+
+
+class KnobSkill(ScriptedSkill):
+    """Turn a burner knob: grip its vertical bar from -y, turn the hand about world +y."""
+
+    site: str = ""
+
+    def run(self) -> Iterator[np.ndarray]:
+        knob = self.data.site_xpos[self.c.model.site(self.site).id].copy()
+        dx, dz = self.jitter(0.006, 2)
+        grasp = knob + np.array([dx, -0.008, dz])
+        pre = grasp + np.array([self.jitter(0.02), -self.pick(0.08, 0.14), self.jitter(0.02)])
+        rot0 = HAND_FORWARD
+        yield from self.move(pre, rot0, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+        yield from self.move(grasp, rot0, FINGER_OPEN, tol=0.008, max_steps=20, step=0.025)
+        yield from self.grip(grasp, rot0, FINGER_CLOSED, n=4)
+        stop = self.pick(0.12, 0.2)  # finish this far inside the success threshold
+        turn_step = self.pick(0.12, 0.2)
+        angle = 0.0
+        for _ in range(45):
+            if task_done(self.data, self.task, margin=stop):
+                break
+            angle = min(angle + turn_step, 1.45)
+            yield self.act(grasp, rot_y(angle) @ rot0, FINGER_CLOSED, step=0.02, max_rot=0.25)
+        rot = self.c.hand_rotation()
+        yield from self.grip(grasp, rot, FINGER_OPEN, n=3)
+        back = grasp + np.array([0.0, -self.pick(0.08, 0.12), 0.0])
+        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=10, step=0.04)
+
+
+class BottomBurnerSkill(KnobSkill):
+    task = "bottom burner"
+    site = "knob2_site"
+
+
+class TopBurnerSkill(KnobSkill):
+    task = "top burner"
+    site = "knob4_site"
+
+
+class LightSwitchSkill(ScriptedSkill):
+    """Push the light switch to the left (-x) with the closed hand."""
+
+    task = "light switch"
+
+    def run(self) -> Iterator[np.ndarray]:
+        y = 0.60 + self.jitter(0.01)
+        z = 2.28 + self.jitter(0.01)
+        start = np.array([-0.32 + self.jitter(0.01), y, z])
+        pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.03)])
+        rot = HAND_FORWARD
+        yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=45, step=0.07)
+        yield from self.move(start, rot, FINGER_CLOSED, tol=0.012, max_steps=20, step=0.03)
+        end = np.array([-0.50, y, z])
+        stop = self.pick(0.1, 0.18)
+        for _ in range(30):
+            if task_done(self.data, self.task, margin=stop):
+                break
+            yield self.act(end, rot, FINGER_CLOSED, step=self.pick(0.02, 0.03))
+        here = self.c.pad_position()
+        yield from self.move(here + np.array([0.03, -0.12, 0.0]), rot, FINGER_CLOSED, tol=0.03, max_steps=10)
+
+
+class SlideCabinetSkill(ScriptedSkill):
+    """Push the sliding cabinet door to the right (+x) with the closed hand."""
+
+    task = "slide cabinet"
+
+    def run(self) -> Iterator[np.ndarray]:
+        handle = self.data.site_xpos[self.c.model.site("slide_site").id].copy()
+        y = 0.62 + self.jitter(0.008)
+        z = handle[2] + self.jitter(0.04)
+        start = np.array([handle[0] - 0.072 + self.jitter(0.01), y, z])
+        pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.03)])
+        rot = HAND_FORWARD
+        yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=50, step=0.07)
+        yield from self.move(start, rot, FINGER_CLOSED, tol=0.012, max_steps=20, step=0.03)
+        stop = self.pick(0.05, 0.12)
+        for _ in range(35):
+            if task_done(self.data, self.task, margin=stop):
+                break
+            yield self.act(np.array([0.25, y, z]), rot, FINGER_CLOSED, step=self.pick(0.025, 0.035))
+        here = self.c.pad_position()
+        yield from self.move(here + np.array([0.0, -0.12, 0.0]), rot, FINGER_CLOSED, tol=0.03, max_steps=10)
+
+
+class DoorSkill(ScriptedSkill):
+    """Open a hinged door by its vertical handle: grasp, follow the arc, re-grasp on stall."""
+
+    site: str = ""
+    joint: str = ""
+    #: +1 when the door opens with a growing joint angle, -1 when it opens with a shrinking one.
+    direction: float = 1.0
+    #: Rotation of the approach about world z (the handle's facing) at door angle 0.
+    facing: float = 0.0
+    #: Door angle at which to stop (randomised around it) and its span.
+    open_to: tuple[float, float] = (0.0, 0.0)
+    follow_steps: int = 60
+    attempts: int = 3
+    #: Grasp height on the handle relative to its site (higher is easier to reach).
+    grasp_height: float = 0.0
+    #: Tilt of the approach about the finger axis (radians), to keep the wrist off its limit.
+    pitch: float = 0.0
+
+    def _door(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(angle, handle position, hinge anchor) now."""
+        jid = self.c.model.joint(self.joint).id
+        angle = float(self.data.qpos[self.c.model.jnt_qposadr[jid]])
+        handle = self.data.site_xpos[self.c.model.site(self.site).id].copy()
+        return angle, handle, self.data.xanchor[jid].copy()
+
+    def _hand(self, angle: float) -> np.ndarray:
+        """Hand frame facing the handle at door ``angle`` (pitched by ``pitch`` about the finger axis)."""
+        base = rot_z(self._facing + angle) @ HAND_FORWARD
+        return rot_axis(base[:, 1], self._pitch) @ base
+
+    def _grasp_pose(self, depth: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pad target ``depth`` metres in front of the handle (towards the robot) and hand frame."""
+        angle, handle, _ = self._door()
+        rot = self._hand(angle)
+        return handle - depth * rot[:, 2], rot
+
+    def run(self) -> Iterator[np.ndarray]:
+        lo, hi = self.open_to
+        target = self.pick(lo, hi)
+        self._pitch = self.pitch + self.jitter(0.1)
+        self._facing = self.facing + self.jitter(0.05)
+        lead = self.pick(0.08, 0.12)
+        dz = self.grasp_height + self.jitter(0.02)
+        for _attempt in range(self.attempts):
+            pos, rot = self._grasp_pose(self.pick(0.08, 0.13))
+            pos[2] += dz
+            yield from self.move(pos, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+            for _ in range(20):
+                pos, rot = self._grasp_pose(0.0)
+                pos[2] += dz
+                if np.linalg.norm(self.c.pad_position() - pos) < 0.01:
+                    break
+                yield self.act(pos, rot, FINGER_OPEN, step=0.025)
+            for _ in range(4):
+                pos, rot = self._grasp_pose(0.0)
+                pos[2] += dz
+                yield self.act(pos, rot, FINGER_CLOSED, step=0.02)
+            best, stall = None, 0
+            for _ in range(self.follow_steps):
+                angle, handle, anchor = self._door()
+                if self.direction * (angle - target) >= 0:
+                    break
+                turn = rot_axis(np.array([0.0, 0.0, 1.0]), self.direction * lead)
+                goal = anchor + turn @ (handle - anchor)
+                goal[2] += dz
+                rot = self._hand(angle + self.direction * lead)
+                yield self.act(goal, rot, FINGER_CLOSED, step=0.035, max_rot=0.12)
+                progress = self.direction * angle
+                if best is None or progress > best + 0.01:
+                    best, stall = progress, 0
+                else:
+                    stall += 1
+                _, handle, _ = self._door()
+                handle[2] += dz
+                if stall > 4 or np.linalg.norm(self.c.pad_position() - handle) > 0.05:
+                    break  # slipped: re-grasp where the door is now
+            angle, _, _ = self._door()
+            # A stall past the success line with some margin is good enough: the arm is
+            # near the edge of its reach there and another grasp would mostly waste steps.
+            if self.direction * (angle - target) >= 0 or task_done(self.data, self.task, margin=0.1):
+                break
+            # Re-grasp: open and back off a little before the next attempt.
+            pos, rot = self._grasp_pose(0.0)
+            yield from self.grip(pos, rot, FINGER_OPEN, n=2)
+        pos, rot = self._grasp_pose(0.0)
+        yield from self.grip(pos, rot, FINGER_OPEN, n=3)
+        back, rot = self._grasp_pose(self.pick(0.08, 0.12))
+        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=12, step=0.04)
+
+
+class MicrowaveSkill(DoorSkill):
+    task = "microwave"
+    site = "microhandle_site"
+    joint = "microwave"
+    direction = -1.0
+    # The door faces 0.3 rad left of +y; approaching straight (0.0) and from above (pitch)
+    # keeps joints 2 and 6 off their limits for longer while the door swings open.
+    facing = 0.05
+    pitch = -0.7
+    open_to = (-0.85, -0.7)
+    follow_steps = 50
+    grasp_height = 0.085
+
+
+class HingeCabinetSkill(DoorSkill):
+    task = "hinge cabinet"
+    site = "hinge_site2"
+    joint = "right_hinge_cabinet"
+    direction = 1.0
+    facing = 0.0
+    open_to = (1.3, 1.45)
+    follow_steps = 110
+    attempts = 4
+
+
+class KettleSkill(ScriptedSkill):
+    """Carry the kettle by its top handle to the top-left burner (fingers split vertically)."""
+
+    task = "kettle"
+
+    def run(self) -> Iterator[np.ndarray]:
+        site = self.c.model.site("kettle_site").id
+        handle = self.data.site_xpos[site].copy()
+        rot = HAND_FORWARD_VERTICAL
+        grasp = handle + np.array([self.jitter(0.02), -0.005, 0.008 + self.jitter(0.004)])
+        pre = grasp + np.array([self.jitter(0.02), -self.pick(0.10, 0.15), self.jitter(0.03)])
+        yield from self.move(pre, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+        yield from self.move(grasp, rot, FINGER_OPEN, tol=0.008, max_steps=20, step=0.025)
+        yield from self.grip(grasp, rot, FINGER_CLOSED, n=5)
+        lift = self.pick(0.12, 0.15)
+        up = grasp + np.array([0.0, 0.0, lift])
+        yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=15, step=0.025)
+        # Carry so that the kettle body (the handle minus its offset) lands on the goal.
+        goal = OBS_ELEMENT_GOALS["kettle"][:3]
+        body0 = self.data.qpos[OBS_ELEMENT_INDICES["kettle"][:3]].copy()
+        offset = grasp - body0
+        # The kettle hangs back behind the hand while it is carried forward: aim a little past.
+        dest = goal + offset + np.array([self.jitter(0.02), 0.04 + self.jitter(0.02), 0.0])
+        carry = dest + np.array([0.0, 0.0, lift])
+        yield from self.move(carry, rot, FINGER_CLOSED, tol=0.015, max_steps=35, step=self.pick(0.025, 0.035))
+        yield from self.move(dest + np.array([0, 0, 0.01]), rot, FINGER_CLOSED, tol=0.012, max_steps=15, step=0.02)
+        yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=4)
+        # Back straight out from under the knob panel before anything else (the next skill
+        # starts from here, and a diagonal path would catch the panel's underside).
+        back = self.c.pad_position() + np.array([0.0, -self.pick(0.2, 0.26), 0.0])
+        back[1] = min(back[1], 0.45)
+        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=14, step=0.05)
+        clear = back + np.array([self.jitter(0.05), -0.03, self.pick(0.08, 0.15)])
+        yield from self.move(clear, HAND_FORWARD, FINGER_OPEN, tol=0.04, max_steps=10, step=0.05, rot_tol=0.3)
+
+
+SKILLS: dict[str, type[ScriptedSkill]] = {
+    "microwave": MicrowaveSkill,
+    "kettle": KettleSkill,
+    "bottom burner": BottomBurnerSkill,
+    "top burner": TopBurnerSkill,
+    "light switch": LightSwitchSkill,
+    "slide cabinet": SlideCabinetSkill,
+    "hinge cabinet": HingeCabinetSkill,
+}
+
+
+def make_skill(
+    task: str,
+    controller: CartesianController,
+    rng: np.random.Generator | None = None,
+    speed: float = 1.0,
+    randomize: bool = True,
+) -> ScriptedSkill:
+    """The scripted skill for ``task`` bound to ``controller``."""
+    if task not in SKILLS:
+        raise HeliosError(f"no scripted skill for task {task!r}; valid tasks are: {', '.join(SKILLS)}")
+    return SKILLS[task](controller, rng=rng, speed=speed, randomize=randomize)

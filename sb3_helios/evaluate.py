@@ -1,0 +1,401 @@
+"""Evaluate a trained Phase II agent on FrankaKitchen-v1: subtasks, success, and which skills it used.
+
+Loads a HeliosSAC zip (skill space; the env is rebuilt with ``model.wrap_env``) or a flat SAC
+zip (detected from the stored policy class), runs episodes, and reports the mean / std of the
+subtasks completed, the success rate (all tasks of the episode done) and, for skill models with
+a DPM, how often the chosen skills fall in each DPM component (``skill_model.dpm.predict(z)``,
+z being the skill the decoder ran), saved as a pie chart like the paper's skill-ratio figure.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_write_text
+from sb3_helios.envs.kitchen import make_kitchen_env
+from sb3_helios.train import (
+    ALGOS,
+    SKILL_ALGOS,
+    SubtaskInfo,
+    default_env_kwargs,
+    detect_algo_family,
+    load_algorithm,
+    read_yaml,
+)
+
+#: ``--algo`` choices: ``auto`` reads the zip; the others insist on its kind.
+EVAL_ALGOS: tuple[str, ...] = ("auto", *ALGOS)
+#: GL backends tried for ``--video`` when MUJOCO_GL is not set, in order.
+GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluation episode."""
+
+    episode_return: float
+    env_steps: int
+    tasks_completed: list[str]
+    success: bool
+
+
+@dataclass
+class EvaluationReport:
+    """What ``helios-sb3 evaluate`` reports (see :meth:`to_dict` for the JSON)."""
+
+    model_path: Path
+    algo: str  # "helios" (any HeliosSAC) or "sac", or the run's --algo when known
+    tasks: list[str]
+    seed: int
+    deterministic: bool
+    episodes: list[EpisodeResult]
+    skill_counts: list[int] | None = None  # skills per DPM component (skill models with a DPM)
+    n_skills: int = 0  # skills chosen in all episodes (skill models)
+    pie_chart: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def subtasks(self) -> np.ndarray:
+        return np.array([len(e.tasks_completed) for e in self.episodes], dtype=np.float64)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([e.success for e in self.episodes]))
+
+    def task_completion_rate(self) -> dict[str, float]:
+        return {t: float(np.mean([t in e.tasks_completed for e in self.episodes])) for t in self.tasks}
+
+    def to_dict(self) -> dict[str, Any]:
+        returns = np.array([e.episode_return for e in self.episodes])
+        lengths = np.array([e.env_steps for e in self.episodes])
+        usage = None
+        if self.skill_counts is not None:
+            total = max(sum(self.skill_counts), 1)
+            usage = {
+                "n_components": len(self.skill_counts),
+                "counts": list(self.skill_counts),
+                "fractions": [c / total for c in self.skill_counts],
+                "pie_chart": None if self.pie_chart is None else str(self.pie_chart),
+            }
+        return {
+            "model": str(self.model_path),
+            "algo": self.algo,
+            "tasks": list(self.tasks),
+            "n_episodes": len(self.episodes),
+            "seed": self.seed,
+            "deterministic": self.deterministic,
+            "subtasks_completed": {"mean": float(self.subtasks.mean()), "std": float(self.subtasks.std())},
+            "success_rate": self.success_rate,
+            "return": {"mean": float(returns.mean()), "std": float(returns.std())},
+            "episode_env_steps": {"mean": float(lengths.mean()), "std": float(lengths.std())},
+            "task_completion_rate": self.task_completion_rate(),
+            "n_skills": self.n_skills,
+            "skill_usage": usage,
+            "episodes": [
+                {"return": e.episode_return, "env_steps": e.env_steps, "tasks_completed": e.tasks_completed, "success": e.success}
+                for e in self.episodes
+            ],
+            "notes": list(self.notes),
+        }
+
+
+# --------------------------------------------------------------------------- model + env
+def run_args(model_path: Path) -> dict[str, Any]:
+    """The ``args.yml`` of the RL Zoo run folder holding ``model_path`` ({} if it is not in one)."""
+    for candidate in sorted(model_path.parent.glob("*/args.yml")):
+        try:
+            data = read_yaml(candidate, "run arguments")
+        except HeliosError:
+            continue
+        if isinstance(data, dict) and "algo" in data:
+            return data
+    return {}
+
+
+def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", device: str = "cpu") -> tuple[Any, str]:
+    """Load a HeliosSAC or SAC zip; returns (model, family) with family ``'helios'`` or ``'sac'``."""
+    if algo not in EVAL_ALGOS:
+        raise HeliosError(f"unknown --algo {algo!r}; choose one of: {', '.join(EVAL_ALGOS)}")
+    path = Path(model_path)
+    if not path.is_file():
+        raise HeliosError(f"model {str(path)!r} does not exist; pass a zip written by `helios-sb3 train`")
+    family = detect_algo_family(path)
+    if algo == "auto":
+        algo = "helios" if family == "helios" else "sac"
+    return load_algorithm(algo, path, device=device), family
+
+
+def find_skill_wrapper(env: gym.Env) -> Any:
+    """The SkillActionWrapper in ``env``'s wrapper chain."""
+    from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+
+    current: Any = env
+    while current is not None:
+        if isinstance(current, SkillActionWrapper):
+            return current
+        current = getattr(current, "env", None)
+    raise HeliosError("the evaluation env has no SkillActionWrapper")
+
+
+def make_eval_env(model: Any, family: str, env_kwargs: dict[str, Any], render_mode: str | None = None, frames: list | None = None) -> gym.Env:
+    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models)."""
+    env = make_kitchen_env(render_mode=render_mode, **env_kwargs)
+    if frames is not None:
+        env = FrameCapture(env, frames)
+    env = SubtaskInfo(env)
+    if family == "helios":
+        env = model.wrap_env(env, return_actions=False)
+    return env
+
+
+class FrameCapture(gym.Wrapper):
+    """Render after reset and after every env step (inside the skill wrapper, so every env step is a frame)."""
+
+    def __init__(self, env: gym.Env, frames: list) -> None:
+        super().__init__(env)
+        self.frames = frames
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        out = self.env.reset(**kwargs)
+        self.frames.append(self.env.render())
+        return out
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        out = self.env.step(action)
+        self.frames.append(self.env.render())
+        return out
+
+
+def run_episode(model: Any, env: gym.Env, seed: int, deterministic: bool, skills: list[np.ndarray] | None) -> EpisodeResult:
+    """One episode; appends the latent skills z the decoder ran to ``skills`` (skill models)."""
+    wrapper = find_skill_wrapper(env) if skills is not None else None
+    obs, info = env.reset(seed=seed)
+    total, steps, done = 0.0, 0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        if wrapper is not None:
+            skills.append(np.asarray(wrapper.latent(action), dtype=np.float64))  # type: ignore[union-attr]
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        steps += int(info.get("skill_steps", 1))
+        done = bool(terminated or truncated)
+    # Success is set by the caller, which knows the task list (the kitchen drops completed tasks).
+    return EpisodeResult(total, steps, list(info.get("tasks_completed", ())), False)
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate_model(
+    model_path: str | os.PathLike,
+    episodes: int = 10,
+    seed: int = 0,
+    tasks: Sequence[str] | None = None,
+    deterministic: bool = True,
+    algo: str = "auto",
+    device: str = "cpu",
+    env_kwargs: dict[str, Any] | None = None,
+    json_path: str | os.PathLike | None = None,
+    plot: bool = True,
+) -> EvaluationReport:
+    """Evaluate ``model_path`` for ``episodes`` episodes (episode i seeded ``seed + i``).
+
+    Tasks and episode length default to those of the training run (its ``args.yml``), else to
+    DEFAULT_TASKS and 280 steps. Writes ``json_path`` and, for skill models with a DPM, the pie
+    chart ``<json or model stem>_skill_usage.png`` beside the JSON (or the model).
+    """
+    if episodes < 1:
+        raise HeliosError(f"--episodes must be >= 1; got {episodes}")
+    model_path = Path(model_path)
+    model, family = load_for_evaluation(model_path, algo, device)
+    saved = run_args(model_path)
+    base_kwargs = dict(saved.get("env_kwargs") or {})
+    base_kwargs.update(env_kwargs or {})
+    kwargs = default_env_kwargs(tasks, base_kwargs)
+    run_algo = saved.get("algo") if saved.get("algo") in ALGOS else family
+    if (run_algo in SKILL_ALGOS) != (family == "helios"):
+        run_algo = family  # a zip moved next to another run's args.yml
+    env = make_eval_env(model, family, kwargs)
+    skills: list[np.ndarray] | None = [] if family == "helios" else None
+    results: list[EpisodeResult] = []
+    try:
+        for i in range(episodes):
+            result = run_episode(model, env, seed + i, deterministic, skills)
+            result.success = len(result.tasks_completed) >= len(kwargs["tasks"])
+            results.append(result)
+    finally:
+        env.close()
+    report = EvaluationReport(model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), results)
+    if skills is not None:
+        report.n_skills = len(skills)
+        dpm = model.skill_model.dpm
+        if dpm is None:
+            report.notes.append("the skill model has no DPM (single-Gaussian prior): no skill-usage chart")
+        elif skills:
+            labels = np.asarray(dpm.predict(np.stack(skills)), dtype=np.int64)
+            report.skill_counts = np.bincount(labels, minlength=int(model.skill_model.n_components)).tolist()
+            if plot:
+                from sb3_helios.plots_rl import plot_skill_usage
+
+                anchor = Path(json_path) if json_path is not None else model_path
+                report.pie_chart = plot_skill_usage(
+                    report.skill_counts, anchor.with_name(f"{anchor.stem}_skill_usage.png"),
+                    title=f"{run_algo}: skills chosen, by DPM component",
+                )
+    if json_path is not None:
+        atomic_write_text(json.dumps(report.to_dict(), indent=2) + "\n", json_path)
+    return report
+
+
+def print_report(report: EvaluationReport) -> None:
+    """The report as rich tables on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    data = report.to_dict()
+    table = Table(title=f"{report.algo} on {', '.join(report.tasks)}", caption=str(report.model_path))
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    n_tasks = len(report.tasks)
+    sub = data["subtasks_completed"]
+    table.add_row("episodes", str(data["n_episodes"]) + (" (deterministic)" if report.deterministic else " (stochastic)"))
+    table.add_row(f"subtasks completed (of {n_tasks})", f"{sub['mean']:.2f} ± {sub['std']:.2f}")
+    table.add_row("success rate (all tasks)", f"{100 * data['success_rate']:.1f} %")
+    table.add_row("return", f"{data['return']['mean']:.2f} ± {data['return']['std']:.2f}")
+    table.add_row("episode length (env steps)", f"{data['episode_env_steps']['mean']:.1f}")
+    for task, rate in data["task_completion_rate"].items():
+        table.add_row(f"  {task}", f"{100 * rate:.0f} %")
+    console.print(table)
+    if report.skill_counts is not None:
+        usage = Table(title=f"skills by DPM component ({report.n_skills} skills)")
+        usage.add_column("component", justify="right")
+        usage.add_column("skills", justify="right")
+        usage.add_column("share", justify="right")
+        for k, count in enumerate(report.skill_counts):
+            usage.add_row(str(k), str(count), f"{100 * count / max(report.n_skills, 1):.1f} %")
+        console.print(usage)
+        if report.pie_chart is not None:
+            console.print(f"pie chart: {report.pie_chart}")
+    for note in report.notes:
+        console.print(f"note: {note}")
+
+
+# --------------------------------------------------------------------------- video
+_GL_PROBE = """
+from sb3_helios.envs.kitchen import make_kitchen_env
+env = make_kitchen_env(render_mode="rgb_array", max_episode_steps=5)
+env.reset(seed=0)
+frame = env.render()
+assert frame is not None and frame.ndim == 3 and frame.size > 0
+"""
+
+
+def find_gl_backend(timeout_s: float = 120.0) -> str:
+    """The first MuJoCo GL backend that renders a kitchen frame (tried in a child process).
+
+    MUJOCO_GL, when set, is the only one tried. A failed GL start can abort a process, hence
+    the child.
+    """
+    requested = os.environ.get("MUJOCO_GL")
+    backends = (requested,) if requested else GL_BACKENDS
+    for backend in backends:
+        env = dict(os.environ, MUJOCO_GL=backend)
+        if backend in ("egl", "osmesa"):
+            env["PYOPENGL_PLATFORM"] = backend
+        try:
+            proc = subprocess.run([sys.executable, "-c", _GL_PROBE], env=env, capture_output=True, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+        if proc.returncode == 0:
+            return backend
+    tried = ", ".join(f"MUJOCO_GL={b}" for b in backends)
+    raise HeliosError(
+        f"no GL backend is available for --video (tried {tried}): install EGL (a GPU driver with libEGL, "
+        "or Mesa's libegl1) or OSMesa (apt-get install libosmesa6) and set MUJOCO_GL=egl or osmesa"
+    )
+
+
+def check_video_path(path: str | os.PathLike) -> None:
+    """Refuse a video path whose format cannot be written here (before any work is done)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".gif":
+        if importlib.util.find_spec("PIL") is None:
+            raise HeliosError("writing a .gif needs Pillow (pip install pillow)")
+        return
+    if suffix in (".mp4", ".mov", ".mkv", ".avi"):
+        if importlib.util.find_spec("imageio") is None or (
+            importlib.util.find_spec("imageio_ffmpeg") is None and importlib.util.find_spec("av") is None
+        ):
+            raise HeliosError(
+                f"writing {suffix} needs imageio with a video plugin (pip install imageio imageio-ffmpeg, or av); "
+                "or pass a .gif path"
+            )
+        return
+    raise HeliosError(f"--video {str(path)!r}: use a .mp4 (or .gif) file name")
+
+
+def record_video(
+    model_path: str | os.PathLike,
+    video_path: str | os.PathLike,
+    seed: int = 0,
+    tasks: Sequence[str] | None = None,
+    deterministic: bool = True,
+    algo: str = "auto",
+    device: str = "cpu",
+    env_kwargs: dict[str, Any] | None = None,
+    backend: str | None = None,
+) -> Path:
+    """Render one episode (every env step) to ``video_path`` (.mp4 via imageio, or .gif)."""
+    video_path = Path(video_path)
+    check_video_path(video_path)
+    backend = backend or find_gl_backend()
+    os.environ["MUJOCO_GL"] = backend
+    if backend in ("egl", "osmesa"):
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    model, family = load_for_evaluation(model_path, algo, device)
+    saved = run_args(Path(model_path))
+    base_kwargs = dict(saved.get("env_kwargs") or {})
+    base_kwargs.update(env_kwargs or {})
+    kwargs = default_env_kwargs(tasks, base_kwargs)
+    frames: list[np.ndarray] = []
+    try:
+        env = make_eval_env(model, family, kwargs, render_mode="rgb_array", frames=frames)
+        try:
+            run_episode(model, env, seed, deterministic, None)
+            fps = float(env.unwrapped.metadata.get("render_fps") or 1.0 / getattr(env.unwrapped, "dt", 0.08))
+        finally:
+            env.close()
+    except HeliosError:
+        raise
+    except Exception as exc:  # a GL failure surfaces as many exception types
+        raise HeliosError(f"rendering with MUJOCO_GL={backend} failed ({type(exc).__name__}: {exc}); try another backend") from None
+    _write_video(frames, video_path, fps)
+    return video_path
+
+
+def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
+    """Write through a temporary file with the same suffix (imageio picks the format by suffix)."""
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        if path.suffix.lower() == ".gif":
+            imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -1,0 +1,974 @@
+"""Phase II experiment manager: RL Zoo-style training runs of HELIOS, SPIRL, SSP and flat SAC.
+
+A small re-implementation of the part of RL Zoo's ``ExperimentManager`` this project needs:
+hyperparameters from ``zoo_configs/<algo>.yml`` keyed by env id, output in
+``<log_folder>/<algo>/<env>_<N>/`` (``<env>.zip``, ``best_model.zip``, ``evaluations.npz``,
+``0.monitor.csv``, ``<env>/config.yml``, ``<env>/args.yml``), evaluation and checkpoint
+callbacks, continuing from a zip (``-i``) and resuming an interrupted run (``--resume``).
+
+Budgets (``n_timesteps``, ``learning_starts``, ``eval_freq``, ``save_freq``) are given in
+*environment* steps, the unit of the paper's 1.5 M budget; a skill agent acts once per skill
+of L env steps, so they are divided by L (and, for the callbacks, by ``n_envs``, because SB3
+counts callback calls, one per vectorised step).
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import json
+import os
+import re
+import shutil
+import sys
+import time
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import yaml
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
+from stable_baselines3.common.logger import CSVOutputFormat, Logger, configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_path, atomic_write_text
+from sb3_helios.helios_sac.callbacks import SkillStatsCallback
+from sb3_helios.envs.kitchen import (
+    DEFAULT_MAX_EPISODE_STEPS,
+    DEFAULT_TASKS,
+    KITCHEN_ENV_ID,
+    make_kitchen_env,
+    validate_tasks,
+)
+
+#: Phase II methods: three in skill space (HeliosSAC), one flat baseline (SB3 SAC).
+ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp", "sac")
+SKILL_ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp")
+#: The regulariser each skill method is defined by (not a config key: it *is* the method).
+REGULARIZATION = {"helios": "prior", "spirl": "prior", "ssp": "entropy"}
+#: Env ids the factory can build.
+ENV_IDS: tuple[str, ...] = (KITCHEN_ENV_ID,)
+#: Config keys that count environment steps (divided by the skill horizon L).
+ENV_STEP_KEYS: tuple[str, ...] = ("n_timesteps", "learning_starts")
+#: RL Zoo keys that are not algorithm arguments.
+ZOO_KEYS: tuple[str, ...] = ("n_timesteps", "policy", "n_envs")
+#: Keys of the skill wrapper (skill algos only).
+WRAPPER_KEYS: tuple[str, ...] = ("latent_bound", "latent_map")
+#: Constructor arguments the experiment manager sets itself, or that need Python objects.
+_NOT_CONFIG = {
+    "self", "policy", "env", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model",
+    "skill_model", "regularization", "action_noise", "replay_buffer_class", "args", "kwargs",
+}  # fmt: skip
+CHECKPOINT_PREFIX = "rl_model"
+DEFAULT_EVAL_FREQ = 25_000
+DEFAULT_EVAL_EPISODES = 5
+_CHECKPOINT_RE = re.compile(rf"^{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
+
+
+# --------------------------------------------------------------------------- parsing helpers
+def parse_value(text: str) -> Any:
+    """A ``key:value`` value: a Python literal (``1e-3``, ``True``, ``[64, 64]``) or a plain string."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def parse_key_values(items: Sequence[str] | None, what: str = "-params") -> dict[str, Any]:
+    """Parse RL Zoo's ``key:value`` pairs (the value may itself contain ``:``)."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, value = str(item).partition(":")
+        if not sep or not key:
+            raise HeliosError(f"{what} expects key:value pairs (e.g. learning_rate:3e-4); got {item!r}")
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def int_like(value: Any, name: str) -> int:
+    """An integer from ``1500000``, ``1.5e6`` or ``'1.5e6'``; refuses fractions by name."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise HeliosError(f"{name} must be a whole number; got {value!r}") from None
+    if not np.isfinite(number) or number != int(number):
+        raise HeliosError(f"{name} must be a whole number; got {value!r}")
+    return int(number)
+
+
+# --------------------------------------------------------------------------- hyperparameters
+def config_dir() -> Path:
+    """The folder holding ``<algo>.yml`` (shipped with the package)."""
+    return Path(__file__).resolve().parent / "zoo_configs"
+
+
+def algo_class(algo: str) -> type[BaseAlgorithm]:
+    """HeliosSAC for the skill methods, SB3's SAC for the flat baseline."""
+    check_algo(algo)
+    if algo == "sac":
+        return SAC
+    from sb3_helios.helios_sac import HeliosSAC
+
+    return HeliosSAC
+
+
+def check_algo(algo: str) -> None:
+    if algo not in ALGOS:
+        raise HeliosError(f"unknown algo {algo!r}; choose one of: {', '.join(ALGOS)}")
+
+
+def check_env_id(env_id: str) -> None:
+    if env_id not in ENV_IDS:
+        raise HeliosError(f"unknown env id {env_id!r}; sb3-helios trains on: {', '.join(ENV_IDS)}")
+
+
+def valid_hyperparam_keys(algo: str) -> list[str]:
+    """Every key a ``zoo_configs/<algo>.yml`` entry (or ``-params``) may set."""
+    cls = algo_class(algo)
+    names: set[str] = set()
+    # HeliosSAC may forward **kwargs to SAC: its own and SAC's arguments are both valid.
+    for klass in {cls, SAC}:
+        names.update(inspect.signature(klass.__init__).parameters)
+    names = (names - _NOT_CONFIG) | set(ZOO_KEYS)
+    if algo in SKILL_ALGOS:
+        names.update(WRAPPER_KEYS)
+    return sorted(names)
+
+
+def check_hyperparam_keys(algo: str, hyperparams: Mapping[str, Any], source: str) -> None:
+    valid = valid_hyperparam_keys(algo)
+    unknown = sorted(set(hyperparams) - set(valid))
+    if unknown:
+        fixed = [k for k in unknown if k == "regularization"]
+        hint = " (regularization is fixed by --algo: ssp = entropy, helios/spirl = prior)" if fixed else ""
+        raise HeliosError(
+            f"unknown hyperparameter(s) {unknown} in {source} for --algo {algo}{hint}; valid keys: {', '.join(valid)}"
+        )
+
+
+def read_yaml(path: str | os.PathLike, what: str) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise HeliosError(f"{what} {str(path)!r} does not exist")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise HeliosError(f"{what} {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+
+
+def load_hyperparams(
+    algo: str,
+    env_id: str,
+    config_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The hyperparameters of ``env_id`` in ``config_file`` (default ``zoo_configs/<algo>.yml``) with ``overrides``.
+
+    Values keep their config spelling (``policy_kwargs`` as a string, ``n_timesteps`` in env
+    steps): this is what ``config.yml`` records.
+    """
+    check_algo(algo)
+    check_env_id(env_id)
+    path = Path(config_file) if config_file is not None else config_dir() / f"{algo}.yml"
+    configs = read_yaml(path, "hyperparameter file")
+    if not isinstance(configs, dict) or env_id not in configs:
+        known = sorted(configs) if isinstance(configs, dict) else []
+        raise HeliosError(f"{str(path)!r} has no entry for env {env_id!r} (entries: {known}); add one keyed by the env id")
+    hyperparams = dict(configs[env_id] or {})
+    check_hyperparam_keys(algo, hyperparams, repr(str(path)))
+    if overrides:
+        check_hyperparam_keys(algo, overrides, "-params")
+        hyperparams.update(overrides)
+    return hyperparams
+
+
+_EVAL_NAMESPACE = {"dict": dict, "list": list, "tuple": tuple, "nn": torch.nn, "th": torch, "torch": torch}
+
+
+def _resolve_class(value: Any, key: str) -> Any:
+    """``'LeakyReLU'`` / ``'nn.LeakyReLU'`` / ``'th.optim.Adam'`` -> the class (YAML cannot hold classes)."""
+    if not isinstance(value, str):
+        return value
+    name = value.split(".")[-1]
+    for module in (torch.nn, torch.optim):
+        if isinstance(getattr(module, name, None), type):
+            return getattr(module, name)
+    raise HeliosError(f"policy_kwargs.{key} = {value!r} is not a torch.nn or torch.optim class")
+
+
+def resolve_policy_kwargs(value: Any) -> dict[str, Any]:
+    """``policy_kwargs`` as a dict: RL Zoo's Python string (``"dict(net_arch=[256, 256])"``) or a mapping."""
+    if value is None:
+        return {}
+    if isinstance(value, str):
+        try:
+            value = eval(value, {"__builtins__": {}}, dict(_EVAL_NAMESPACE))  # noqa: S307 - restricted namespace
+        except Exception as exc:  # any error in the user's expression is bad input
+            raise HeliosError(f"policy_kwargs {value!r} is not a valid expression: {exc}") from None
+    if not isinstance(value, dict):
+        raise HeliosError(f"policy_kwargs must be a dict or a dict(...) string; got {value!r}")
+    value = dict(value)
+    for key in ("activation_fn", "optimizer_class"):
+        if key in value:
+            value[key] = _resolve_class(value[key], key)
+    return value
+
+
+def _linear_schedule(initial: float) -> Callable[[float], float]:
+    def schedule(progress_remaining: float) -> float:
+        return progress_remaining * initial
+
+    return schedule
+
+
+@dataclass
+class ResolvedHyperparams:
+    """The config split into what each consumer needs, in the agent's own units (skill steps)."""
+
+    policy: str
+    n_envs: int
+    total_timesteps: int  # agent steps (skills): n_timesteps // L
+    wrapper_kwargs: dict[str, Any]
+    algo_kwargs: dict[str, Any]
+
+
+def resolve_hyperparams(hyperparams: Mapping[str, Any], horizon: int) -> ResolvedHyperparams:
+    """Turn a config entry into constructor arguments; env-step keys are divided by ``horizon``."""
+    hp = dict(hyperparams)
+    budget = hp.get("n_timesteps")
+    if budget is None:
+        raise HeliosError("no budget: pass -n ENV_STEPS or set n_timesteps in the config")
+    budget = int_like(budget, "n_timesteps (-n)")
+    unit = f"skill (L = {horizon} env steps)" if horizon > 1 else "env step"
+    if budget < horizon or budget < 1:
+        raise HeliosError(f"-n {budget} env steps is smaller than one {unit}; pass -n >= {max(horizon, 1)}")
+    n_envs = int_like(hp.pop("n_envs", 1), "n_envs")
+    if n_envs < 1:
+        raise HeliosError(f"n_envs must be >= 1; got {n_envs}")
+    hp.pop("n_timesteps", None)
+    policy = str(hp.pop("policy", "MlpPolicy"))
+    wrapper_kwargs = {k: hp.pop(k) for k in WRAPPER_KEYS if k in hp}
+    if "learning_starts" in hp:
+        hp["learning_starts"] = int_like(hp["learning_starts"], "learning_starts") // horizon
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = resolve_policy_kwargs(hp["policy_kwargs"])
+    lr = hp.get("learning_rate")
+    if isinstance(lr, str):
+        if not lr.startswith("lin_"):
+            raise HeliosError(f"learning_rate {lr!r}: use a number or 'lin_<initial>' for a linear schedule")
+        hp["learning_rate"] = _linear_schedule(float(lr[4:]))
+    if isinstance(hp.get("train_freq"), list):
+        hp["train_freq"] = tuple(hp["train_freq"])
+    return ResolvedHyperparams(policy, n_envs, budget // horizon, wrapper_kwargs, hp)
+
+
+def env_steps_to_calls(env_steps: int, horizon: int, n_envs: int) -> int:
+    """Callback calls for a period of ``env_steps``: one call = ``n_envs`` skills of L env steps; <= 0 disables."""
+    if env_steps <= 0:
+        return -1
+    return max(int(env_steps) // (horizon * n_envs), 1)
+
+
+# --------------------------------------------------------------------------- run folders
+def latest_run_id(log_path: str | os.PathLike, env_id: str) -> int:
+    """Largest N of the ``<env_id>_<N>`` folders in ``log_path`` (0 if none), as RL Zoo does."""
+    best = 0
+    pattern = re.compile(rf"^{re.escape(env_id)}_(\d+)$")
+    path = Path(log_path)
+    if path.is_dir():
+        for child in path.iterdir():
+            match = pattern.match(child.name)
+            if match and child.is_dir():
+                best = max(best, int(match.group(1)))
+    return best
+
+
+def new_run_dir(log_folder: str | os.PathLike, algo: str, env_id: str) -> Path:
+    """Create ``<log_folder>/<algo>/<env_id>_<N+1>`` (retrying if a parallel run took N+1)."""
+    log_path = Path(log_folder) / algo
+    log_path.mkdir(parents=True, exist_ok=True)
+    while True:
+        run = log_path / f"{env_id}_{latest_run_id(log_path, env_id) + 1}"
+        try:
+            run.mkdir()
+            return run
+        except FileExistsError:
+            continue
+
+
+def zip_data(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON ``data`` record of an SB3 zip (class names, num_timesteps) without loading it."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return json.loads(archive.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError):
+        raise HeliosError(f"{str(path)!r} is not a Stable-Baselines3 model zip") from None
+
+
+@dataclass
+class Snapshot:
+    """A saved model to continue from, with the replay buffer saved alongside (if any)."""
+
+    model_path: Path
+    num_timesteps: int
+    replay_buffer_path: Path | None
+
+
+def latest_snapshot(run_dir: Path, env_id: str) -> Snapshot | None:
+    """The saved model with the most agent steps in ``run_dir``: a checkpoint or ``<env>.zip``."""
+    candidates: list[Snapshot] = []
+    for child in run_dir.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        match = _CHECKPOINT_RE.match(child.name)
+        if match:
+            steps = int(match.group(1))
+            buffer = run_dir / f"{CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl"
+            candidates.append(Snapshot(child, steps, buffer if buffer.is_file() else None))
+    final = run_dir / f"{env_id}.zip"
+    if final.is_file():
+        steps = int(zip_data(final).get("num_timesteps", 0))
+        buffer = run_dir / "replay_buffer.pkl"
+        candidates.append(Snapshot(final, steps, buffer if buffer.is_file() else None))
+    return max(candidates, key=lambda s: s.num_timesteps, default=None)
+
+
+# --------------------------------------------------------------------------- environments
+def tasks_completed(info: Mapping[str, Any]) -> int:
+    """Subtasks completed so far in the episode, from a step's ``info``."""
+    # SkillActionWrapper reports the task names, SubtaskInfo (flat envs) their number.
+    value = info.get("tasks_completed", info.get("episode_task_completions", ()))
+    return len(value) if isinstance(value, (list, tuple)) else int(value)
+
+
+class SubtaskInfo(gym.Wrapper):
+    """Add ``info['tasks_completed']`` (task names, as SkillActionWrapper reports them) and ``info['subtasks']`` (their number).
+
+    FrankaKitchen-v1 hands out its ``episode_task_completions`` list by reference and clears it
+    on reset, so an auto-resetting vec env would report none at the end of every episode; the
+    copies survive. Sits inside ``Monitor``, whose CSV gets a ``subtasks`` column.
+    """
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        done = list(info.get("episode_task_completions", ()))
+        info["episode_task_completions"] = done
+        info["tasks_completed"] = list(done)
+        info["subtasks"] = len(done)
+        return obs, reward, terminated, truncated, info
+
+
+def default_env_kwargs(tasks: Sequence[str] | None = None, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Kitchen kwargs: DEFAULT_TASKS and 280 steps, then ``env_kwargs``, then ``tasks`` (``--tasks`` wins)."""
+    kwargs: dict[str, Any] = {"tasks": list(DEFAULT_TASKS), "max_episode_steps": DEFAULT_MAX_EPISODE_STEPS}
+    kwargs.update(env_kwargs or {})
+    if tasks:
+        kwargs["tasks"] = list(tasks)
+    if isinstance(kwargs["tasks"], str):
+        kwargs["tasks"] = [kwargs["tasks"]]
+    kwargs["tasks"] = validate_tasks(kwargs["tasks"])
+    kwargs["max_episode_steps"] = int_like(kwargs["max_episode_steps"], "max_episode_steps")
+    return kwargs
+
+
+EnvWrapper = Callable[[gym.Env], gym.Env]
+
+
+def skill_wrapper(skill_model: Any, **wrapper_kwargs: Any) -> EnvWrapper:
+    """A function putting an env into a SkillActionWrapper around ``skill_model`` (a CPU copy is the caller's job)."""
+    from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+
+    # The decoded low-level actions are needed by neither training nor evaluation.
+    kwargs = {"return_actions": False, **wrapper_kwargs}
+    return lambda env: SkillActionWrapper(env, skill_model, **kwargs)
+
+
+def model_wrapper(model: BaseAlgorithm) -> EnvWrapper:
+    """The skill wrapper a loaded HeliosSAC was trained with (``model.wrap_env``), without decoded-action infos."""
+    return lambda env: model.wrap_env(env, return_actions=False)  # type: ignore[attr-defined]
+
+
+def make_monitored_env(
+    env_kwargs: Mapping[str, Any],
+    wrap: EnvWrapper | None = None,
+    monitor_file: str | None = None,
+    override_existing: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Kitchen -> SubtaskInfo -> Monitor (env-level episode stats) -> ``wrap`` (the skill wrapper, if any)."""
+    env = make_kitchen_env(render_mode=render_mode, **env_kwargs)
+    env = SubtaskInfo(env)
+    env = Monitor(env, filename=monitor_file, info_keywords=("subtasks",), override_existing=override_existing)
+    return wrap(env) if wrap is not None else env
+
+
+def make_vec_env(
+    env_kwargs: Mapping[str, Any],
+    n_envs: int,
+    seed: int,
+    wrap: EnvWrapper | None = None,
+    monitor_dir: Path | None = None,
+    override_existing: bool = True,
+) -> VecEnv:
+    """A seeded DummyVecEnv of :func:`make_monitored_env` (monitor files ``<rank>.monitor.csv``).
+
+    SB3's ``make_vec_env`` would add a second ``Monitor`` *outside* the skill wrapper, whose
+    skill-level episode stats would overwrite the env-level ones.
+    """
+
+    def factory(rank: int) -> Callable[[], gym.Env]:
+        def _init() -> gym.Env:
+            monitor_file = None if monitor_dir is None else str(monitor_dir / str(rank))
+            env = make_monitored_env(env_kwargs, wrap, monitor_file, override_existing)
+            env.action_space.seed(seed + rank)
+            return env
+
+        return _init
+
+    vec_env = DummyVecEnv([factory(i) for i in range(n_envs)])
+    vec_env.seed(seed)
+    return vec_env
+
+
+def load_prior(prior: str | os.PathLike | None, algo: str, obs_dim: int, action_dim: int) -> Any:
+    """Load and check the skill model of a skill algo: it must exist and match the env's dims."""
+    from sb3_helios.skills.skill_model import SkillModel
+
+    if prior is None:
+        raise HeliosError(
+            f"--algo {algo} needs --prior SKILL_MODEL.pt (written by `helios-sb3 pretrain`, e.g. runs/prior/skill_model.pt)"
+        )
+    model = SkillModel.load(prior)
+    check_skill_model_dims(model, obs_dim, action_dim, str(prior))
+    return model
+
+
+def check_skill_model_dims(model: Any, obs_dim: int, action_dim: int, source: str) -> None:
+    if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):
+        raise HeliosError(
+            f"skill model {source!r} has obs_dim={model.obs_dim}, action_dim={model.action_dim} but the env has "
+            f"obs_dim={obs_dim}, action_dim={action_dim}; pretrain a skill model on data of this env"
+        )
+
+
+def kitchen_dims(env_kwargs: Mapping[str, Any]) -> tuple[int, int]:
+    """(obs_dim, action_dim) of the flat kitchen env."""
+    env = make_kitchen_env(**env_kwargs)
+    try:
+        return int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    finally:
+        env.close()
+
+
+# --------------------------------------------------------------------------- callbacks
+def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> None:
+    """``model.save`` through a temporary file: a crash never leaves a truncated zip."""
+    with atomic_path(path) as tmp:
+        model.save(tmp)
+
+
+def atomic_save_replay_buffer(model: BaseAlgorithm, path: str | os.PathLike) -> None:
+    with atomic_path(path) as tmp:
+        model.save_replay_buffer(tmp)  # type: ignore[attr-defined]
+
+
+class AtomicCheckpointCallback(CheckpointCallback):
+    """CheckpointCallback with atomic writes; keeps only the newest replay buffer (each can be GBs).
+
+    The buffer is written before the model, so a checkpoint zip implies its buffer is complete.
+    """
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+                buffer_path = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+                atomic_save_replay_buffer(self.model, buffer_path)
+                for old in buffer_path.parent.glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
+                    if old != buffer_path:
+                        old.unlink(missing_ok=True)
+            atomic_save_model(self.model, self._checkpoint_path(extension="zip"))
+            if self.verbose >= 2:
+                print(f"Saving model checkpoint to {self._checkpoint_path(extension='zip')}")
+        return True
+
+
+class SaveBestModel(BaseCallback):
+    """Called by EvalCallback on a new best mean reward: write ``best_model.zip`` atomically."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self.path = path
+
+    def _on_step(self) -> bool:
+        atomic_save_model(self.model, self.path)
+        return True
+
+
+class SubtaskEvalCallback(EvalCallback):
+    """EvalCallback that also records subtasks completed per episode and the all-tasks success rate.
+
+    ``evaluations.npz`` holds the standard ``timesteps`` (agent steps), ``results``,
+    ``ep_lengths`` (env steps, from the inner Monitor) and ``successes``, plus ``subtasks``;
+    it is replaced atomically after each evaluation.
+
+    :param n_tasks: number of tasks of the env; an episode succeeds when all are done.
+    :param save_path: the run folder (``evaluations.npz``, ``best_model.zip``).
+    :param previous: an earlier ``evaluations.npz`` of this run to continue (``--resume``).
+    """
+
+    def __init__(
+        self,
+        eval_env: VecEnv,
+        n_tasks: int,
+        save_path: Path,
+        previous: Path | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            eval_env,
+            callback_on_new_best=SaveBestModel(save_path / "best_model.zip"),
+            log_path=str(save_path),
+            best_model_save_path=None,
+            **kwargs,
+        )
+        self.n_tasks = int(n_tasks)
+        self.npz_path = save_path / "evaluations.npz"
+        # SB3 writes its npz non-atomically; let it write a scratch file we then publish.
+        self.log_path = str(save_path / ".evaluations_scratch")
+        self.evaluations_subtasks: list[list[int]] = []
+        self._episode_subtasks: list[int] = []
+        if previous is not None and previous.is_file():
+            self._load_previous(previous)
+
+    def _load_previous(self, path: Path) -> None:
+        with np.load(path) as old:
+            self.evaluations_timesteps = [int(t) for t in old["timesteps"]]
+            self.evaluations_results = [list(r) for r in old["results"]]
+            self.evaluations_length = [list(r) for r in old["ep_lengths"]]
+            if "successes" in old:
+                self.evaluations_successes = [list(r) for r in old["successes"]]
+            if "subtasks" in old:
+                self.evaluations_subtasks = [list(r) for r in old["subtasks"]]
+        if self.evaluations_results:
+            self.best_mean_reward = float(max(np.mean(r) for r in self.evaluations_results))
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        info = locals_["info"]
+        # With a Monitor, evaluate_policy counts only dones that carry the "episode" record.
+        if locals_["done"] and ("episode" in info or not locals_.get("is_monitor_wrapped", False)):
+            count = tasks_completed(info)
+            self._episode_subtasks.append(count)
+            if "is_success" not in info:
+                self._is_success_buffer.append(count >= self.n_tasks)
+            # Recorded before EvalCallback dumps the logger; the last episode's mean stays.
+            self.logger.record("eval/subtasks_completed", float(np.mean(self._episode_subtasks)))
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self._episode_subtasks = []
+        before = len(self.evaluations_timesteps)
+        continue_training = super()._on_step()
+        if len(self.evaluations_timesteps) > before:
+            self.evaluations_subtasks.append(list(self._episode_subtasks))
+            self._publish()
+        return continue_training
+
+    def _publish(self) -> None:
+        arrays: dict[str, Any] = dict(
+            timesteps=np.asarray(self.evaluations_timesteps),
+            results=np.asarray(self.evaluations_results),
+            ep_lengths=np.asarray(self.evaluations_length),
+            subtasks=np.asarray(self.evaluations_subtasks),
+        )
+        if self.evaluations_successes:
+            arrays["successes"] = np.asarray(self.evaluations_successes)
+        with atomic_path(self.npz_path) as tmp:
+            with open(tmp, "wb") as handle:
+                np.savez(handle, **arrays)
+        Path(f"{self.log_path}.npz").unlink(missing_ok=True)
+
+
+class _ContinuedCSVOutputFormat(CSVOutputFormat):
+    """SB3's CSV writer, started with the rows of an earlier ``progress.csv`` (``--resume``)."""
+
+    def __init__(self, filename: str) -> None:
+        previous = Path(filename).read_text() if Path(filename).is_file() else ""
+        super().__init__(filename)
+        if previous.strip():
+            self.file.write(previous if previous.endswith("\n") else previous + "\n")
+            self.file.flush()
+            self.keys = previous.splitlines()[0].split(self.separator)
+
+
+def make_logger(save_path: Path, verbose: int, continued: bool) -> Logger:
+    """stdout (verbose >= 1) + ``progress.csv`` (+ TensorBoard when installed) in the run folder."""
+    formats = ["stdout"] if verbose >= 1 else []
+    try:
+        import tensorboard  # noqa: F401
+
+        formats.append("tensorboard")
+    except ImportError:
+        pass
+    logger = configure(str(save_path), formats)
+    csv_format = (_ContinuedCSVOutputFormat if continued else CSVOutputFormat)(str(save_path / "progress.csv"))
+    logger.output_formats.append(csv_format)
+    return logger
+
+
+# --------------------------------------------------------------------------- the experiment
+@dataclass
+class TrainResult:
+    """Where a run wrote its outputs and how far it got."""
+
+    save_path: Path
+    model_path: Path
+    num_timesteps: int  # agent steps (skills for skill algos)
+    env_steps: int  # env steps of the whole run (for flat SAC: of this process)
+    horizon: int
+    elapsed_s: float
+
+
+def _dump_yaml(data: Mapping[str, Any], path: Path) -> None:
+    atomic_write_text(yaml.safe_dump(_plain(dict(data)), sort_keys=True), path)
+
+
+def _plain(value: Any) -> Any:
+    """YAML-safe copy: tuples -> lists, paths -> str, numpy scalars -> Python."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _skill_model_of(model: BaseAlgorithm) -> Any:
+    skill_model = getattr(model, "skill_model", None)
+    if skill_model is None:
+        raise HeliosError("the loaded model has no skill model; is it a HeliosSAC zip?")
+    return skill_model
+
+
+def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **kwargs: Any) -> BaseAlgorithm:
+    """Load a zip of ``algo``'s class; a zip of the other class is refused with a one-line error."""
+    path = Path(path)
+    if not path.is_file():
+        raise HeliosError(f"model {str(path)!r} does not exist")
+    kind = detect_algo_family(path)
+    expected = "sac" if algo == "sac" else "helios"
+    if kind != expected:
+        what = "a HeliosSAC (skill-space)" if kind == "helios" else "a flat SAC"
+        raise HeliosError(f"{str(path)!r} is {what} model; it cannot continue --algo {algo}")
+    return algo_class(algo).load(path, device=device, **kwargs)
+
+
+def detect_algo_family(path: str | os.PathLike) -> str:
+    """``'helios'`` for a HeliosSAC zip, ``'sac'`` for a plain SB3 SAC zip (from the stored policy class)."""
+    data = zip_data(path)
+    policy = data.get("policy_class", {})
+    text = json.dumps(policy) if isinstance(policy, dict) else str(policy)
+    if "sb3_helios" in text or "helios_sac" in text:
+        return "helios"
+    if "stable_baselines3.sac" in text:
+        return "sac"
+    raise HeliosError(f"{str(path)!r} is neither a HeliosSAC nor a SAC model (policy {policy.get('__module__', '?') if isinstance(policy, dict) else policy})")
+
+
+@dataclass
+class RunPlan:
+    """Every input of a run, checked and resolved; making it writes nothing."""
+
+    algo: str
+    env_id: str
+    save_path: Path | None  # None: a new <env>_<N> folder is made when the run starts
+    hyperparams: dict[str, Any]  # as config.yml records them (env-step units, strings kept)
+    resolved: ResolvedHyperparams
+    env_kwargs: dict[str, Any]
+    seed: int
+    horizon: int
+    remaining: int  # agent steps still to train
+    eval_calls: int
+    save_calls: int
+    args_record: dict[str, Any]
+    skill_model: Any | None  # for a fresh skill-algo model
+    model: BaseAlgorithm | None  # loaded from -i or the resumed checkpoint
+    replay_buffer: Path | None
+    previous_eval: Path | None
+
+
+def plan_run(
+    algo: str,
+    env_id: str = KITCHEN_ENV_ID,
+    prior: str | os.PathLike | None = None,
+    n_timesteps: int | None = None,
+    seed: int | None = None,
+    config_file: str | os.PathLike | None = None,
+    hyperparams: Mapping[str, Any] | None = None,
+    eval_freq: int = DEFAULT_EVAL_FREQ,
+    eval_episodes: int = DEFAULT_EVAL_EPISODES,
+    save_freq: int = -1,
+    log_folder: str | os.PathLike = "logs",
+    trained_agent: str | os.PathLike | None = None,
+    device: str = "auto",
+    env_kwargs: Mapping[str, Any] | None = None,
+    tasks: Sequence[str] | None = None,
+    save_replay_buffer: bool = False,
+    resume: bool = False,
+    verbose: int = 1,
+) -> RunPlan:
+    """Check and resolve the inputs of :func:`train` (which documents them); raises HeliosError on bad input."""
+    check_algo(algo)
+    check_env_id(env_id)
+    save_path: Path | None = None
+    snapshot: Snapshot | None = None
+    saved: dict[str, Any] = {}
+    if resume:
+        if trained_agent is not None:
+            raise HeliosError("--resume and -i exclude each other: -i starts a new run from a zip")
+        log_path = Path(log_folder) / algo
+        run_id = latest_run_id(log_path, env_id)
+        if run_id == 0:
+            raise HeliosError(f"nothing to resume: no {env_id}_<N> run in {str(log_path)!r}")
+        save_path = log_path / f"{env_id}_{run_id}"
+        saved = read_yaml(save_path / env_id / "args.yml", "run arguments")
+        config = read_yaml(save_path / env_id / "config.yml", "run hyperparameters")
+        if not isinstance(saved, dict) or not isinstance(config, dict):
+            raise HeliosError(f"{str(save_path)!r} has damaged args.yml/config.yml; start a new run instead")
+        snapshot = latest_snapshot(save_path, env_id)
+        if snapshot is None:
+            raise HeliosError(f"{str(save_path)!r} has no checkpoint to resume from; train with --save-freq to write checkpoints")
+        # The run's own settings; only the budget may change.
+        prior, seed = saved.get("prior"), saved.get("seed")
+        eval_freq, eval_episodes = saved.get("eval_freq", eval_freq), saved.get("eval_episodes", eval_episodes)
+        save_freq, save_replay_buffer = saved.get("save_freq", save_freq), saved.get("save_replay_buffer", False)
+        env_kwargs, tasks = saved.get("env_kwargs"), None
+        check_hyperparam_keys(algo, config, "the run's config.yml")
+        merged = dict(config)
+    else:
+        merged = load_hyperparams(algo, env_id, config_file, hyperparams)
+    if n_timesteps is not None:
+        merged["n_timesteps"] = n_timesteps
+    seed = int(np.random.default_rng().integers(2**31 - 1)) if seed is None else int(seed)
+    resolved_env_kwargs = default_env_kwargs(tasks, env_kwargs)
+    if eval_episodes < 1 and eval_freq > 0:
+        raise HeliosError(f"--eval-episodes must be >= 1; got {eval_episodes}")
+
+    # The skill model: the zip's when continuing one, else --prior's.
+    obs_dim, action_dim = kitchen_dims(resolved_env_kwargs)
+    start_from = snapshot.model_path if snapshot is not None else trained_agent
+    model: BaseAlgorithm | None = None
+    skill_model = None
+    if start_from is not None:
+        if prior is not None and trained_agent is not None and verbose >= 1:
+            print(f"note: -i {trained_agent} brings its own skill model; --prior is not used")
+        model = load_algorithm(algo, start_from, device=device)
+        if algo in SKILL_ALGOS:
+            skill_model = _skill_model_of(model)
+            check_skill_model_dims(skill_model, obs_dim, action_dim, str(start_from))
+    elif algo in SKILL_ALGOS:
+        skill_model = load_prior(prior, algo, obs_dim, action_dim)
+    horizon = int(skill_model.horizon) if skill_model is not None else 1
+    rh = resolve_hyperparams(merged, horizon)
+    merged["n_timesteps"] = int_like(merged["n_timesteps"], "n_timesteps (-n)")
+    # learn(reset_num_timesteps=False) counts on from the model's steps: --resume tops up to the
+    # budget, -i trains the budget on top of the zip's steps (as RL Zoo's -i does).
+    remaining = rh.total_timesteps - (snapshot.num_timesteps if snapshot is not None else 0)
+    if snapshot is not None and remaining <= 0:
+        raise HeliosError(
+            f"run {str(save_path)!r} is already at {snapshot.num_timesteps} of {rh.total_timesteps} agent steps "
+            f"({merged['n_timesteps']} env steps); pass a larger -n to extend it"
+        )
+    if resume:
+        args_record = dict(saved, n_timesteps=merged["n_timesteps"], agent_timesteps=rh.total_timesteps)
+    else:
+        args_record = {
+            "algo": algo, "env": env_id, "prior": None if prior is None else str(Path(prior).resolve()),
+            "n_timesteps": merged["n_timesteps"], "agent_timesteps": rh.total_timesteps, "skill_horizon": horizon,
+            "seed": seed, "eval_freq": int(eval_freq), "eval_episodes": int(eval_episodes),
+            "save_freq": int(save_freq), "save_replay_buffer": bool(save_replay_buffer),
+            "log_folder": str(log_folder), "config_file": None if config_file is None else str(config_file),
+            "trained_agent": None if trained_agent is None else str(trained_agent), "device": device,
+            "env_kwargs": resolved_env_kwargs,
+        }  # fmt: skip
+    if snapshot is not None:
+        buffer = snapshot.replay_buffer_path
+    else:
+        buffer = None if trained_agent is None else Path(trained_agent).parent / "replay_buffer.pkl"
+    return RunPlan(
+        algo=algo, env_id=env_id, save_path=save_path, hyperparams=merged, resolved=rh,
+        env_kwargs=resolved_env_kwargs, seed=seed, horizon=horizon, remaining=remaining,
+        eval_calls=env_steps_to_calls(int(eval_freq), horizon, rh.n_envs),
+        save_calls=env_steps_to_calls(int(save_freq), horizon, rh.n_envs),
+        args_record=args_record, skill_model=skill_model if model is None else None, model=model,
+        replay_buffer=buffer if buffer is not None and buffer.is_file() else None,
+        previous_eval=None if save_path is None else save_path / "evaluations.npz",
+    )  # fmt: skip
+
+
+def train(
+    algo: str,
+    env_id: str = KITCHEN_ENV_ID,
+    prior: str | os.PathLike | None = None,
+    n_timesteps: int | None = None,
+    seed: int | None = None,
+    config_file: str | os.PathLike | None = None,
+    hyperparams: Mapping[str, Any] | None = None,
+    eval_freq: int = DEFAULT_EVAL_FREQ,
+    eval_episodes: int = DEFAULT_EVAL_EPISODES,
+    save_freq: int = -1,
+    log_folder: str | os.PathLike = "logs",
+    progress_bar: bool = False,
+    trained_agent: str | os.PathLike | None = None,
+    device: str = "auto",
+    env_kwargs: Mapping[str, Any] | None = None,
+    tasks: Sequence[str] | None = None,
+    save_replay_buffer: bool = False,
+    resume: bool = False,
+    verbose: int = 1,
+    log_interval: int = -1,
+    callback: BaseCallback | Sequence[BaseCallback] | None = None,
+) -> TrainResult:
+    """Run one Phase II experiment in the RL Zoo layout; returns where it wrote.
+
+    Step counts (``n_timesteps``, ``eval_freq``, ``save_freq``) are env steps (module docstring).
+
+    :param prior: skill model (``skill_model.pt``) for helios / spirl / ssp.
+    :param hyperparams: ``-params`` overrides of the config entry.
+    :param eval_freq: evaluate (deterministic, ``eval_episodes`` episodes) every this many env
+        steps; <= 0 disables.
+    :param save_freq: checkpoint every this many env steps; <= 0 disables.
+    :param trained_agent: continue training this zip (``-i``) for ``n_timesteps`` more env
+        steps, in a new run folder (with ``replay_buffer.pkl`` beside it, if there is one).
+    :param tasks: kitchen tasks (``--tasks``); they win over ``env_kwargs['tasks']``.
+    :param resume: continue the latest ``<env>_<N>`` run of ``algo`` from its newest snapshot
+        (and replay buffer) to the run's budget, or ``n_timesteps`` if given; the other
+        settings come from its ``args.yml`` and ``config.yml``.
+    :param callback: extra SB3 callbacks (library use), run after the built-in ones.
+    """
+    plan = plan_run(
+        algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq,
+        log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose,
+    )  # fmt: skip
+    set_random_seed(plan.seed, using_cuda=torch.cuda.is_available())
+    save_path = plan.save_path if plan.save_path is not None else new_run_dir(log_folder, algo, env_id)
+    rh, model = plan.resolved, plan.model
+    started = False
+    train_env = eval_env = None
+    try:
+        # 1. Envs: Monitor inside the skill wrapper, so episode stats are env-level.
+        if algo not in SKILL_ALGOS:
+            wrap = None
+        elif model is not None:
+            wrap = model_wrapper(model)  # the latent map the loaded policy was trained with
+        else:
+            wrap = skill_wrapper(plan.skill_model, **rh.wrapper_kwargs)
+        train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume)
+        eval_env = make_vec_env(plan.env_kwargs, 1, plan.seed + 10_000, wrap)
+
+        # 2. The model: new, or loaded and given the new envs (and its replay buffer).
+        if model is None:
+            kwargs = dict(rh.algo_kwargs)
+            if algo in SKILL_ALGOS:
+                kwargs.update(skill_model=plan.skill_model, regularization=REGULARIZATION[algo])
+            model = algo_class(algo)(rh.policy, train_env, seed=plan.seed, device=device, verbose=verbose, **kwargs)
+        else:
+            model.set_env(train_env, force_reset=True)
+            if not resume:
+                _apply_continuation_hyperparams(model, rh.algo_kwargs)
+            model.set_random_seed(plan.seed)
+            if plan.replay_buffer is not None:
+                model.load_replay_buffer(plan.replay_buffer)  # type: ignore[attr-defined]
+                if verbose >= 1:
+                    print(f"Loaded replay buffer {plan.replay_buffer}")
+        model.set_logger(make_logger(save_path, verbose, continued=resume))
+
+        # 3. The record of the run, then the callbacks.
+        params_path = save_path / env_id
+        params_path.mkdir(parents=True, exist_ok=True)
+        _dump_yaml(plan.args_record, params_path / "args.yml")
+        _dump_yaml(plan.hyperparams, params_path / "config.yml")
+        # Env steps and subtasks per episode in the logs (HeliosSAC keeps the count in its zip).
+        progress = SkillStatsCallback(stats_window_size=model._stats_window_size)
+        callbacks: list[BaseCallback] = [progress]
+        if plan.save_calls > 0:
+            callbacks.append(AtomicCheckpointCallback(
+                plan.save_calls, str(save_path), CHECKPOINT_PREFIX,
+                save_replay_buffer=bool(plan.args_record.get("save_replay_buffer")),
+            ))  # fmt: skip
+        if plan.eval_calls > 0:
+            callbacks.append(SubtaskEvalCallback(
+                eval_env, len(plan.env_kwargs["tasks"]), save_path, previous=plan.previous_eval,
+                n_eval_episodes=int(plan.args_record["eval_episodes"]), eval_freq=plan.eval_calls,
+                deterministic=True, verbose=verbose, warn=False,
+            ))  # fmt: skip
+
+        if callback is not None:
+            callbacks.extend([callback] if isinstance(callback, BaseCallback) else list(callback))
+
+        # 4. Learn, then save (also on Ctrl-C, as RL Zoo does).
+        if verbose >= 1:
+            unit = f"skills of L = {plan.horizon} env steps" if plan.horizon > 1 else "env steps"
+            print(f"Training {algo} on {env_id} for {plan.remaining} {unit} (<= {plan.remaining * plan.horizon} env steps) -> {save_path}")
+        learn_kwargs: dict[str, Any] = {"callback": CallbackList(callbacks), "progress_bar": progress_bar}
+        if log_interval > 0:
+            learn_kwargs["log_interval"] = log_interval
+        if plan.model is not None:
+            learn_kwargs["reset_num_timesteps"] = False
+        keep_buffer = bool(plan.args_record.get("save_replay_buffer"))
+        start = time.perf_counter()
+        started = True
+        try:
+            model.learn(plan.remaining, **learn_kwargs)
+        except KeyboardInterrupt:
+            _save_final(model, save_path, env_id, keep_buffer)
+            print(f"Interrupted: saved {save_path / (env_id + '.zip')}; `--resume` continues", file=sys.stderr)
+            raise
+        elapsed = time.perf_counter() - start
+        model_path = _save_final(model, save_path, env_id, keep_buffer)
+    except BaseException:
+        if not started and plan.save_path is None and save_path.is_dir():
+            shutil.rmtree(save_path, ignore_errors=True)  # nothing trained yet: leave no empty run folder
+        raise
+    finally:
+        for env in (train_env, eval_env):
+            if env is not None:
+                env.close()
+    if verbose >= 1:
+        print(f"Saved {model_path} ({model.num_timesteps} agent steps, {progress.num_env_steps} env steps, {elapsed:.0f} s)")
+    return TrainResult(save_path, model_path, int(model.num_timesteps), progress.num_env_steps, plan.horizon, elapsed)
+
+
+#: Hyperparameters of the new run's config that ``-i`` applies to the loaded model (the rest,
+#: network shapes, buffer size and gamma (also in the replay buffer), are fixed by the zip).
+CONTINUATION_KEYS = ("learning_rate", "learning_starts", "batch_size", "tau", "train_freq", "gradient_steps",
+                     "target_update_interval")  # fmt: skip
+
+
+def _apply_continuation_hyperparams(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any]) -> None:
+    for key in CONTINUATION_KEYS:
+        if key in algo_kwargs:
+            setattr(model, key, algo_kwargs[key])
+    if "learning_rate" in algo_kwargs:
+        model._setup_lr_schedule()
+    if "train_freq" in algo_kwargs:
+        model._convert_train_freq()  # type: ignore[attr-defined]
+
+
+def _save_final(model: BaseAlgorithm, save_path: Path, env_id: str, save_replay_buffer: bool) -> Path:
+    if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
+        atomic_save_replay_buffer(model, save_path / "replay_buffer.pkl")
+    model_path = save_path / f"{env_id}.zip"
+    atomic_save_model(model, model_path)
+    return model_path

@@ -1,0 +1,184 @@
+"""`helios-sb3 evaluate`: reports, skill usage by DPM component, model detection, video, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+import sb3_helios.evaluate as evaluate_module
+import sb3_helios.train as train_module
+from sb3_helios.cli import main
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.kitchen import make_kitchen_env
+from sb3_helios.evaluate import evaluate_model, find_gl_backend
+from sb3_helios.plots_rl import plot_skill_usage
+from sb3_helios.skills.dpm import DirichletProcessMixture
+from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
+
+ENV = "FrankaKitchen-v1"
+HORIZON = 3
+EPISODE = 30
+TINY = ["learning_starts:30", "batch_size:16", "buffer_size:2000", "policy_kwargs:dict(net_arch=[32, 32])"]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A HeliosSAC run whose prior has a 2-component DPM, and a flat SAC run (a few seconds each)."""
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("runs")
+    config = SkillNetConfig(hidden_size=16, latent_dim=4, horizon=HORIZON, decoder_layers=1, prior_layers=1)
+    rng = np.random.default_rng(0)
+    z = np.concatenate([rng.normal(-1.0, 0.3, (300, 4)), rng.normal(1.0, 0.3, (300, 4))])
+    dpm = DirichletProcessMixture(random_state=0, min_birth_atoms=50, birth_max_atoms=600).fit(z)
+    assert dpm.n_components_ == 2
+    prior = root / "sm.pt"
+    SkillModel(59, 9, config, dpm=dpm).save(prior)
+    common = ["-f", str(root / "logs"), "--seed", "0", "--verbose", "0", "--eval-freq", "0",
+              "--env-kwargs", f"max_episode_steps:{EPISODE}", "-params", *TINY]  # fmt: skip
+    assert main(["train", "--algo", "helios", "--prior", str(prior), "-n", "60", *common]) == 0
+    assert main(["train", "--algo", "sac", "-n", "40", *common]) == 0
+    return {
+        "prior": prior,
+        "helios": root / "logs" / "helios" / f"{ENV}_1" / f"{ENV}.zip",
+        "sac": root / "logs" / "sac" / f"{ENV}_1" / f"{ENV}.zip",
+    }
+
+
+def test_helios_report_json_and_skill_usage(runs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(runs["helios"]), "--episodes", "2", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["algo"] == "helios" and report["n_episodes"] == 2 and report["deterministic"] is True
+    # Tasks and episode length come from the run's args.yml.
+    assert report["tasks"] == ["microwave", "kettle", "bottom burner", "light switch"]
+    assert report["episode_env_steps"]["mean"] == EPISODE
+    assert set(report["task_completion_rate"]) == set(report["tasks"])
+    assert 0.0 <= report["subtasks_completed"]["mean"] <= 4 and 0.0 <= report["success_rate"] <= 1
+    # One skill per L env steps; every skill is assigned to one of the 2 DPM components.
+    usage = report["skill_usage"]
+    assert report["n_skills"] == 2 * EPISODE // HORIZON == sum(usage["counts"])
+    assert usage["n_components"] == 2 and abs(sum(usage["fractions"]) - 1) < 1e-9
+    chart = tmp_path / "eval_skill_usage.png"
+    assert usage["pie_chart"] == str(chart) and chart.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_skill_usage_counts_are_the_dpm_labels_of_the_decoded_skills(runs: dict[str, Path]) -> None:
+    report = evaluate_model(runs["helios"], episodes=1, seed=3, plot=False)
+    model, family = evaluate_module.load_for_evaluation(runs["helios"])
+    env = evaluate_module.make_eval_env(model, family, {"tasks": report.tasks, "max_episode_steps": EPISODE})
+    skills: list[np.ndarray] = []
+    evaluate_module.run_episode(model, env, 3, True, skills)
+    # The skills are what the decoder ran: z = atanh(a / b) of the box actions, not the actions.
+    wrapper = evaluate_module.find_skill_wrapper(env)
+    assert wrapper.latent_map == "atanh"
+    labels = model.skill_model.dpm.predict(np.stack(skills))
+    assert report.skill_counts == np.bincount(labels, minlength=2).tolist()
+    # Deterministic evaluation is reproducible.
+    assert evaluate_model(runs["helios"], episodes=1, seed=3, plot=False).to_dict() == report.to_dict()
+
+
+def test_flat_sac_is_detected_and_tasks_can_change(runs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "sac.json"
+    tasks = ["slide cabinet", "hinge cabinet", "top burner"]
+    assert main(["evaluate", str(runs["sac"]), "--episodes", "1", "--tasks", *tasks, "--stochastic", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["algo"] == "sac" and report["skill_usage"] is None and report["n_skills"] == 0
+    assert report["tasks"] == tasks and report["deterministic"] is False
+    assert not list(tmp_path.glob("*.png"))
+
+
+class OpenMicrowave(gym.Wrapper):
+    """Hold the microwave door at its goal angle, so the microwave task completes on the next step."""
+
+    def step(self, action: Any) -> Any:
+        robot = self.env.unwrapped.robot_env
+        robot.data.qpos[robot.model.jnt_qposadr[robot.model.joint("microwave").id]] = -0.75
+        mujoco.mj_forward(robot.model, robot.data)
+        return self.env.step(action)
+
+
+def test_completed_tasks_are_counted_in_reports_and_training_evals(
+    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def kitchen(**kwargs: Any) -> gym.Env:
+        return OpenMicrowave(make_kitchen_env(**kwargs))
+
+    monkeypatch.setattr(evaluate_module, "make_kitchen_env", kitchen)
+    report = evaluate_model(runs["helios"], episodes=2, tasks=["microwave", "kettle"], plot=False)
+    assert [e.tasks_completed for e in report.episodes] == [["microwave"], ["microwave"]]
+    assert report.success_rate == 0.0 and report.subtasks.mean() == 1.0
+    report = evaluate_model(runs["sac"], episodes=1, tasks=["microwave"], plot=False)
+    assert report.success_rate == 1.0 and report.episodes[0].env_steps == 1  # terminates when all are done
+
+    # The same accounting in training: monitor CSV and the evaluations of EvalCallback.
+    monkeypatch.setattr(train_module, "make_kitchen_env", kitchen)
+    logs = tmp_path / "logs"
+    argv = ["train", "--algo", "sac", "-n", "20", "-f", str(logs), "--seed", "0", "--verbose", "0", "--tasks", "microwave",
+            "kettle", "--eval-freq", "10", "--eval-episodes", "2", "--env-kwargs", "max_episode_steps:5", "-params", *TINY]  # fmt: skip
+    assert main(argv) == 0
+    run = logs / "sac" / f"{ENV}_1"
+    with np.load(run / "evaluations.npz") as evals:
+        assert (evals["subtasks"] == 1).all() and not evals["successes"].any()
+    rows = (run / "0.monitor.csv").read_text().splitlines()[2:]
+    assert rows and all(row.split(",")[-1] == "1" for row in rows)
+
+
+def test_bad_models_are_one_line_errors(runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cases = [
+        (["evaluate", str(runs["prior"])], "not a Stable-Baselines3 model zip"),
+        (["evaluate", str(tmp_path / "missing.zip")], "does not exist"),
+        (["evaluate", str(runs["sac"]), "--algo", "helios"], "is a flat SAC model"),
+        (["evaluate", str(runs["helios"]), "--algo", "sac"], "is a HeliosSAC"),
+        (["evaluate", str(runs["helios"]), "--algo", "ppo"], "unknown --algo"),
+        (["evaluate", str(runs["helios"]), "--episodes", "0"], "--episodes must be >= 1"),
+        (["evaluate", str(runs["helios"]), "--video", str(tmp_path / "v.webm")], "use a .mp4"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], (argv, err)
+
+
+def test_video_without_a_gl_backend_says_how_to_get_one(
+    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    assert main(["evaluate", str(runs["sac"]), "--episodes", "0", "--video", str(tmp_path / "v.gif")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no GL backend") and "MUJOCO_GL=egl" in err and "Traceback" not in err
+    assert not (tmp_path / "v.gif").exists()
+
+
+@pytest.mark.slow  # software GL renders a frame in about a second
+def test_video_is_rendered_when_a_gl_backend_works(runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    try:
+        backend = find_gl_backend()
+    except HeliosError:
+        pytest.skip("no MuJoCo GL backend on this machine")
+    import imageio.v2 as imageio
+
+    monkeypatch.setenv("MUJOCO_GL", backend)  # record_video sets it for this process; restored after the test
+    monkeypatch.setenv("PYOPENGL_PLATFORM", backend)
+    path = evaluate_module.record_video(runs["helios"], tmp_path / "rollout.gif", env_kwargs={"max_episode_steps": 3}, backend=backend)
+    frames = imageio.mimread(path)
+    assert len(frames) == 1 + 3  # the reset frame and one per env step (inside the skill wrapper)
+    assert frames[0].ndim == 3 and frames[0].std() > 0
+
+
+def test_skill_usage_pie_chart(tmp_path: Path) -> None:
+    path = plot_skill_usage([5, 0, 3], tmp_path / "usage.png")
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    assert not list(tmp_path.glob(".*"))  # written atomically, no temp file left

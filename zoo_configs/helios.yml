@@ -1,0 +1,26 @@
+# Phase II hyperparameters of HELIOS (HeliosSAC regularised towards the DPM-trained skill prior),
+# RL Zoo format: one entry per env id. `helios-sb3 train --algo helios --prior skill_model.pt`.
+# Units: n_timesteps and learning_starts count ENV steps; the trainer divides them by the skill
+# horizon L of the prior (10 for the reference: 1.5e6 env steps = 150k skills, 50k = 5k skills).
+# buffer_size, batch_size, train_freq and gradient_steps count skill transitions (SB3's units).
+# policy_kwargs: RL Zoo's Python string (nn = torch.nn) or a YAML mapping. The actor is a copy of
+# the prior network (its architecture cannot be set); net_arch sets the critic.
+FrankaKitchen-v1:
+  n_timesteps: !!float 1.5e6
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4     # Adam, actor, critic and temperature
+  buffer_size: 1000000
+  batch_size: 256
+  learning_starts: 50000          # env steps of warm-up skills sampled from the prior
+  # HeliosSAC discounts per ENV step (a skill of k steps gets gamma**k); the reference discounts
+  # 0.99 per skill, i.e. 0.99 ** (1 / 10) per env step for L = 10.
+  gamma: 0.998995
+  tau: 0.005
+  train_freq: 1                   # one gradient step per skill
+  gradient_steps: 1
+  ent_coef: 'auto_1.0'            # alpha_0 = 1, tuned towards target_divergence
+  target_divergence: 5.0          # delta: KL(pi || prior) in nats, summed over latent dims
+  kl_estimator: 'mc'              # the HELIOS reference config: 10-sample Monte-Carlo KL
+  n_kl_samples: 10
+  latent_bound: 2.0               # the latent action box [-2, 2]
+  policy_kwargs: "dict(net_arch=dict(qf=[256, 256, 256, 256, 256, 256]))"  # critic 256 x 6, LeakyReLU(0.2)
