@@ -145,15 +145,17 @@ class SkillModel(nn.Module):
     def act(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Run the frozen decoder on numpy inputs (one or a batch); returns float64 actions."""
         was_training = self.training
-        self.eval()
-        device = next(self.parameters()).device
+        if was_training:  # switching modes walks every submodule: skip it on the hot path
+            self.eval()
+        device = self.encoder.head.weight.device
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=device)
         z_t = torch.as_tensor(np.asarray(z, dtype=np.float32), device=device)
         single = obs_t.ndim == 1
         if single:
             obs_t, z_t = obs_t[None], z_t[None]
         action = self.decoder(obs_t, z_t).cpu().numpy().astype(np.float64)
-        self.train(was_training)
+        if was_training:
+            self.train()
         return action[0] if single else action
 
     # ----------------------------------------------------------------- serialisation
