@@ -1,7 +1,8 @@
 """Evaluate a trained Phase II agent on FrankaKitchen-v1: subtasks, success, and which skills it used.
 
-Loads a HeliosSAC zip (skill space; the env is rebuilt with ``model.wrap_env``) or a flat SAC
-zip (detected from the stored policy class), runs episodes, and reports the mean / std of the
+Loads a HeliosSAC zip (skill space; the env is rebuilt with ``model.wrap_env``), a FlatPriorSAC
+zip (raw env) or an SB3 SAC zip (flat SAC and BC + fine-tune; raw env), the kind detected from
+the stored policy class, runs episodes, and reports the mean / std of the
 subtasks completed, the success rate (all tasks of the episode done) and, for skill models with
 a DPM, how often the chosen skills fall in each DPM component (``skill_model.dpm.predict(z)``,
 z being the skill the decoder ran), saved as a pie chart like the paper's skill-ratio figure.
@@ -26,8 +27,8 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text
 from sb3_helios.envs.kitchen import make_kitchen_env
 from sb3_helios.train import (
+    ALGO_FAMILY,
     ALGOS,
-    SKILL_ALGOS,
     SubtaskInfo,
     default_env_kwargs,
     detect_algo_family,
@@ -56,7 +57,7 @@ class EvaluationReport:
     """What ``helios-sb3 evaluate`` reports (see :meth:`to_dict` for the JSON)."""
 
     model_path: Path
-    algo: str  # "helios" (any HeliosSAC) or "sac", or the run's --algo when known
+    algo: str  # the run's --algo when known, else the family: "helios" (any HeliosSAC), "flat_prior" or "sac"
     tasks: list[str]
     seed: int
     deterministic: bool
@@ -125,7 +126,7 @@ def run_args(model_path: Path) -> dict[str, Any]:
 
 
 def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", device: str = "cpu") -> tuple[Any, str]:
-    """Load a HeliosSAC or SAC zip; returns (model, family) with family ``'helios'`` or ``'sac'``."""
+    """Load a HeliosSAC, FlatPriorSAC or SAC zip; returns (model, family), family ``'helios'``, ``'flat_prior'`` or ``'sac'``."""
     if algo not in EVAL_ALGOS:
         raise HeliosError(f"unknown --algo {algo!r}; choose one of: {', '.join(EVAL_ALGOS)}")
     path = Path(model_path)
@@ -133,7 +134,7 @@ def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", devic
         raise HeliosError(f"model {str(path)!r} does not exist; pass a zip written by `helios-sb3 train`")
     family = detect_algo_family(path)
     if algo == "auto":
-        algo = "helios" if family == "helios" else "sac"
+        algo = family  # each family's name is also a method that loads it
     return load_algorithm(algo, path, device=device), family
 
 
@@ -150,7 +151,10 @@ def find_skill_wrapper(env: gym.Env) -> Any:
 
 
 def make_eval_env(model: Any, family: str, env_kwargs: dict[str, Any], render_mode: str | None = None, frames: list | None = None) -> gym.Env:
-    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models)."""
+    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models).
+
+    The flat families (``flat_prior``, ``sac``) act on the raw env.
+    """
     env = make_kitchen_env(render_mode=render_mode, **env_kwargs)
     if frames is not None:
         env = FrameCapture(env, frames)
@@ -223,7 +227,7 @@ def evaluate_model(
     base_kwargs.update(env_kwargs or {})
     kwargs = default_env_kwargs(tasks, base_kwargs)
     run_algo = saved.get("algo") if saved.get("algo") in ALGOS else family
-    if (run_algo in SKILL_ALGOS) != (family == "helios"):
+    if ALGO_FAMILY[run_algo] != family:
         run_algo = family  # a zip moved next to another run's args.yml
     env = make_eval_env(model, family, kwargs)
     skills: list[np.ndarray] | None = [] if family == "helios" else None

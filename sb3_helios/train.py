@@ -1,10 +1,14 @@
-"""Phase II experiment manager: RL Zoo-style training runs of HELIOS, SPIRL, SSP and flat SAC.
+"""Phase II experiment manager: RL Zoo-style training runs of HELIOS, SPIRL, SSP and the flat baselines.
 
 A small re-implementation of the part of RL Zoo's ``ExperimentManager`` this project needs:
 hyperparameters from ``zoo_configs/<algo>.yml`` keyed by env id, output in
 ``<log_folder>/<algo>/<env>_<N>/`` (``<env>.zip``, ``best_model.zip``, ``evaluations.npz``,
 ``0.monitor.csv``, ``<env>/config.yml``, ``<env>/args.yml``), evaluation and checkpoint
 callbacks, continuing from a zip (``-i``) and resuming an interrupted run (``--resume``).
+
+Methods: ``helios``, ``spirl``, ``ssp`` (HeliosSAC in the latent space of a skill model),
+``flat_prior`` (FlatPriorSAC on raw actions, regularised towards a single-step action prior),
+``bc`` (BCSAC: SAC whose actor is first cloned from a Minari dataset) and ``sac`` (SB3 SAC).
 
 Budgets (``n_timesteps``, ``learning_starts``, ``eval_freq``, ``save_freq``) are given in
 *environment* steps, the unit of the paper's 1.5 M budget; a skill agent acts once per skill
@@ -51,9 +55,15 @@ from sb3_helios.envs.kitchen import (
     validate_tasks,
 )
 
-#: Phase II methods: three in skill space (HeliosSAC), one flat baseline (SB3 SAC).
-ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp", "sac")
+#: Phase II methods: three in skill space (HeliosSAC), three flat baselines on raw actions.
+ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp", "flat_prior", "bc", "sac")
 SKILL_ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp")
+FLAT_ALGOS: tuple[str, ...] = ("flat_prior", "bc", "sac")
+#: The kind of zip each method writes, as :func:`detect_algo_family` reads it back: ``helios``
+#: (HeliosSAC, skill space), ``flat_prior`` (FlatPriorSAC, raw env) or ``sac`` (an SB3 SAC zip;
+#: a BCSAC zip is one).
+ALGO_FAMILY: dict[str, str] = {"helios": "helios", "spirl": "helios", "ssp": "helios",
+                               "flat_prior": "flat_prior", "bc": "sac", "sac": "sac"}  # fmt: skip
 #: The regulariser each skill method is defined by (not a config key: it *is* the method).
 REGULARIZATION = {"helios": "prior", "spirl": "prior", "ssp": "entropy"}
 #: Env ids the factory can build.
@@ -67,7 +77,7 @@ WRAPPER_KEYS: tuple[str, ...] = ("latent_bound", "latent_map")
 #: Constructor arguments the experiment manager sets itself, or that need Python objects.
 _NOT_CONFIG = {
     "self", "policy", "env", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model",
-    "skill_model", "regularization", "action_noise", "replay_buffer_class", "args", "kwargs",
+    "skill_model", "regularization", "action_noise", "replay_buffer_class", "args", "kwargs", "prior",
 }  # fmt: skip
 CHECKPOINT_PREFIX = "rl_model"
 DEFAULT_EVAL_FREQ = 25_000
@@ -113,10 +123,18 @@ def config_dir() -> Path:
 
 
 def algo_class(algo: str) -> type[BaseAlgorithm]:
-    """HeliosSAC for the skill methods, SB3's SAC for the flat baseline."""
+    """HeliosSAC for the skill methods, FlatPriorSAC / BCSAC / SB3's SAC for the flat baselines."""
     check_algo(algo)
     if algo == "sac":
         return SAC
+    if algo == "flat_prior":
+        from sb3_helios.baselines import FlatPriorSAC
+
+        return FlatPriorSAC
+    if algo == "bc":
+        from sb3_helios.baselines import BCSAC
+
+        return BCSAC
     from sb3_helios.helios_sac import HeliosSAC
 
     return HeliosSAC
@@ -142,6 +160,10 @@ def valid_hyperparam_keys(algo: str) -> list[str]:
     names = (names - _NOT_CONFIG) | set(ZOO_KEYS)
     if algo in SKILL_ALGOS:
         names.update(WRAPPER_KEYS)
+    if algo == "bc":
+        from sb3_helios.baselines import BC_KEYS
+
+        names.update(BC_KEYS)
     return sorted(names)
 
 
@@ -451,6 +473,30 @@ def load_prior(prior: str | os.PathLike | None, algo: str, obs_dim: int, action_
     return model
 
 
+def load_flat_prior(prior: str | os.PathLike | None, obs_dim: int, action_dim: int) -> Any:
+    """Load and check the action prior of ``--algo flat_prior``: it must exist and match the env's dims."""
+    from sb3_helios.baselines import FlatActionPrior
+
+    if prior is None:
+        raise HeliosError(
+            "--algo flat_prior needs --prior FLAT_PRIOR.pt (written by `helios-sb3 pretrain --config flat_prior`, "
+            "e.g. runs/flat/flat_prior.pt)"
+        )
+    model = FlatActionPrior.load(prior)
+    if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):
+        raise HeliosError(
+            f"flat prior {str(prior)!r} has obs_dim={model.obs_dim}, action_dim={model.action_dim} but the env has "
+            f"obs_dim={obs_dim}, action_dim={action_dim}; pretrain it on data of this env"
+        )
+    return model
+
+
+def dataset_record(dataset: Any) -> str:
+    """How ``args.yml`` records a dataset: the absolute path of a directory, else the Minari id."""
+    path = Path(str(dataset))
+    return str(path.resolve()) if path.is_dir() else str(dataset)
+
+
 def check_skill_model_dims(model: Any, obs_dim: int, action_dim: int, source: str) -> None:
     if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):
         raise HeliosError(
@@ -661,29 +707,43 @@ def _skill_model_of(model: BaseAlgorithm) -> Any:
     return skill_model
 
 
+_FAMILY_NAMES = {"helios": "a HeliosSAC (skill-space)", "flat_prior": "a FlatPriorSAC (flat-prior)", "sac": "a flat SAC"}
+
+
 def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **kwargs: Any) -> BaseAlgorithm:
-    """Load a zip of ``algo``'s class; a zip of the other class is refused with a one-line error."""
+    """Load a zip of ``algo``'s class; a zip of another family is refused with a one-line error.
+
+    ``bc`` and ``sac`` share a family: a BCSAC zip is an SB3 SAC zip and loads as either.
+    """
+    check_algo(algo)
     path = Path(path)
     if not path.is_file():
         raise HeliosError(f"model {str(path)!r} does not exist")
     kind = detect_algo_family(path)
-    expected = "sac" if algo == "sac" else "helios"
-    if kind != expected:
-        what = "a HeliosSAC (skill-space)" if kind == "helios" else "a flat SAC"
-        raise HeliosError(f"{str(path)!r} is {what} model; it cannot continue --algo {algo}")
+    if kind != ALGO_FAMILY[algo]:
+        choices = "/".join(a for a in ALGOS if ALGO_FAMILY[a] == kind)
+        raise HeliosError(f"{str(path)!r} is {_FAMILY_NAMES[kind]} model; it cannot be used as --algo {algo} (use --algo {choices})")
     return algo_class(algo).load(path, device=device, **kwargs)
 
 
 def detect_algo_family(path: str | os.PathLike) -> str:
-    """``'helios'`` for a HeliosSAC zip, ``'sac'`` for a plain SB3 SAC zip (from the stored policy class)."""
+    """The family of a zip, from its stored policy class (see :data:`ALGO_FAMILY`).
+
+    ``'flat_prior'`` for FlatPriorSAC (raw env, no skill wrapper, no DPM), ``'helios'`` for a
+    HeliosSAC, ``'sac'`` for an SB3 SAC zip (flat SAC and BCSAC, whose policy is SAC's own).
+    """
     data = zip_data(path)
     policy = data.get("policy_class", {})
     text = json.dumps(policy) if isinstance(policy, dict) else str(policy)
+    # FlatPriorSAC's policy lives in sb3_helios too: test it before the skill-space family.
+    if "baselines.flat_prior" in text or "FlatPriorSACPolicy" in text:
+        return "flat_prior"
     if "sb3_helios" in text or "helios_sac" in text:
         return "helios"
     if "stable_baselines3.sac" in text:
         return "sac"
-    raise HeliosError(f"{str(path)!r} is neither a HeliosSAC nor a SAC model (policy {policy.get('__module__', '?') if isinstance(policy, dict) else policy})")
+    module = policy.get("__module__", "?") if isinstance(policy, dict) else policy
+    raise HeliosError(f"{str(path)!r} is neither a HeliosSAC, FlatPriorSAC nor a SAC model (policy {module})")
 
 
 @dataclass
@@ -706,6 +766,8 @@ class RunPlan:
     model: BaseAlgorithm | None  # loaded from -i or the resumed checkpoint
     replay_buffer: Path | None
     previous_eval: Path | None
+    flat_prior: Any | None = None  # the FlatActionPrior of a fresh flat_prior model
+    dataset: Any | None = None  # the Minari id / directory a fresh bc model is cloned from
 
 
 def plan_run(
@@ -727,6 +789,7 @@ def plan_run(
     save_replay_buffer: bool = False,
     resume: bool = False,
     verbose: int = 1,
+    dataset: Any | None = None,
 ) -> RunPlan:
     """Check and resolve the inputs of :func:`train` (which documents them); raises HeliosError on bad input."""
     check_algo(algo)
@@ -750,7 +813,7 @@ def plan_run(
         if snapshot is None:
             raise HeliosError(f"{str(save_path)!r} has no checkpoint to resume from; train with --save-freq to write checkpoints")
         # The run's own settings; only the budget may change.
-        prior, seed = saved.get("prior"), saved.get("seed")
+        prior, seed, dataset = saved.get("prior"), saved.get("seed"), saved.get("dataset")
         eval_freq, eval_episodes = saved.get("eval_freq", eval_freq), saved.get("eval_episodes", eval_episodes)
         save_freq, save_replay_buffer = saved.get("save_freq", save_freq), saved.get("save_replay_buffer", False)
         env_kwargs, tasks = saved.get("env_kwargs"), None
@@ -765,20 +828,34 @@ def plan_run(
     if eval_episodes < 1 and eval_freq > 0:
         raise HeliosError(f"--eval-episodes must be >= 1; got {eval_episodes}")
 
-    # The skill model: the zip's when continuing one, else --prior's.
+    # The skill model / action prior: the zip's when continuing one, else --prior's; a loaded bc
+    # model is not cloned again.
     obs_dim, action_dim = kitchen_dims(resolved_env_kwargs)
     start_from = snapshot.model_path if snapshot is not None else trained_agent
     model: BaseAlgorithm | None = None
-    skill_model = None
+    skill_model = flat_prior = None
     if start_from is not None:
-        if prior is not None and trained_agent is not None and verbose >= 1:
-            print(f"note: -i {trained_agent} brings its own skill model; --prior is not used")
+        if prior is not None and trained_agent is not None and verbose >= 1 and algo in (*SKILL_ALGOS, "flat_prior"):
+            print(f"note: -i {trained_agent} brings its own prior; --prior is not used")
+        if dataset is not None and trained_agent is not None and verbose >= 1 and algo == "bc":
+            print(f"note: -i {trained_agent} continues a cloned policy; --dataset is not used")
         model = load_algorithm(algo, start_from, device=device)
         if algo in SKILL_ALGOS:
             skill_model = _skill_model_of(model)
             check_skill_model_dims(skill_model, obs_dim, action_dim, str(start_from))
+        elif algo == "flat_prior":
+            spec = model.policy.flat_prior_spec  # type: ignore[attr-defined]
+            if (int(spec["obs_dim"]), int(spec["action_dim"])) != (obs_dim, action_dim):
+                raise HeliosError(f"{str(start_from)!r} acts on {spec['obs_dim']}-D observations and {spec['action_dim']}-D "
+                                  f"actions but the env has {obs_dim} and {action_dim}")
     elif algo in SKILL_ALGOS:
         skill_model = load_prior(prior, algo, obs_dim, action_dim)
+    elif algo == "flat_prior":
+        flat_prior = load_flat_prior(prior, obs_dim, action_dim)
+    elif algo == "bc" and dataset is None:
+        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v0)")
+    if algo in ("sac", "bc") and prior is not None and start_from is None:
+        raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for helios, spirl, ssp and flat_prior)")
     horizon = int(skill_model.horizon) if skill_model is not None else 1
     rh = resolve_hyperparams(merged, horizon)
     merged["n_timesteps"] = int_like(merged["n_timesteps"], "n_timesteps (-n)")
@@ -801,6 +878,7 @@ def plan_run(
             "log_folder": str(log_folder), "config_file": None if config_file is None else str(config_file),
             "trained_agent": None if trained_agent is None else str(trained_agent), "device": device,
             "env_kwargs": resolved_env_kwargs,
+            "dataset": dataset_record(dataset) if algo == "bc" and dataset is not None and start_from is None else None,
         }  # fmt: skip
     if snapshot is not None:
         buffer = snapshot.replay_buffer_path
@@ -814,6 +892,7 @@ def plan_run(
         args_record=args_record, skill_model=skill_model if model is None else None, model=model,
         replay_buffer=buffer if buffer is not None and buffer.is_file() else None,
         previous_eval=None if save_path is None else save_path / "evaluations.npz",
+        flat_prior=flat_prior if model is None else None, dataset=dataset if model is None else None,
     )  # fmt: skip
 
 
@@ -839,12 +918,14 @@ def train(
     verbose: int = 1,
     log_interval: int = -1,
     callback: BaseCallback | Sequence[BaseCallback] | None = None,
+    dataset: Any | None = None,
 ) -> TrainResult:
     """Run one Phase II experiment in the RL Zoo layout; returns where it wrote.
 
     Step counts (``n_timesteps``, ``eval_freq``, ``save_freq``) are env steps (module docstring).
 
-    :param prior: skill model (``skill_model.pt``) for helios / spirl / ssp.
+    :param prior: skill model (``skill_model.pt``) for helios / spirl / ssp; the action prior
+        (``flat_prior.pt``) for flat_prior.
     :param hyperparams: ``-params`` overrides of the config entry.
     :param eval_freq: evaluate (deterministic, ``eval_episodes`` episodes) every this many env
         steps; <= 0 disables.
@@ -856,10 +937,12 @@ def train(
         (and replay buffer) to the run's budget, or ``n_timesteps`` if given; the other
         settings come from its ``args.yml`` and ``config.yml``.
     :param callback: extra SB3 callbacks (library use), run after the built-in ones.
+    :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
+        used by ``-i`` / ``resume``, whose zip holds the cloned policy).
     """
     plan = plan_run(
         algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq,
-        log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose,
+        log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset=dataset,
     )  # fmt: skip
     set_random_seed(plan.seed, using_cuda=torch.cuda.is_available())
     save_path = plan.save_path if plan.save_path is not None else new_run_dir(log_folder, algo, env_id)
@@ -880,9 +963,25 @@ def train(
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
         if model is None:
             kwargs = dict(rh.algo_kwargs)
-            if algo in SKILL_ALGOS:
-                kwargs.update(skill_model=plan.skill_model, regularization=REGULARIZATION[algo])
-            model = algo_class(algo)(rh.policy, train_env, seed=plan.seed, device=device, verbose=verbose, **kwargs)
+            common = dict(seed=plan.seed, device=device, verbose=verbose)
+            if algo == "flat_prior":
+                from sb3_helios.baselines import make_flat_prior_model
+
+                model = make_flat_prior_model(train_env, plan.flat_prior, policy=rh.policy, **common, **kwargs)
+            elif algo == "bc":
+                from sb3_helios.baselines import make_bc_model
+
+                if verbose >= 1:
+                    print(f"Cloning the actor from {plan.dataset} ...")
+                model = make_bc_model(train_env, plan.dataset, policy=rh.policy, **common, **kwargs)
+                if verbose >= 1:
+                    info = model.bc_info  # type: ignore[attr-defined]
+                    print(f"Cloned {info['n_steps']} (s, a) pairs, {info['epochs']} epochs: "
+                          f"loss {info['loss_history'][0]:.3f} -> {info['loss_history'][-1]:.3f}")
+            else:
+                if algo in SKILL_ALGOS:
+                    kwargs.update(skill_model=plan.skill_model, regularization=REGULARIZATION[algo])
+                model = algo_class(algo)(rh.policy, train_env, **common, **kwargs)
         else:
             model.set_env(train_env, force_reset=True)
             if not resume:

@@ -57,6 +57,48 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
+@pytest.fixture(scope="module")
+def flat_runs(tmp_path_factory: pytest.TempPathFactory, kitchen_dataset) -> dict[str, Path]:
+    """Short runs of the two flat baselines: FlatPriorSAC (tiny action prior) and BC + SAC."""
+    from sb3_helios.baselines import FlatActionPrior
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("flat_runs")
+    torch.manual_seed(0)
+    prior = FlatActionPrior(59, 9, hidden_size=16, n_hidden=1).save(root / "flat_prior.pt")
+    common = ["-n", "30", "-f", str(root / "logs"), "--seed", "0", "--verbose", "0", "--eval-freq", "0",
+              "--env-kwargs", f"max_episode_steps:{EPISODE}"]  # fmt: skip
+    assert main(["train", "--algo", "flat_prior", "--prior", str(prior), *common, "-params", *TINY]) == 0
+    assert main(["train", "--algo", "bc", "--dataset", str(kitchen_dataset.path), *common, "-params", *TINY, "bc_epochs:1"]) == 0
+    return {algo: root / "logs" / algo / f"{ENV}_1" / f"{ENV}.zip" for algo in ("flat_prior", "bc")}
+
+
+def test_flat_baselines_evaluate_on_the_raw_env(flat_runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sb3_helios.baselines import FlatPriorSAC
+
+    for algo, path in flat_runs.items():
+        out = tmp_path / f"{algo}.json"
+        assert main(["evaluate", str(path), "--episodes", "1", "--stochastic", "--json", str(out)]) == 0
+        report = json.loads(out.read_text())
+        # The run's method is reported; one 9-D action per env step, no skills, no DPM chart.
+        assert report["algo"] == algo and report["n_skills"] == 0 and report["skill_usage"] is None
+        assert report["episode_env_steps"]["mean"] == EPISODE
+    model, family = evaluate_module.load_for_evaluation(flat_runs["flat_prior"])
+    assert family == "flat_prior" and isinstance(model, FlatPriorSAC)
+    env = evaluate_module.make_eval_env(model, family, {"tasks": ["microwave"], "max_episode_steps": EPISODE})
+    assert env.action_space.shape == (9,) and not hasattr(env, "skill_model")  # the raw kitchen env
+    env.close()
+    # A BC zip is an SB3 SAC zip: it evaluates as flat SAC too; a flat-prior zip is neither SAC nor HeliosSAC.
+    assert evaluate_module.load_for_evaluation(flat_runs["bc"], algo="sac")[1] == "sac"
+    capsys.readouterr()
+    for argv, message in [(["evaluate", str(flat_runs["flat_prior"]), "--algo", "helios"], "is a FlatPriorSAC"),
+                          (["evaluate", str(flat_runs["flat_prior"]), "--algo", "sac"], "use --algo flat_prior"),
+                          (["evaluate", str(flat_runs["bc"]), "--algo", "flat_prior"], "is a flat SAC model")]:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (argv, err)
+
+
 def test_helios_report_json_and_skill_usage(runs: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(runs["helios"]), "--episodes", "2", "--json", str(out)]) == 0

@@ -15,7 +15,7 @@ from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.skills.losses import LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
 from sb3_helios.skills.pretrain import (
-    CONFIG_DIR, METRIC_COLUMNS, PretrainConfig, load_config, pretrain,
+    CONFIG_DIR, METRIC_COLUMNS, PretrainConfig, config_kind, load_config, pretrain,
 )
 from sb3_helios.skills.skill_model import SkillModel, gaussian_kl
 
@@ -115,7 +115,13 @@ def test_config_defaults_schedule_and_packaged_files():
     assert kitchen["dpm"]["gamma0"] == 5.0
     spirl = load_config("spirl")
     assert not spirl.dpm.enabled and not any(spirl.dpm.refits_after(e) for e in range(100))
-    assert load_config("flat_prior").net.horizon == 1
+    # flat_prior is the flat baseline's single-step action prior p(a | s), not a skill model.
+    assert config_kind("flat_prior") == "flat_action_prior"
+    assert config_kind("kitchen") == config_kind("spirl") == config_kind(None) == "skill_model"
+    flat = load_config("flat_prior")  # the sections pretrain_flat_prior reads, "kind" dropped
+    assert (flat.net.hidden_size, flat.net.prior_layers, flat.data.obs_dim, flat.optim.epochs) == (128, 6, 59, 100)
+    with pytest.raises(HeliosError, match="kind 'mixture' is unknown"):
+        load_config({"kind": "mixture"})
     explicit = load_config({"dpm": {"refit_epochs": [3]}})
     assert [e for e in range(10) if explicit.dpm.refits_after(e)] == [3]
     assert load_config({"optim": {"lr": "1e-3"}}).optim.lr == 1e-3
@@ -260,3 +266,28 @@ def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monke
                  "--epochs", "1", "--no-progress", "--threads", "1"])
     assert code == 0 and calls == [1]
     assert SkillModel.load(tmp_path / "run" / "skill_model.pt").metadata["dataset_id"] == "tests/synthetic-v0"
+
+
+def test_flat_prior_config_dispatches_to_the_action_prior(kitchen_dataset, tmp_path, capsys):
+    from sb3_helios.baselines import FlatActionPrior
+
+    cfg = tmp_path / "flat.yml"
+    cfg.write_text(yaml.safe_dump({"kind": "flat_action_prior", "net": {"hidden_size": 16, "prior_layers": 1},
+                                   "optim": {"batch_size": 32, "steps_per_epoch": 3}}))
+    out = tmp_path / "flat"
+    argv = ["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--config", str(cfg),
+            "--epochs", "2", "--no-progress"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "flat_prior.pt" in capsys.readouterr().out
+    prior = FlatActionPrior.load(out / "flat_prior.pt")
+    assert (prior.obs_dim, prior.action_dim, prior.hidden_size, prior.n_hidden) == (59, 9, 16, 1)
+    assert len(prior.metadata["metrics"]) == 2 and prior.metadata["dataset_id"] == "tests/kitchen-random-v0"
+    assert not (out / "skill_model.pt").exists() and not (out / "checkpoint.pt").exists()
+    # An existing prior is kept unless --force; the fit has no checkpoint to resume.
+    assert main(argv) == 2 and "already exists" in capsys.readouterr().err
+    assert main(argv + ["--resume"]) == 2 and "drop --resume" in capsys.readouterr().err
+    assert main(argv + ["--force", "--epochs", "1"]) == 0
+    assert len(FlatActionPrior.load(out / "flat_prior.pt").metadata["metrics"]) == 1
+    # The skill-model loop refuses an action-prior config by name.
+    with pytest.raises(HeliosError, match="trains a flat action prior"):
+        pretrain(kitchen_dataset.path, tmp_path / "skills", config="flat_prior")

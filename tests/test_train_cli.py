@@ -13,6 +13,7 @@ from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 from sb3_helios.train import (
+    detect_algo_family,
     env_steps_to_calls,
     latest_run_id,
     load_hyperparams,
@@ -39,6 +40,14 @@ def prior(tmp_path_factory: pytest.TempPathFactory) -> Path:
     config = SkillNetConfig(hidden_size=16, latent_dim=4, horizon=HORIZON, decoder_layers=1, prior_layers=1)
     SkillModel(59, 9, config).save(path)
     return path
+
+
+@pytest.fixture(scope="module")
+def flat_prior(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from sb3_helios.baselines import FlatActionPrior
+
+    torch.manual_seed(0)
+    return FlatActionPrior(59, 9, hidden_size=16, n_hidden=1).save(tmp_path_factory.mktemp("flat") / "flat_prior.pt")
 
 
 def train_args(algo: str, logs: Path, prior: Path | None, n: int = 120, *extra: str) -> list[str]:
@@ -112,6 +121,61 @@ def test_variants_run(tmp_path: Path, prior: Path, algo: str) -> None:
         assert (model.regularization, model.kl_estimator) == expected
 
 
+def test_flat_prior_run_is_a_flat_family(tmp_path: Path, flat_prior: Path) -> None:
+    from sb3_helios.baselines import FlatActionPrior, FlatPriorSAC
+
+    assert main(train_args("flat_prior", tmp_path, flat_prior, 60)) == 0
+    run = tmp_path / "flat_prior" / f"{ENV}_1"
+    zip_path = run / f"{ENV}.zip"
+    assert detect_algo_family(zip_path) == "flat_prior"  # raw env, no skill wrapper, no DPM
+    model = FlatPriorSAC.load(zip_path, device="cpu")
+    assert model.num_timesteps == model.num_env_steps == 60  # one agent step per env step
+    assert model.action_space.shape == (9,) and model.learning_starts == 30
+    assert (model.target_divergence, model.kl_estimator) == (1.0, "mc")  # zoo_configs/flat_prior.yml
+    # The frozen prior in the zip is the one of --prior.
+    expected = FlatActionPrior.load(flat_prior)
+    obs = torch.randn(4, 59)
+    torch.testing.assert_close(model.flat_prior(obs)[0], expected(obs)[0])
+    with np.load(run / "evaluations.npz") as evals:
+        assert list(evals["timesteps"]) == [60] and (evals["ep_lengths"] == EPISODE).all()
+    args = yaml.safe_load((run / ENV / "args.yml").read_text())
+    assert args["prior"] == str(flat_prior.resolve()) and args["skill_horizon"] == 1
+    # -i continues it without --prior, in a new run folder.
+    assert main(train_args("flat_prior", tmp_path, None, 30, "-i", str(zip_path), "--eval-freq", "0")) == 0
+    assert FlatPriorSAC.load(tmp_path / "flat_prior" / f"{ENV}_2" / f"{ENV}.zip").num_timesteps == 90
+    # A flat-prior zip is no skill-space model, and a skill model is no flat prior.
+    assert main(train_args("helios", tmp_path, None, 30, "-i", str(zip_path))) == 2
+
+
+def test_bc_clones_once_then_fine_tunes(tmp_path: Path, kitchen_dataset, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sb3_helios.baselines as baselines
+    from sb3_helios.baselines import BCSAC
+
+    bc = ["-params", *TINY, "bc_epochs:2", "bc_batch_size:32"]  # a second -params replaces the first
+    argv = train_args("bc", tmp_path, None, 60, "--dataset", str(kitchen_dataset.path), "--save-freq", "30", *bc)
+    assert main(argv) == 0
+    run = tmp_path / "bc" / f"{ENV}_1"
+    assert detect_algo_family(run / f"{ENV}.zip") == "sac"  # a BCSAC zip is an SB3 SAC zip
+    model = BCSAC.load(run / f"{ENV}.zip", device="cpu")
+    assert model.num_timesteps == 60 and model.policy_warmup
+    assert model.bc_info["n_steps"] == 24 + 30 + 18 + 26 and len(model.bc_info["loss_history"]) == 2
+    args = yaml.safe_load((run / ENV / "args.yml").read_text())
+    assert args["dataset"] == str(kitchen_dataset.path.resolve())
+    assert yaml.safe_load((run / ENV / "config.yml").read_text())["bc_epochs"] == 2
+
+    # -i and --resume continue the cloned policy: no second cloning.
+    def no_cloning(*args, **kwargs):
+        raise AssertionError("the actor was cloned again")
+
+    monkeypatch.setattr(baselines, "make_bc_model", no_cloning)
+    (run / f"{ENV}.zip").unlink()  # as if the run had crashed after its last checkpoint
+    assert main(["train", "--algo", "bc", "-f", str(tmp_path), "--resume", "-n", "90", "--verbose", "0"]) == 0
+    resumed = BCSAC.load(run / f"{ENV}.zip", device="cpu")
+    assert resumed.num_timesteps == 90 and resumed.bc_info == model.bc_info
+    assert main(train_args("bc", tmp_path, None, 30, "-i", str(run / f"{ENV}.zip"), "--eval-freq", "0")) == 0
+    assert BCSAC.load(tmp_path / "bc" / f"{ENV}_2" / f"{ENV}.zip").num_timesteps == 120
+
+
 def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, prior: Path) -> None:
     from sb3_helios.helios_sac import HeliosSAC
 
@@ -171,9 +235,11 @@ def test_hyperparameter_parsing_and_units() -> None:
     # Callback periods: calls of n_envs skills of L env steps.
     assert env_steps_to_calls(25_000, 10, 1) == 2_500 and env_steps_to_calls(25_000, 10, 4) == 625
     assert env_steps_to_calls(5, 10, 1) == 1 and env_steps_to_calls(0, 10, 1) == -1
-    for algo in ("helios", "spirl", "ssp", "sac"):
+    for algo in ("helios", "spirl", "ssp", "flat_prior", "bc", "sac"):
         assert set(load_hyperparams(algo, ENV)) <= set(valid_hyperparam_keys(algo))
     assert "latent_bound" not in valid_hyperparam_keys("sac")
+    assert "bc_epochs" in valid_hyperparam_keys("bc") and "bc_epochs" not in valid_hyperparam_keys("sac")
+    assert "target_divergence" in valid_hyperparam_keys("flat_prior") and "prior" not in valid_hyperparam_keys("flat_prior")
     with pytest.raises(HeliosError, match="valid keys"):
         load_hyperparams("helios", ENV, overrides={"batchsize": 8})
 
@@ -198,12 +264,18 @@ def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
         "bad task": (base + ["--algo", "sac", "--tasks", "dishes"], "unknown kitchen task"),
         "resume without runs": (base + ["--algo", "sac", "--resume"], "nothing to resume"),
         "-i not a zip": (base + ["--algo", "sac", "-i", str(not_a_model)], "not a Stable-Baselines3 model zip"),
+        "missing flat prior": (base + ["--algo", "flat_prior", "-n", "100"], "needs --prior FLAT_PRIOR.pt"),
+        "skill model as flat prior": (base + ["--algo", "flat_prior", "--prior", str(prior), "-n", "100"], "it is a skill model"),
+        "bc without dataset": (base + ["--algo", "bc", "-n", "100"], "needs --dataset"),
+        "bc key for sac": (base + ["--algo", "sac", "-params", "bc_epochs:3"], "unknown hyperparameter(s) ['bc_epochs']"),
+        "prior for sac": (base + ["--algo", "sac", "--prior", str(prior), "-n", "100"], "uses no prior"),
     }
 
 
 @pytest.mark.parametrize(
     "case", ["prior dims", "not a skill model", "missing prior", "unknown algo", "unknown env", "unknown key",
-             "unknown key in -conf", "-n below one skill", "bad task", "resume without runs", "-i not a zip"],
+             "unknown key in -conf", "-n below one skill", "bad task", "resume without runs", "-i not a zip",
+             "missing flat prior", "skill model as flat prior", "bc without dataset", "bc key for sac", "prior for sac"],
 )  # fmt: skip
 def test_bad_input_is_a_one_line_error(tmp_path: Path, prior: Path, case: str, capsys: pytest.CaptureFixture[str]) -> None:
     argv, message = bad_inputs(tmp_path, prior)[case]

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 EPILOG = """\
-The kind of model (HeliosSAC in skill space, or flat SAC) is read from the zip. Tasks and
+The kind of model (HeliosSAC in skill space, FlatPriorSAC or SAC on raw actions; a BC +
+fine-tune zip is a SAC zip) is read from the zip. Tasks and
 episode length default to those of the training run (<run>/<env>/args.yml), else to the
 default kitchen tasks and 280 steps. Episode i is seeded SEED + i.
 
@@ -21,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser = subparsers.add_parser(
         "evaluate",
         help="evaluate a trained agent: subtasks, success rate, skill usage (+ video)",
-        description="Run episodes of a HeliosSAC or SAC zip on FrankaKitchen-v1 and report the subtasks completed "
+        description="Run episodes of a HeliosSAC, FlatPriorSAC or SAC zip on FrankaKitchen-v1 and report the subtasks completed "
         "(mean / std), the success rate (all tasks done) and, for skill models, how often each DPM component "
         "was chosen (with a pie chart).",
         epilog=EPILOG,
@@ -36,7 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions from the policy")
     parser.add_argument("--json", default=None, metavar="OUT.json", help="write the report as JSON (the pie chart goes beside it)")
     parser.add_argument("--video", default=None, metavar="OUT.mp4", help="render one episode (needs a MuJoCo GL backend: egl / osmesa)")
-    parser.add_argument("--algo", default="auto", metavar="{auto,helios,spirl,ssp,sac}",
+    parser.add_argument("--algo", default="auto", metavar="{auto,helios,spirl,ssp,flat_prior,bc,sac}",
                         help="model kind (default auto: read from the zip)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs, e.g. max_episode_steps:280")

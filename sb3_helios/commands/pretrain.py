@@ -1,4 +1,4 @@
-"""``helios-sb3 pretrain``: Phase I, the skill model and its Dirichlet-process prior."""
+"""``helios-sb3 pretrain``: Phase I, the skill model and its Dirichlet-process prior (or the flat action prior)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="Phase I: pretrain the skill encoder/decoder/prior and the DPM on a Minari dataset",
         description=(
             "Train the skill model on windows of a Minari dataset and write OUT/skill_model.pt, "
-            "OUT/metrics.csv, OUT/checkpoint.pt and OUT/plots/."
+            "OUT/metrics.csv, OUT/checkpoint.pt and OUT/plots/. A config of kind flat_action_prior "
+            "(--config flat_prior) instead fits the flat baseline's single-step action prior p(a | s) "
+            "and writes OUT/flat_prior.pt (its per-epoch metrics are in the artifact's metadata)."
         ),
     )
     parser.add_argument(
@@ -24,7 +26,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
         "--config", default=None,
-        help="YAML file merged onto the reference defaults, or a packaged name: kitchen, spirl, flat_prior",
+        help="YAML file merged onto the reference defaults, or a packaged name: kitchen (HELIOS), spirl, "
+        "flat_prior (the flat action prior, kind: flat_action_prior)",
     )
     parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
@@ -39,15 +42,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run :func:`sb3_helios.skills.pretrain.pretrain` with the parsed arguments."""
     from sb3_helios.common.errors import HeliosError
-    from sb3_helios.skills.pretrain import MODEL_NAME, pretrain
+    from sb3_helios.skills.pretrain import MODEL_NAME, config_kind, pretrain
 
     if args.resume and args.force:
         raise HeliosError("--resume and --force contradict each other; pass one of them")
+    kind = config_kind(args.config)
+    if kind == "flat_action_prior" and args.resume:
+        raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")
     dataset = args.dataset
     if dataset is None:
         from sb3_helios.data.collect import ensure_default_dataset
 
         dataset = ensure_default_dataset()
+    if kind == "flat_action_prior":
+        return _run_flat_prior(args, dataset)
     model = pretrain(
         dataset, args.out, config=args.config, epochs=args.epochs, seed=args.seed, device=args.device,
         resume=args.resume, force=args.force, progress=not args.no_progress, threads=args.threads,
@@ -56,4 +64,26 @@ def run(args: argparse.Namespace) -> int:
         f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} "
         f"(metrics.csv, plots/ beside it)"
     )
+    return 0
+
+
+def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
+    """``--config`` of kind flat_action_prior: :func:`sb3_helios.baselines.pretrain_flat_prior` into OUT/flat_prior.pt."""
+    from pathlib import Path
+
+    from sb3_helios.baselines import pretrain_flat_prior
+    from sb3_helios.baselines.flat_prior import PRIOR_NAME
+    from sb3_helios.common.errors import HeliosError
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise HeliosError(f"output path {str(out)!r} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    prior = pretrain_flat_prior(
+        dataset, out / PRIOR_NAME, config=args.config, epochs=args.epochs, seed=0 if args.seed is None else args.seed,
+        device=args.device, force=args.force, threads=args.threads,
+    )  # fmt: skip
+    last = prior.metadata["metrics"][-1]
+    print(f"flat action prior (NLL {last['nll']:.3f}, validation {last['val_nll']:.3f} nats per step) "
+          f"written to {out / PRIOR_NAME}")
     return 0

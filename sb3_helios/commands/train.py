@@ -1,4 +1,4 @@
-"""``helios-sb3 train``: Phase II runs (HELIOS, SPIRL, SSP, flat SAC) in the RL Zoo layout."""
+"""``helios-sb3 train``: Phase II runs (HELIOS, SPIRL, SSP and the flat baselines) in the RL Zoo layout."""
 
 from __future__ import annotations
 
@@ -15,8 +15,15 @@ timesteps of evaluations.npz count agent steps (skills), as SB3 does.
 Output: <log-folder>/<algo>/<env>_<N>/ with <env>.zip, best_model.zip, evaluations.npz,
 0.monitor.csv (env-level episodes), progress.csv, <env>/config.yml and <env>/args.yml.
 
+Flat baselines (raw 9-D actions, no skill wrapper): flat_prior = FlatPriorSAC regularised
+towards a single-step action prior (--prior flat_prior.pt from `helios-sb3 pretrain --config
+flat_prior`); bc = SAC whose actor is first cloned from --dataset (bc_* config keys set the
+cloning; -i / --resume continue the cloned policy without cloning again); sac = SB3 SAC.
+
 examples:
   helios-sb3 train --algo helios --env FrankaKitchen-v1 --prior runs/prior/skill_model.pt -n 1500000 --seed 0
+  helios-sb3 train --algo flat_prior --prior runs/flat/flat_prior.pt -n 1500000 --seed 0
+  helios-sb3 train --algo bc --dataset helios/kitchen-scripted-v0 -n 1500000 --seed 0
   helios-sb3 train --algo sac -n 1500000 --save-freq 100000 --save-replay-buffer
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --resume
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --tasks "slide cabinet" "hinge cabinet" "top burner"
@@ -28,17 +35,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     # Defaults of None leave the library's defaults in charge.
     parser = subparsers.add_parser(
         "train",
-        help="Phase II: RL in skill space with the pretrained prior (or a flat SAC baseline)",
-        description="Train HELIOS / SPIRL / SSP (HeliosSAC in the skill space of a pretrained prior) or flat SAC "
-        "on FrankaKitchen-v1, with hyperparameters from zoo_configs/<algo>.yml (RL Zoo format, keyed by env id).",
+        help="Phase II: RL in skill space with the pretrained prior (or a flat baseline: flat_prior, bc, sac)",
+        description="Train HELIOS / SPIRL / SSP (HeliosSAC in the skill space of a pretrained prior) or a flat "
+        "baseline (flat_prior, bc, sac) on FrankaKitchen-v1, with hyperparameters from zoo_configs/<algo>.yml "
+        "(RL Zoo format, keyed by env id).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     # Checked by the library (one-line HeliosError listing the valid ones), not by argparse choices.
-    parser.add_argument("--algo", required=True, metavar="{helios,spirl,ssp,sac}",
-                        help="method: helios, spirl, ssp (skill space) or sac (flat)")
+    parser.add_argument("--algo", required=True, metavar="{helios,spirl,ssp,flat_prior,bc,sac}",
+                        help="method: helios, spirl, ssp (skill space) or flat_prior, bc, sac (flat)")
     parser.add_argument("--env", default="FrankaKitchen-v1", help="environment id (default FrankaKitchen-v1)")
-    parser.add_argument("--prior", default=None, help="skill model from `helios-sb3 pretrain` (required for helios/spirl/ssp)")
+    parser.add_argument(
+        "--prior", default=None,
+        help="from `helios-sb3 pretrain`: skill_model.pt (required for helios/spirl/ssp) or flat_prior.pt (flat_prior)",
+    )  # fmt: skip
+    parser.add_argument("--dataset", default=None, help="bc: Minari dataset id or directory to clone the actor from")
     parser.add_argument(
         "-n", "--n-timesteps", default=None, metavar="ENV_STEPS",
         help="budget in ENV steps (default: n_timesteps of the config); divided by the skill horizon L",
@@ -109,5 +121,6 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         verbose=args.verbose,
         log_interval=args.log_interval,
+        dataset=args.dataset,
     )
     return 0

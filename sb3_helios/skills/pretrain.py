@@ -45,6 +45,10 @@ CHECKPOINT_FORMAT = "sb3-helios-pretrain-checkpoint"
 CHECKPOINT_VERSION = 1
 #: Packaged configs that ``config="<name>"`` resolves to.
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs" / "pretrain"
+#: What a config trains, from its optional top-level ``kind`` key: a skill model (default, this
+#: module's :func:`pretrain`) or the flat baseline's single-step action prior
+#: (``sb3_helios.baselines.pretrain_flat_prior``, which reads the data, optim and four net keys).
+CONFIG_KINDS = ("skill_model", "flat_action_prior")
 
 METRIC_COLUMNS = (
     "epoch", "loss", "rec_loss", "kl_dpm", "kl_prior", "num_clusters", "val_rec_loss",
@@ -264,9 +268,29 @@ def load_config(source: Any = None, overrides: dict[str, Any] | None = None) -> 
     """A :class:`PretrainConfig` from None (defaults), a dict, a YAML path or a packaged name.
 
     :param source: ``None``, a ``PretrainConfig``, a mapping of sections, a path to a YAML file,
-        or the name of a packaged config (``kitchen``, ``spirl``, ``flat_prior``).
+        or the name of a packaged config (``kitchen``, ``spirl``, ``flat_prior``). A top-level
+        ``kind`` key is checked (:data:`CONFIG_KINDS`; see :func:`config_kind`) and dropped.
     :param overrides: sections merged on top (e.g. ``{"optim": {"epochs": 3}}``).
     """
+    values = dict(_config_values(source))
+    _check_kind(values.pop("kind", CONFIG_KINDS[0]))
+    return PretrainConfig.from_dict(_deep_merge(values, overrides or {}))
+
+
+def config_kind(source: Any = None) -> str:
+    """What the config ``source`` (as :func:`load_config` takes it) trains: one of :data:`CONFIG_KINDS`."""
+    values = _config_values(source)
+    return _check_kind(values.get("kind", CONFIG_KINDS[0]))
+
+
+def _check_kind(kind: Any) -> str:
+    if kind not in CONFIG_KINDS:
+        raise HeliosError(f"pretrain config kind {kind!r} is unknown; use one of: {', '.join(CONFIG_KINDS)}")
+    return str(kind)
+
+
+def _config_values(source: Any) -> dict[str, Any]:
+    """The raw sections of a config source (a PretrainConfig, None, a mapping, a YAML path or a packaged name)."""
     if isinstance(source, PretrainConfig):
         values = source.to_dict()
     elif source is None:
@@ -287,7 +311,7 @@ def load_config(source: Any = None, overrides: dict[str, Any] | None = None) -> 
             raise HeliosError(f"pretrain config {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
         if not isinstance(values, dict):
             raise HeliosError(f"pretrain config {str(path)!r} must be a mapping of sections")
-    return PretrainConfig.from_dict(_deep_merge(values, overrides or {}))
+    return values
 
 
 # --------------------------------------------------------------------------- helpers
@@ -607,6 +631,11 @@ def pretrain(
     if out_dir.exists() and not out_dir.is_dir():
         raise HeliosError(f"output path {str(out_dir)!r} exists and is not a directory")
 
+    if config_kind(config) != "skill_model":
+        raise HeliosError(
+            f"pretrain config {str(config)!r} trains a flat action prior (kind: flat_action_prior), not a skill model; "
+            "run `helios-sb3 pretrain --config` with it (or sb3_helios.baselines.pretrain_flat_prior)"
+        )
     ckpt = None
     stale: list[Path] = []
     if resume:

@@ -1,6 +1,12 @@
-# Phase I baseline 'flat prior': single-step skills (L = 1) with one Gaussian prior, i.e. a
-# state-conditioned prior over single actions' latents; no DPM.
+# Phase I of the flat-prior baseline: a single-step action prior p(a | s), a diagonal Gaussian over
+# the pre-tanh action u = atanh(a) from an MLP on the state (the skill prior's network), fit by
+# maximum likelihood to every (s, a) pair of the play data. Artifact: OUT/flat_prior.pt, read by
+# `helios-sb3 train --algo flat_prior --prior OUT/flat_prior.pt` (sb3_helios.baselines).
 # Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v0 --out runs/flat --config flat_prior
+# Not a skill model: there is no encoder, decoder, latent space, skill horizon or DPM, so only the
+# data and optim sections and the four net keys below are read.
+
+kind: flat_action_prior   # dispatches `helios-sb3 pretrain` to sb3_helios.baselines.pretrain_flat_prior
 
 data:
   obs_key: observation    # the 59-D vector of FrankaKitchen-v1's dict observation
@@ -9,18 +15,11 @@ data:
   val_fraction: 0.01      # 99 % / 1 % split by episode (>= 1 validation episode)
   split_seed: 0
   normalize_obs: true     # deviation: the reference does not normalise states
-  val_windows: 2048
 
 net:
-  latent_dim: 10          # nz
-  horizon: 1              # flat: one action per skill
-  hidden_size: 128
-  encoder_cell: gru       # the paper's GRU (the stored reference code has an LSTM)
-  encoder_uses_states: true   # concat(a_t, s_t) per encoder step, as the reference
-  decoder_layers: 5       # closed-loop MLP on concat(s_t, z), BatchNorm + LeakyReLU(0.2)
-  prior_layers: 6         # p(z | s_0): MLP
-  batch_norm: true
-  squash_actions: true    # tanh in training and at run time (the reference only at run time)
+  hidden_size: 128        # the skill prior's MLP: 128 wide ...
+  prior_layers: 6         # ... 6 hidden layers ...
+  batch_norm: true        # ... BatchNorm + LeakyReLU(0.2)
   log_std_bounds: [-10.0, 2.0]
 
 optim:
@@ -30,18 +29,3 @@ optim:
   steps_per_epoch: null   # null: train steps // batch_size (one pass over the data's steps)
   weight_decay: 0.0
   grad_clip_norm: null
-
-loss:
-  rec_weight: 1.0         # zeta1: MSE of the reconstructed actions
-  kl_weight: 5.0e-4       # zeta2 = beta: KL(q || DPM), N(0, I) before the first fit
-  prior_weight: 1.0       # zeta3: KL(q.detach() || p(z | s_0))
-  dpm_kl_reduction: sum   # over latent dims, then mean over the batch (HELIOS)
-  normal_kl_reduction: mean   # mean over batch x dims (SPIRL)
-  prior_kl_reduction: mean
-
-dpm:
-  enabled: false
-
-plots:
-  enabled: true
-  tsne_samples: 2000

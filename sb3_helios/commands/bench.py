@@ -1,0 +1,118 @@
+"""``helios-sb3 bench``: the learning benchmark, methods x seeds x env-step budget, one evaluation protocol."""
+
+from __future__ import annotations
+
+import argparse
+
+METHODS = ("helios", "spirl", "ssp", "flat_prior", "bc", "sac")
+
+EPILOG = """\
+Pretraining is part of the run: the helios prior (config kitchen), the spirl prior (config
+spirl; also the skill space of ssp) and the flat action prior (config flat_prior) are each
+pretrained once, seed 0, in OUT/priors/, unless given (--prior-helios / --prior-spirl /
+--prior-flat). Each run evaluates the deterministic and the stochastic policy every
+--eval-freq env steps (and before training) for --eval-episodes episodes each.
+
+Resumable: calling it again skips finished runs (their final zip holds the budget), resumes
+interrupted ones from their newest checkpoint (every --checkpoint-freq env steps, or the zip
+saved on Ctrl-C) and rebuilds the report. The settings results depend on (dataset, tasks,
+evaluation, hyperparameters, pretraining) are kept in OUT/bench.yml and must be repeated.
+
+Output in OUT: evaluations.csv (every evaluation point), learning_curves.png, results.md (final
+numbers beside the paper's), phase1/ (each prior's metrics and the loss / DPM-cluster curves),
+logs/ (one log per pretraining and run), runs/<method>/seed_<k>/ (RL Zoo run folders).
+
+examples:
+  helios-sb3 bench                                     # the paper's protocol: 6 methods x 5 seeds x 1.5M env steps
+  helios-sb3 bench --methods helios spirl --seeds 0 1 2 -n 500000 --workers 4
+  helios-sb3 bench --prior-helios runs/skills/skill_model.pt --methods helios
+  helios-sb3 bench --out bench/results/zero_shot --tasks microwave kettle "bottom burner" "light switch" \\
+      --eval-tasks "slide cabinet" "hinge cabinet" "top burner" --methods helios spirl
+  helios-sb3 bench -n 2000 --eval-freq 500 --eval-episodes 2 --pretrain-epochs 1 \\
+      --pretrain-params optim.steps_per_epoch:5 -params learning_starts:200 bc.bc_epochs:1   # a smoke test
+"""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    # Kept light: every helios-sb3 call builds this parser; the library loads in run().
+    parser = subparsers.add_parser(
+        "bench",
+        help="the learning benchmark: every method x seeds on FrankaKitchen-v1, curves and a results table",
+        description="Pretrain the priors, train helios / spirl / ssp / flat_prior / bc / sac for several seeds in "
+        "parallel worker processes, evaluate all with the same protocol, and write evaluations.csv, "
+        "learning_curves.png and results.md.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), metavar="METHOD",
+                        help=f"methods to run (default all: {' '.join(METHODS)})")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="training seeds (default 0 1 2 3 4)")
+    parser.add_argument("-n", "--n-timesteps", default="1.5e6", metavar="ENV_STEPS", help="env-step budget per run (default 1.5e6)")
+    parser.add_argument("--dataset", default="helios/kitchen-scripted-v0",
+                        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v0, collected if missing)")
+    parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
+    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)")
+    parser.add_argument(
+        "--pretrain-params", nargs="+", default=None, metavar="[PRIOR.]SECTION.KEY:VALUE",
+        help="pretraining config overrides for every prior (optim.batch_size:64) or one (helios.dpm.gamma0:2)",
+    )  # fmt: skip
+    parser.add_argument("--prior-helios", default=None, metavar="SKILL_MODEL.pt", help="use this helios prior (no pretraining)")
+    parser.add_argument("--prior-spirl", default=None, metavar="SKILL_MODEL.pt", help="use this spirl prior (spirl and ssp)")
+    parser.add_argument("--prior-flat", default=None, metavar="FLAT_PRIOR.pt", help="use this flat action prior (flat_prior)")
+    parser.add_argument("--eval-freq", type=int, default=25_000, metavar="ENV_STEPS", help="env steps between evaluations (default 25000)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation and mode (default 10)")
+    parser.add_argument("--tasks", nargs="+", default=None, help="training tasks (default: microwave kettle 'bottom burner' 'light switch')")
+    parser.add_argument("--eval-tasks", nargs="+", default=None, help="evaluate on these tasks instead (zero-shot transfer)")
+    parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs, e.g. max_episode_steps:280")
+    parser.add_argument(
+        "-params", "--hyperparams", nargs="+", default=None, metavar="[METHOD.]KEY:VALUE",
+        help="zoo-config overrides for every method (batch_size:64) or one (bc.bc_epochs:10)",
+    )  # fmt: skip
+    parser.add_argument("--checkpoint-freq", type=int, default=100_000, metavar="ENV_STEPS",
+                        help="env steps between checkpoints, what an interrupted run resumes from (default 100000)")
+    parser.add_argument("--no-replay-buffer", action="store_true",
+                        help="do not save replay buffers with checkpoints (a resumed run starts with an empty buffer)")
+    parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
+    parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
+    parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
+    parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads per worker (default 1; -1: torch's default)")
+    parser.add_argument("--report-only", action="store_true", help="rebuild the report from the runs on disk; train nothing")
+    parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: progress (default 1)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from sb3_helios.benchmark import parse_method_params, parse_pretrain_params, run_learning_benchmark
+    from sb3_helios.train import int_like, parse_key_values
+
+    priors = {"helios": args.prior_helios, "spirl": args.prior_spirl, "flat_prior": args.prior_flat}
+    result = run_learning_benchmark(
+        out_dir=args.out,
+        methods=args.methods,
+        seeds=args.seeds,
+        n_timesteps=int_like(args.n_timesteps, "-n"),
+        dataset=args.dataset,
+        workers=args.workers,
+        pretrain_epochs=args.pretrain_epochs,
+        pretrain_overrides=parse_pretrain_params(args.pretrain_params),
+        priors={k: v for k, v in priors.items() if v is not None},
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        tasks=args.tasks,
+        eval_tasks=args.eval_tasks,
+        env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
+        hyperparams=parse_method_params(args.hyperparams, args.methods),
+        checkpoint_freq=args.checkpoint_freq,
+        save_replay_buffer=not args.no_replay_buffer,
+        keep_replay_buffers=args.keep_replay_buffers,
+        keep_checkpoints=args.keep_checkpoints,
+        device=args.device,
+        num_threads=args.num_threads,
+        report_only=args.report_only,
+        verbose=args.verbose,
+    )
+    print(f"results: {result.results_md}\ncurves: {result.learning_curves}\nevaluations: {result.evaluations_csv}")
+    for outcome in result.failed:
+        print(f"{outcome.status}: {outcome.method} seed {outcome.seed}: {outcome.error} (log {outcome.log_path})")
+    return 1 if result.failed else 0

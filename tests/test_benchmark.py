@@ -1,0 +1,194 @@
+"""The learning benchmark: every method on the real FrankaKitchen-v1 with tiny priors and budgets, report, resumability."""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+import yaml
+
+from sb3_helios.benchmark import (
+    CSV_COLUMNS,
+    METHODS,
+    parse_method_params,
+    RunSpec,
+    parse_pretrain_params,
+    prior_overrides,
+    read_rows,
+    run_learning_benchmark,
+    run_state,
+)
+from sb3_helios.cli import main
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.train import zip_data
+
+ENV = "FrankaKitchen-v1"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+BUDGET, EVAL_FREQ = 60, 30
+# Tiny priors (1 epoch of 3 steps) and networks: the pipeline, not the learning, is under test.
+PRETRAIN = {"net": {"hidden_size": 16, "prior_layers": 1, "decoder_layers": 1, "latent_dim": 4},
+            "optim": {"steps_per_epoch": 3, "batch_size": 16}, "plots": {"enabled": False}}  # fmt: skip
+TINY = {"learning_starts": 20, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def bench_kwargs(out: Path, dataset: Path, **changes: Any) -> dict[str, Any]:
+    kwargs = dict(
+        out_dir=out, methods=METHODS, seeds=[0], n_timesteps=BUDGET, dataset=dataset, workers=2, pretrain_epochs=1,
+        pretrain_overrides=PRETRAIN, eval_freq=EVAL_FREQ, eval_episodes=1, env_kwargs={"max_episode_steps": 30},
+        hyperparams={m: dict(TINY, **({"bc_epochs": 1} if m == "bc" else {})) for m in METHODS},
+        checkpoint_freq=EVAL_FREQ, verbose=0,
+    )  # fmt: skip
+    kwargs.update(changes)
+    return kwargs
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory: pytest.TempPathFactory, kitchen_dataset) -> tuple[Path, Any, Path]:
+    """One benchmark of all six methods, one seed each (two worker processes)."""
+    out = tmp_path_factory.mktemp("bench") / "learning"
+    result = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path))
+    return out, result, kitchen_dataset.path
+
+
+def final_zip(out: Path, method: str, seed: int = 0) -> Path:
+    return out / "runs" / method / f"seed_{seed}" / method / f"{ENV}_1" / f"{ENV}.zip"
+
+
+def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, Path]) -> None:
+    out, result, _ = bench
+    assert [(o.method, o.status) for o in result.runs] == [(m, "trained") for m in METHODS], result.runs
+    with open(out / "evaluations.csv", newline="") as handle:
+        reader = csv.DictReader(handle)
+        assert tuple(reader.fieldnames) == CSV_COLUMNS
+        raw = list(reader)
+    rows = read_rows(out / "evaluations.csv")
+    assert len(raw) == len(rows) == len(METHODS) * 3 * 2
+    for method in METHODS:
+        mine = [r for r in rows if r["method"] == method]
+        # Before training and every EVAL_FREQ env steps; both policies at every point.
+        assert sorted({(r["env_steps"], r["mode"]) for r in mine}) == [
+            (s, m) for s in (0, 30, 60) for m in ("deterministic", "stochastic")
+        ]
+        assert all(r["seed"] == 0 and r["episodes"] == 1 and 0 <= r["mean_subtasks"] <= 4 for r in mine)
+        assert all(0.0 <= r["success_rate"] <= 1.0 and r["std_subtasks"] == 0.0 for r in mine)  # one episode
+        walls = [r["wall_time_s"] for r in mine if r["mode"] == "deterministic"]
+        assert walls[0] == 0.0 and walls == sorted(walls) and walls[-1] > 0
+        # The run reached its budget: 60 env steps (skills of L = 10 for the skill methods).
+        assert zip_data(final_zip(out, method))["num_timesteps"] == (6 if method in ("helios", "spirl", "ssp") else 60)
+        assert (out / "logs" / f"{method}_seed0.log").stat().st_size > 0
+        # A finished run keeps no intermediate checkpoints or replay buffers.
+        assert not list(final_zip(out, method).parent.glob("rl_model_*")) and not list(final_zip(out, method).parent.glob("*.pkl"))
+    for name, artifact in (("helios", "skill_model.pt"), ("spirl", "skill_model.pt"), ("flat_prior", "flat_prior.pt")):
+        assert (out / "priors" / name / artifact).is_file() and (out / "logs" / f"pretrain_{name}.log").is_file()
+        assert (out / "phase1" / f"{name}_metrics.csv").is_file()
+    for png in (out / "learning_curves.png", out / "phase1" / "phase1.png"):
+        assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 5000
+    md = (out / "results.md").read_text()
+    for method in METHODS:
+        assert f"| {method} | 1 | 60 |" in md
+    assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
+    assert "| helios | helios |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md
+    settings = yaml.safe_load((out / "bench.yml").read_text())
+    assert settings["eval_tasks"] == settings["tasks"] and settings["hyperparams"]["bc"]["bc_epochs"] == 1
+
+
+def test_a_second_invocation_redoes_nothing(bench: tuple[Path, Any, Path]) -> None:
+    out, _, dataset = bench
+    stamps = {m: final_zip(out, m).stat().st_mtime_ns for m in METHODS}
+    prior_stamp = (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns
+    before = read_rows(out / "evaluations.csv")
+    start = time.perf_counter()
+    result = run_learning_benchmark(**bench_kwargs(out, dataset))
+    assert [o.status for o in result.runs] == ["done"] * len(METHODS)
+    assert time.perf_counter() - start < 30  # no worker, no pretraining: only the report
+    assert {m: final_zip(out, m).stat().st_mtime_ns for m in METHODS} == stamps
+    assert (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns == prior_stamp
+    assert read_rows(out / "evaluations.csv") == before
+
+
+def test_a_larger_budget_resumes_the_run_and_keeps_its_curve(bench: tuple[Path, Any, Path]) -> None:
+    out, _, dataset = bench
+    before = [r for r in read_rows(out / "evaluations.csv") if r["method"] == "sac"]
+    result = run_learning_benchmark(**bench_kwargs(out, dataset, methods=["sac"], n_timesteps=90, workers=1))
+    assert [(o.method, o.status) for o in result.runs] == [("sac", "resumed")]
+    assert zip_data(final_zip(out, "sac"))["num_timesteps"] == 90
+    after = read_rows(out / "evaluations.csv")
+    sac = [r for r in after if r["method"] == "sac"]
+    assert sac[: len(before)] == before and sorted({r["env_steps"] for r in sac}) == [0, 30, 60, 90]
+    assert {r["method"] for r in after} == set(METHODS)  # the report still covers every run in the folder
+    args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
+    assert args["n_timesteps"] == 90
+
+
+def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[Path, Any, Path], tmp_path: Path) -> None:
+    import shutil
+
+    out, _, _ = bench
+    folder = tmp_path / "seed_0"
+    shutil.copytree(out / "runs" / "helios" / "seed_0", folder)
+    run_dir = folder / "helios" / f"{ENV}_1"
+    spec = RunSpec("helios", 0, BUDGET, str(folder), str(tmp_path / "log"), None, None, {}, {}, {}, EVAL_FREQ, 1,
+                   EVAL_FREQ, True, False, False, "cpu", 1, 0)  # fmt: skip
+    assert run_state(spec) == "done"
+    spec.n_timesteps = 2 * BUDGET
+    assert run_state(spec) == "resume"  # the final zip (as Ctrl-C saves it) is short of the budget
+    (run_dir / f"{ENV}.zip").rename(run_dir / "rl_model_3_steps.zip")  # a crash after a checkpoint
+    assert run_state(spec) == "resume"
+    (run_dir / "rl_model_3_steps.zip").unlink()
+    assert run_state(spec) == "new"  # nothing to resume from: started over
+
+
+def test_settings_that_change_results_are_refused(bench: tuple[Path, Any, Path]) -> None:
+    out, _, dataset = bench
+    with pytest.raises(HeliosError, match="other settings.*eval_episodes: 1 -> 3"):
+        run_learning_benchmark(**bench_kwargs(out, dataset, eval_episodes=3))
+    with pytest.raises(HeliosError, match="unknown method"):
+        run_learning_benchmark(**bench_kwargs(out, dataset, methods=["ppo"]))
+    with pytest.raises(HeliosError, match="does not exist"):
+        run_learning_benchmark(**bench_kwargs(out, dataset, priors={"helios": out / "missing.pt"}))
+
+
+def test_report_only_from_the_cli(bench: tuple[Path, Any, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    out, _, _ = bench
+    (out / "results.md").unlink()
+    assert main(["bench", "--out", str(out), "--report-only", "--methods", "sac", "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "results.md" in capsys.readouterr().out and "| helios | 1 |" in md
+    # The folder's settings describe the runs, not this call's defaults (1.5M env steps, --methods sac).
+    assert "Budget 90 env steps" in md and "| helios | helios |" in md
+
+
+def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) -> None:
+    out = tmp_path / "zero_shot"
+    run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["sac"], n_timesteps=30, workers=1,
+                                          tasks=["microwave", "kettle"], eval_tasks=["slide cabinet"]))  # fmt: skip
+    settings = yaml.safe_load((out / "bench.yml").read_text())
+    assert settings["tasks"] == ["microwave", "kettle"] and settings["eval_tasks"] == ["slide cabinet"]
+    assert "Tasks evaluated: slide cabinet (1 subtasks); trained on: microwave, kettle" in (out / "results.md").read_text()
+    assert all(r["mean_subtasks"] <= 1 for r in read_rows(out / "evaluations.csv"))
+    run_args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
+    assert run_args["env_kwargs"]["tasks"] == ["microwave", "kettle"]  # trained on --tasks
+
+
+def test_parameter_parsing() -> None:
+    per_method = parse_method_params(["bc.bc_epochs:3", "batch_size:64", "sac.batch_size:8"], ["bc", "sac"])
+    assert per_method == {"bc": {"bc_epochs": 3, "batch_size": 64}, "sac": {"batch_size": 8}}
+    with pytest.raises(HeliosError, match="prefix a key meant for one method"):
+        parse_method_params(["bc_epochs:3"], ["bc", "sac"])
+    with pytest.raises(HeliosError, match="unknown method 'ppo'"):
+        parse_method_params(["ppo.batch_size:3"], ["sac"])
+    nested = parse_pretrain_params(["optim.batch_size:64", "helios.dpm.gamma0:2.0"])
+    assert nested == {"optim": {"batch_size": 64}, "helios": {"dpm": {"gamma0": 2.0}}}
+    assert prior_overrides(nested, "helios") == {"optim": {"batch_size": 64}, "dpm": {"gamma0": 2.0}}
+    assert prior_overrides(nested, "spirl") == {"optim": {"batch_size": 64}}
+    with pytest.raises(HeliosError, match="SECTION.KEY:VALUE"):
+        parse_pretrain_params(["batch_size:64"])
