@@ -9,7 +9,7 @@
 Results go to ``bench/results/collect_bench.{json,md}`` and ``collect_full.{json,md}``.
 
     python bench/collect_bench.py --steps 3000
-    python bench/collect_bench.py --summary ~/.minari/datasets/helios/kitchen-scripted-v0
+    python bench/collect_bench.py --summary ~/.minari/datasets/helios/kitchen-scripted-v1
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ def main() -> None:
     parser.add_argument("--skip-rates", action="store_true")
     parser.add_argument("--summary", help="dataset directory (or its collect_summary.json) to report")
     parser.add_argument("--run-full", action="store_true", help="run a full default collection too")
-    parser.add_argument("--out", default="helios/kitchen-scripted-v0")
+    parser.add_argument("--out", default="helios/kitchen-scripted-v1")
     parser.add_argument("--episodes", type=int, default=600)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()

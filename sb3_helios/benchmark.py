@@ -47,6 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_path, atomic_write_text
+from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.train import (
     ALGO_FAMILY,
@@ -75,7 +76,7 @@ PRETRAIN_SECTIONS: tuple[str, ...] = ("data", "net", "optim", "loss", "dpm", "pl
 PAPER_RESULTS: dict[str, str] = {"helios": "> 3.7", "spirl": "below HELIOS", "ssp": "< 0.5", "flat_prior": "not reported",
                                  "bc": "< 0.5", "sac": "< 0.5"}  # fmt: skip
 PAPER_BUDGET = 1_500_000
-DEFAULT_DATASET = "helios/kitchen-scripted-v0"
+DEFAULT_DATASET = DEFAULT_DATASET_ID
 DEFAULT_OUT = Path("bench") / "results" / "learning"
 DEFAULT_BUDGET = PAPER_BUDGET
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)

@@ -853,7 +853,7 @@ def plan_run(
     elif algo == "flat_prior":
         flat_prior = load_flat_prior(prior, obs_dim, action_dim)
     elif algo == "bc" and dataset is None:
-        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v0)")
+        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v1)")
     if algo in ("sac", "bc") and prior is not None and start_from is None:
         raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for helios, spirl, ssp and flat_prior)")
     horizon = int(skill_model.horizon) if skill_model is not None else 1

@@ -23,7 +23,7 @@ cloning; -i / --resume continue the cloned policy without cloning again); sac = 
 examples:
   helios-sb3 train --algo helios --env FrankaKitchen-v1 --prior runs/prior/skill_model.pt -n 1500000 --seed 0
   helios-sb3 train --algo flat_prior --prior runs/flat/flat_prior.pt -n 1500000 --seed 0
-  helios-sb3 train --algo bc --dataset helios/kitchen-scripted-v0 -n 1500000 --seed 0
+  helios-sb3 train --algo bc --dataset helios/kitchen-scripted-v1 -n 1500000 --seed 0
   helios-sb3 train --algo sac -n 1500000 --save-freq 100000 --save-replay-buffer
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --resume
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --tasks "slide cabinet" "hinge cabinet" "top burner"

@@ -7,7 +7,7 @@ observations (``observation``, ``achieved_goal``, ``desired_goal``), actions Box
 
 Output layout. ``out`` is either
 
-* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v0``): the dataset goes
+* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v1``): the dataset goes
   to ``$MINARI_DATASETS_PATH/<id>/data`` and loads with ``minari.load_dataset(id)``; or
 * a filesystem path (anything that is not such an id: absolute, ``./x``, or without the
   ``-vN`` suffix): a directory holding ``data/`` that loads with
@@ -44,7 +44,7 @@ from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController
 from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, SKILL_TYPICAL_STEPS, make_skill
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
-DEFAULT_DATASET_ID = "helios/kitchen-scripted-v0"
+DEFAULT_DATASET_ID = "helios/kitchen-scripted-v1"
 DEFAULT_EPISODES = 600
 #: Episode length of the official mixed data.
 DEFAULT_EPISODE_STEPS = 450

@@ -34,17 +34,17 @@ from sb3_helios.data.kitchen_controller import (
 #: Most env steps a skill may take (its time-out); the chain planner budgets with these.
 SKILL_STEP_BUDGET: dict[str, int] = {
     "microwave": 160,
-    "kettle": 165,
+    "kettle": 200,
     "bottom burner": 110,
     "top burner": 110,
-    "light switch": 90,
+    "light switch": 130,
     "slide cabinet": 100,
     "hinge cabinet": 300,
 }
 #: Typical steps a skill takes from a neutral pose (measured); used to plan chains.
 SKILL_TYPICAL_STEPS: dict[str, int] = {
     "microwave": 105,
-    "kettle": 130,
+    "kettle": 140,
     "bottom burner": 65,
     "top burner": 55,
     "light switch": 60,
@@ -177,24 +177,53 @@ class TopBurnerSkill(KnobSkill):
 
 
 class LightSwitchSkill(ScriptedSkill):
-    """Push the light switch to the left (-x) with the closed hand."""
+    """Push the light switch lever to the left (-x) with the closed hand.
+
+    The lever is a horizontal capsule (radius 2.1 cm) at z 2.28 turning about a vertical
+    hinge: each push step corrects y and z in full (a far push target would let them drift
+    and the hand ride over the lever), and a push that stalls or slides off is retried
+    from behind the lever where it is now.
+    """
 
     task = "light switch"
+    attempts = 2
+
+    def _lever_x(self) -> float:
+        """World x of the lever's free end (it moves -x as the switch turns on)."""
+        return float(self.data.site_xpos[self.c.model.site("light_site").id][0])
+
+    def _switch_angle(self) -> float:
+        """The switch joint angle (it turns on towards negative)."""
+        return float(self.data.qpos[OBS_ELEMENT_INDICES[self.task][0]])
 
     def run(self) -> Iterator[np.ndarray]:
         y = 0.60 + self.jitter(0.01)
-        z = 2.28 + self.jitter(0.01)
-        start = np.array([-0.32 + self.jitter(0.01), y, z])
-        pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.03)])
+        z = 2.275 + self.jitter(0.007)
         rot = HAND_FORWARD
-        yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=45, step=0.07)
-        yield from self.move(start, rot, FINGER_CLOSED, tol=0.012, max_steps=20, step=0.03)
-        end = np.array([-0.50, y, z])
+        lever0 = self._lever_x()
         stop = self.pick(0.1, 0.18)
-        for _ in range(30):
-            if task_done(self.data, self.task, margin=stop):
+        push_step = self.pick(0.02, 0.03)
+        for attempt in range(self.attempts):
+            start = np.array([-0.32 + (self._lever_x() - lever0) + self.jitter(0.01), y, z])
+            pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.02)])
+            if attempt > 0:
+                pre[2] = z  # come back level: the first try rode up or stalled
+            yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=45, step=0.07)
+            yield from self.move(start, rot, FINGER_CLOSED, tol=0.01, max_steps=20, step=0.03)
+            stall = 0
+            for _ in range(30):
+                if task_done(self.data, self.task, margin=stop):
+                    break
+                pad = self.c.pad_position()
+                if abs(pad[2] - z) > 0.02 or pad[0] < -0.5 or stall > 5:
+                    break  # slid off the lever or jammed: retry
+                before = self._switch_angle()
+                yield self.act(np.array([pad[0] - push_step, y, z]), rot, FINGER_CLOSED, step=push_step * 1.2)
+                stall = stall + 1 if self._switch_angle() > before - 0.003 else 0
+            if task_done(self.data, self.task, margin=0.05):
                 break
-            yield self.act(end, rot, FINGER_CLOSED, step=self.pick(0.02, 0.03))
+            here = self.c.pad_position()
+            yield from self.move(here + np.array([0.0, -0.07, 0.0]), rot, FINGER_CLOSED, tol=0.02, max_steps=8)
         here = self.c.pad_position()
         yield from self.move(here + np.array([0.03, -0.12, 0.0]), rot, FINGER_CLOSED, tol=0.03, max_steps=10)
 
@@ -338,25 +367,78 @@ class HingeCabinetSkill(DoorSkill):
 
 
 class KettleSkill(ScriptedSkill):
-    """Carry the kettle by its top handle to the top-left burner (fingers split vertically)."""
+    """Carry the kettle by its top handle to the top-left burner (fingers split vertically).
+
+    The handle's collision capsule (radius 3.2 cm) leaves only ~6 mm of clearance on each
+    side between the open fingers, so the hand enters straight along +y from an aligned
+    entry point with the bar centred in the finger gap, checks that the bar sits deep
+    between the pads before closing, and backs off and retries when it does not (or when
+    the kettle does not rise with the hand).
+    """
 
     task = "kettle"
+    attempts = 3
+    #: Centre of the open finger gap in the hand's y axis (world z here; fingers are unequal).
+    gap_centre = -0.001
+    #: Handle depth along the approach axis (hand frame) between the pads: good grasp range.
+    depth_range = (-0.01, 0.042)
+
+    def _handle(self) -> np.ndarray:
+        return self.data.site_xpos[self.c.model.site("kettle_site").id].copy()
+
+    def _handle_in_hand(self) -> np.ndarray:
+        """The handle position in the ``end_effector`` site frame."""
+        sid = self.c.site_id
+        rot = self.data.site_xmat[sid].reshape(3, 3)
+        return rot.T @ (self._handle() - self.data.site_xpos[sid])
 
     def run(self) -> Iterator[np.ndarray]:
-        site = self.c.model.site("kettle_site").id
-        handle = self.data.site_xpos[site].copy()
         rot = HAND_FORWARD_VERTICAL
-        grasp = handle + np.array([self.jitter(0.02), -0.005, 0.008 + self.jitter(0.004)])
-        pre = grasp + np.array([self.jitter(0.02), -self.pick(0.10, 0.15), self.jitter(0.03)])
-        yield from self.move(pre, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
-        yield from self.move(grasp, rot, FINGER_OPEN, tol=0.008, max_steps=20, step=0.025)
-        yield from self.grip(grasp, rot, FINGER_CLOSED, n=5)
-        lift = self.pick(0.12, 0.15)
-        up = grasp + np.array([0.0, 0.0, lift])
-        yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=15, step=0.025)
-        # Carry so that the kettle body (the handle minus its offset) lands on the goal.
         goal = OBS_ELEMENT_GOALS["kettle"][:3]
-        body0 = self.data.qpos[OBS_ELEMENT_INDICES["kettle"][:3]].copy()
+        kettle_idx = OBS_ELEMENT_INDICES["kettle"][:3]
+        dx = self.jitter(0.02)
+        # Pad past the bar centre (the bar then sits mid-pad), centred in the finger gap.
+        depth = self.pick(0.0, 0.012)
+        dz = -self.gap_centre + self.jitter(0.0015)
+        correction = 0.0
+        grasped = False
+        for attempt in range(self.attempts):
+            handle = self._handle()
+            grasp = handle + np.array([dx, depth, dz + correction])
+            entry = grasp + np.array([0.0, -self.pick(0.045, 0.06), 0.0])
+            if attempt == 0:
+                pre = entry + np.array([self.jitter(0.02), -self.pick(0.05, 0.09), self.jitter(0.03)])
+                yield from self.move(pre, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+            yield from self.move(entry, rot, FINGER_OPEN, tol=0.008, max_steps=20, step=0.03, rot_tol=0.08)
+            for _ in range(16):
+                loc = self._handle_in_hand()
+                if loc[2] < self.depth_range[1] - 0.01 and abs(loc[1] - self.gap_centre) < 0.005:
+                    break  # the bar sits mid-pad already
+                yield self.act(grasp, rot, FINGER_OPEN, step=0.02)
+            loc = self._handle_in_hand()
+            lateral = loc[1] - self.gap_centre
+            # Loose on purpose (action noise jitters the hand by a few mm): a bad grasp
+            # still shows up in the lift check below.
+            if self.depth_range[0] < loc[2] < self.depth_range[1] and abs(lateral) < 0.008:
+                yield from self.grip(grasp, rot, FINGER_CLOSED, n=5)
+                body0 = self.data.qpos[kettle_idx].copy()
+                lift = self.pick(0.12, 0.15)
+                up = grasp + np.array([0.0, 0.0, lift])
+                yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=6, step=0.02)
+                # Held: the kettle rose with the hand (a slipped one stays on the stove).
+                if self.data.qpos[kettle_idx][2] - body0[2] > 0.5 * (self.c.pad_position()[2] - grasp[2]) - 0.005:
+                    grasped = True
+                    yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=12, step=0.025)
+                    break
+                yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=3)
+            else:
+                # Centre the bar for the next try (hand y is world z here).
+                correction += float(np.clip(lateral, -0.01, 0.01))
+            back = self.c.pad_position() + np.array([0.0, -0.06, 0.0])
+            yield from self.move(back, rot, FINGER_OPEN, tol=0.015, max_steps=8, step=0.03)
+        if not grasped:
+            return
+        # Carry so that the kettle body (the handle minus its offset) lands on the goal.
         offset = grasp - body0
         # The kettle hangs back behind the hand while it is carried forward: aim a little past.
         dest = goal + offset + np.array([self.jitter(0.02), 0.04 + self.jitter(0.02), 0.0])
@@ -364,9 +446,18 @@ class KettleSkill(ScriptedSkill):
         yield from self.move(carry, rot, FINGER_CLOSED, tol=0.015, max_steps=35, step=self.pick(0.025, 0.035))
         yield from self.move(dest + np.array([0, 0, 0.01]), rot, FINGER_CLOSED, tol=0.012, max_steps=15, step=0.02)
         yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=4)
+        # Slide off the bar with it centred in the open gap: the released kettle rests on
+        # the lower finger, and backing straight out would drag it along by friction.
+        for _ in range(12):
+            loc = self._handle_in_hand()
+            if loc[2] > 0.075:
+                break
+            pad = self.c.pad_position()
+            target = pad + np.array([0.0, -0.02, float(np.clip(loc[1] - self.gap_centre, -0.01, 0.01))])
+            yield self.act(target, rot, FINGER_OPEN, step=0.025)
         # Back straight out from under the knob panel before anything else (the next skill
         # starts from here, and a diagonal path would catch the panel's underside).
-        back = self.c.pad_position() + np.array([0.0, -self.pick(0.2, 0.26), 0.0])
+        back = self.c.pad_position() + np.array([0.0, -self.pick(0.16, 0.22), 0.0])
         back[1] = min(back[1], 0.45)
         yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=14, step=0.05)
         clear = back + np.array([self.jitter(0.05), -0.03, self.pick(0.08, 0.15)])

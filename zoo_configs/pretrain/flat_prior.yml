@@ -2,7 +2,7 @@
 # the pre-tanh action u = atanh(a) from an MLP on the state (the skill prior's network), fit by
 # maximum likelihood to every (s, a) pair of the play data. Artifact: OUT/flat_prior.pt, read by
 # `helios-sb3 train --algo flat_prior --prior OUT/flat_prior.pt` (sb3_helios.baselines).
-# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v0 --out runs/flat --config flat_prior
+# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v1 --out runs/flat --config flat_prior
 # Not a skill model: there is no encoder, decoder, latent space, skill horizon or DPM, so only the
 # data and optim sections and the four net keys below are read.
 

@@ -1,6 +1,6 @@
 # Phase I pretraining for Franka Kitchen: the HELIOS skill model with a DP-mixture prior.
 # Reference values throughout (HELIOS / SPIRL); see docs for the deliberate deviations.
-# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v0 --out runs/skills --config kitchen
+# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v1 --out runs/skills --config kitchen
 
 data:
   obs_key: observation    # the 59-D vector of FrankaKitchen-v1's dict observation

@@ -1,6 +1,6 @@
 # Phase I baseline SPIRL: the same skill model with one Gaussian prior (no DPM):
 # the KL term pulls q toward N(0, I) throughout.
-# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v0 --out runs/spirl --config spirl
+# Usage: helios-sb3 pretrain --dataset helios/kitchen-scripted-v1 --out runs/spirl --config spirl
 
 data:
   obs_key: observation    # the 59-D vector of FrankaKitchen-v1's dict observation
