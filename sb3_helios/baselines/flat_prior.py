@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import math
 import os
-import pickle
 import time
-import zipfile
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -30,19 +28,18 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_torch_save
+from sb3_helios.common.io import load_artifact, save_artifact
 from sb3_helios.helios_sac.helios_sac import HeliosSAC
 from sb3_helios.helios_sac.policies import (
     LeakyReLU02,
-    SkillPriorActor,
-    _keep_batch_norm_eval,
-    critic_net_arch,
+    PriorRegularizedSACPolicy,
+    sac_policy_kwargs,
 )
 from sb3_helios.skills.networks import SkillPrior
+from sb3_helios.skills.skill_model import ARTIFACT_FORMAT as SKILL_MODEL_FORMAT
 
 SelfFlatPriorSAC = TypeVar("SelfFlatPriorSAC", bound="FlatPriorSAC")
 
@@ -165,43 +162,21 @@ class FlatActionPrior(nn.Module):
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the artifact atomically (temp file, then rename); returns the path."""
-        payload = {
-            "format": ARTIFACT_FORMAT,
-            "format_version": FORMAT_VERSION,
-            "spec": self.to_spec(),
-            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
-        }
-        atomic_torch_save(payload, path)
-        return Path(path)
+        return save_artifact(path, ARTIFACT_FORMAT, FORMAT_VERSION, self.to_spec(), self)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | th.device = "cpu") -> FlatActionPrior:
         """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
-        path = Path(path)
-        if not path.is_file():
-            raise HeliosError(
-                f"flat prior {str(path)!r} does not exist; pass the {PRIOR_NAME} written by pretrain_flat_prior"
-            )
-        try:
-            payload = th.load(path, map_location="cpu", weights_only=False)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-            raise HeliosError(
-                f"{str(path)!r} is not a readable flat prior ({type(exc).__name__}); it may be truncated or of another kind"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
-            hint = " (it is a skill model: use it with --algo helios/spirl/ssp)" if isinstance(payload, dict) and \
-                payload.get("format") == "sb3-helios-skill-model" else ""  # fmt: skip
-            raise HeliosError(f"{str(path)!r} is not an sb3-helios flat action prior (no {ARTIFACT_FORMAT!r} header){hint}")
-        if payload.get("format_version") != FORMAT_VERSION:
-            raise HeliosError(
-                f"{str(path)!r} has flat-prior format version {payload.get('format_version')}; "
-                f"this sb3-helios reads version {FORMAT_VERSION}"
-            )
+        payload = load_artifact(
+            path, ARTIFACT_FORMAT, FORMAT_VERSION, "flat prior",
+            f"pass the {PRIOR_NAME} written by pretrain_flat_prior", title="flat action prior",
+            foreign_hints={SKILL_MODEL_FORMAT: " (it is a skill model: use it with --algo helios/spirl/ssp)"},
+        )
         try:
             prior = cls.from_spec(payload["spec"])
             prior.load_state_dict(payload["state_dict"])
         except (KeyError, RuntimeError, TypeError, HeliosError) as exc:
-            raise HeliosError(f"{str(path)!r} is a damaged flat prior: {exc}") from None
+            raise HeliosError(f"{str(Path(path))!r} is a damaged flat prior: {exc}") from None
         return prior.to(device).eval()
 
 
@@ -410,7 +385,7 @@ def pretrain_flat_prior(
 
 
 # --------------------------------------------------------------------------- Phase II: the policy
-class FlatPriorSACPolicy(SACPolicy):
+class FlatPriorSACPolicy(PriorRegularizedSACPolicy):
     """SAC policy on raw actions: actor initialised from the flat prior, SAC's critics, the frozen prior.
 
     The prior is a frozen submodule, so its weights travel in ``policy.pth`` and a saved
@@ -425,7 +400,12 @@ class FlatPriorSACPolicy(SACPolicy):
     :param activation_fn: the critic's activation; default LeakyReLU(0.2).
     """
 
-    actor: SkillPriorActor
+    spec_name = "flat_prior_spec"
+    prior_attr = "flat_prior"
+    actor_source = "the flat prior"
+    missing_spec_message = "FlatPriorSACPolicy needs flat_prior_spec (FlatPriorSAC sets it from prior=...)"
+    sde_message = "FlatPriorSAC does not support gSDE (use_sde=True): its actor is the prior's Gaussian"
+    flat_prior: FlatActionPrior
 
     def __init__(
         self,
@@ -448,67 +428,25 @@ class FlatPriorSACPolicy(SACPolicy):
         n_critics: int = 2,
         share_features_extractor: bool = False,
     ) -> None:
-        if flat_prior_spec is None:
-            raise HeliosError("FlatPriorSACPolicy needs flat_prior_spec (FlatPriorSAC sets it from prior=...)")
-        if use_sde:
-            raise HeliosError("FlatPriorSAC does not support gSDE (use_sde=True): its actor is the prior's Gaussian")
-        critic_arch = critic_net_arch(net_arch, "the flat prior")
-        # Plain attributes, read by _build() which SACPolicy.__init__ calls.
-        self.flat_prior_spec = flat_prior_spec
-        self.init_actor_from_prior = bool(init_actor_from_prior)
         super().__init__(
-            observation_space, action_space, lr_schedule, dict(pi=[], qf=critic_arch), activation_fn,
-            use_sde, log_std_init, use_expln, clip_mean, features_extractor_class, features_extractor_kwargs,
-            normalize_images, optimizer_class, optimizer_kwargs, n_critics, share_features_extractor,
-        )  # fmt: skip
+            observation_space, action_space, lr_schedule, flat_prior_spec, init_actor_from_prior, net_arch, use_sde,
+            **sac_policy_kwargs(locals()),
+        )
 
-    def _build(self, lr_schedule: Schedule) -> None:
-        prior = FlatActionPrior.from_spec(self.flat_prior_spec)
+    def _build_prior(self, spec: dict[str, Any]) -> FlatActionPrior:
+        prior = FlatActionPrior.from_spec(spec)
         check_flat_spaces(self.observation_space, self.action_space, prior.obs_dim, prior.action_dim)
-        prior.requires_grad_(False)
-        self.flat_prior = prior.eval()
-        super()._build(lr_schedule)
+        return prior
 
-    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SkillPriorActor:
-        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        if actor_kwargs["features_dim"] != self.flat_prior.obs_dim:
-            raise HeliosError(
-                "the actor is a copy of the flat prior, which reads the raw flat observation; "
-                "keep the default features extractor (FlattenExtractor)"
-            )
-        return SkillPriorActor(
-            self.observation_space, self.action_space, self.flat_prior.make_network(),  # type: ignore[arg-type]
-            actor_kwargs["features_extractor"], actor_kwargs["features_dim"], normalize_images=self.normalize_images,
-        ).to(self.device)  # fmt: skip
+    def _make_actor_network(self) -> SkillPrior:
+        return self.flat_prior.make_network()
 
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(flat_prior_spec=self.flat_prior_spec, init_actor_from_prior=self.init_actor_from_prior)
-        return data
+    def _prior_network(self, prior: nn.Module) -> SkillPrior:
+        return prior.net  # type: ignore[return-value]
 
-    @th.no_grad()
     def load_flat_prior(self, prior: FlatActionPrior) -> None:
         """Copy ``prior``'s weights into the frozen submodule and (re)initialise the actor from it."""
-        self.flat_prior.load_state_dict(prior.state_dict())
-        if self.init_actor_from_prior:
-            self.actor.prior_net.load_state_dict(self.flat_prior.net.state_dict())
-        else:
-            self.actor.prior_net.obs_norm.load_state_dict(self.flat_prior.net.obs_norm.state_dict())
-
-    @th.no_grad()
-    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """(mu, log_std) of the frozen prior p(u | obs), u the pre-tanh action."""
-        return self.flat_prior.prior_params(obs)
-
-    def set_training_mode(self, mode: bool) -> None:
-        super().set_training_mode(mode)
-        self.flat_prior.eval()
-
-    def train(self, mode: bool = True) -> FlatPriorSACPolicy:
-        super().train(mode)
-        self.flat_prior.eval()
-        _keep_batch_norm_eval(self.actor)
-        return self
+        self.load_prior(prior)
 
 
 def check_flat_spaces(obs_space: spaces.Space, act_space: spaces.Space, obs_dim: int, action_dim: int) -> None:

@@ -1,15 +1,19 @@
-"""Atomic writes: an artifact is either complete on disk or not there at all."""
+"""Artifact files: atomic writes (an artifact is either complete on disk or not there at all) and checked loads."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import tempfile
-from collections.abc import Iterator
+import zipfile
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from sb3_helios.common.errors import HeliosError
 
 
 @contextlib.contextmanager
@@ -38,3 +42,54 @@ def atomic_write_text(text: str, path: str | os.PathLike) -> None:
     """Write a text file through a temporary file and a rename."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def save_artifact(path: str | os.PathLike, fmt: str, version: int, spec: dict[str, Any], module: torch.nn.Module) -> Path:
+    """Write ``module``'s artifact (format header, version, spec, CPU weights) atomically; returns the path."""
+    payload = {
+        "format": fmt,
+        "format_version": version,
+        "spec": spec,
+        "state_dict": {k: v.detach().cpu() for k, v in module.state_dict().items()},
+    }
+    atomic_torch_save(payload, path)
+    return Path(path)
+
+
+def load_artifact(
+    path: str | os.PathLike,
+    fmt: str,
+    version: int,
+    what: str,
+    missing_hint: str,
+    title: str | None = None,
+    foreign_hints: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
+    """The payload dict of a ``torch.save``d artifact, after checking it exists, reads, has ``fmt`` and ``version``.
+
+    :param fmt: the payload's expected ``"format"`` header.
+    :param version: the ``"format_version"`` this code reads.
+    :param what: the artifact's name in messages (e.g. ``"skill model"``).
+    :param missing_hint: the fix named when the file does not exist (e.g. which file to pass).
+    :param title: its name in the wrong-header message (default ``what``).
+    :param foreign_hints: for other artifacts' headers, a hint appended to the wrong-header message.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise HeliosError(f"{what} {str(path)!r} does not exist; {missing_hint}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise HeliosError(
+            f"{str(path)!r} is not a readable {what} ({type(exc).__name__}); it may be truncated or of another kind"
+        ) from None
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        foreign = payload.get("format") if isinstance(payload, dict) else None
+        hint = (foreign_hints or {}).get(foreign, "") if isinstance(foreign, str) else ""
+        raise HeliosError(f"{str(path)!r} is not an sb3-helios {title or what} (no {fmt!r} header){hint}")
+    if payload.get("format_version") != version:
+        raise HeliosError(
+            f"{str(path)!r} has {what.replace(' ', '-')} format version {payload.get('format_version')}; "
+            f"this sb3-helios reads version {version}"
+        )
+    return payload

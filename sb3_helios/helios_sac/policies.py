@@ -13,7 +13,8 @@ diagonal Gaussians), so ``target_divergence`` is in nats per skill, not per dime
 from __future__ import annotations
 
 import math
-from typing import Any
+from abc import abstractmethod
+from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
@@ -85,6 +86,19 @@ def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None, actor_sou
     return list(net_arch)
 
 
+#: The SACPolicy arguments a prior-regularised policy passes on unchanged.
+_SAC_POLICY_ARGS = (
+    "activation_fn", "log_std_init", "use_expln", "clip_mean", "features_extractor_class",
+    "features_extractor_kwargs", "normalize_images", "optimizer_class", "optimizer_kwargs", "n_critics",
+    "share_features_extractor",
+)
+
+
+def sac_policy_kwargs(arguments: dict[str, Any]) -> dict[str, Any]:
+    """The SACPolicy arguments among a policy constructor's ``locals()``, for :class:`PriorRegularizedSACPolicy`."""
+    return {name: arguments[name] for name in _SAC_POLICY_ARGS}
+
+
 def _keep_batch_norm_eval(module: nn.Module) -> None:
     # BatchNorm statistics come from Phase I; batch statistics of replay data would shift them.
     for sub in module.modules():
@@ -145,7 +159,126 @@ class SkillPriorActor(Actor):
         return self
 
 
-class HeliosSACPolicy(SACPolicy):
+class PriorRegularizedSACPolicy(SACPolicy):
+    """SAC policy regularised towards a frozen prior: prior-initialised actor, SAC critics, the frozen prior.
+
+    The prior is a frozen submodule (attribute :attr:`prior_attr`), so its weights travel in
+    ``policy.pth``; its architecture is rebuilt from a spec (plain data, kept in ``policy_kwargs``
+    under :attr:`spec_name`). The optimisers cover the actor and the critic only; the prior never
+    trains and stays in eval mode. Subclasses say how to build the prior from its spec
+    (:meth:`_build_prior`) and which of its networks the actor copies (:meth:`_prior_network`).
+
+    :param prior_spec: the prior's spec (stored as ``self.<spec_name>``).
+    :param init_actor_from_prior: start the actor as an exact copy of the prior network; else only
+        its observation normaliser is copied and its weights are freshly initialised.
+    :param net_arch: the critic's hidden layers (a list, or ``dict(qf=[...])``); default 6 x 256.
+        The actor's architecture is the prior's and cannot be set.
+    :param sac_kwargs: the other :class:`SACPolicy` arguments.
+    """
+
+    actor: SkillPriorActor
+    #: The keyword argument (and attribute) that holds the prior's spec.
+    spec_name: ClassVar[str]
+    #: The attribute that holds the frozen prior (its state_dict prefix in ``policy.pth``).
+    prior_attr: ClassVar[str]
+    #: What the actor copies, for messages (e.g. ``"the skill prior"``).
+    actor_source: ClassVar[str]
+    #: The messages for a missing spec and for use_sde=True.
+    missing_spec_message: ClassVar[str]
+    sde_message: ClassVar[str]
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        prior_spec: dict[str, Any] | None,
+        init_actor_from_prior: bool,
+        net_arch: list[int] | dict[str, list[int]] | None,
+        use_sde: bool,
+        **sac_kwargs: Any,
+    ) -> None:
+        if prior_spec is None:
+            raise HeliosError(self.missing_spec_message)
+        if use_sde:
+            raise HeliosError(self.sde_message)
+        critic_arch = critic_net_arch(net_arch, self.actor_source)
+        # Plain attributes, read by _build() which SACPolicy.__init__ calls.
+        setattr(self, self.spec_name, prior_spec)
+        self.init_actor_from_prior = bool(init_actor_from_prior)
+        super().__init__(
+            observation_space, action_space, lr_schedule, net_arch=dict(pi=[], qf=critic_arch), use_sde=use_sde,
+            **sac_kwargs,
+        )
+
+    @property
+    def frozen_prior(self) -> nn.Module:
+        """The frozen prior submodule (``self.<prior_attr>``)."""
+        return getattr(self, self.prior_attr)
+
+    @abstractmethod
+    def _build_prior(self, spec: dict[str, Any]) -> nn.Module:
+        """The prior of ``spec`` (weights freshly initialised), after checking the spaces fit it."""
+
+    @abstractmethod
+    def _make_actor_network(self) -> SkillPrior:
+        """A fresh network of the architecture of the prior network the actor copies."""
+
+    @abstractmethod
+    def _prior_network(self, prior: nn.Module) -> SkillPrior:
+        """The network of ``prior`` whose weights (or observation normaliser) the actor copies."""
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        prior = self._build_prior(getattr(self, self.spec_name))
+        # Frozen before _build creates the optimisers (which only see actor and critic anyway).
+        prior.requires_grad_(False)
+        setattr(self, self.prior_attr, prior.eval())
+        super()._build(lr_schedule)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SkillPriorActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        if actor_kwargs["features_dim"] != self.frozen_prior.obs_dim:
+            raise HeliosError(
+                f"the actor is a copy of {self.actor_source}, which reads the raw flat observation; "
+                "keep the default features extractor (FlattenExtractor)"
+            )
+        return SkillPriorActor(
+            self.observation_space, self.action_space, self._make_actor_network(), actor_kwargs["features_extractor"],
+            actor_kwargs["features_dim"], normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update({self.spec_name: getattr(self, self.spec_name), "init_actor_from_prior": self.init_actor_from_prior})
+        return data
+
+    @th.no_grad()
+    def load_prior(self, prior: nn.Module) -> None:
+        """Copy ``prior``'s weights into the frozen submodule and (re)initialise the actor from its network."""
+        self.frozen_prior.load_state_dict(prior.state_dict())
+        network = self._prior_network(self.frozen_prior)
+        if self.init_actor_from_prior:
+            self.actor.prior_net.load_state_dict(network.state_dict())
+        else:
+            self.actor.prior_net.obs_norm.load_state_dict(network.obs_norm.state_dict())
+
+    @th.no_grad()
+    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(mu, log_std) of the frozen prior p(. | obs), over the actor's pre-tanh variable."""
+        return self.frozen_prior.prior_params(obs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        self.frozen_prior.eval()
+
+    def train(self, mode: bool = True) -> PriorRegularizedSACPolicy:
+        super().train(mode)
+        self.frozen_prior.eval()
+        _keep_batch_norm_eval(self.actor)
+        return self
+
+
+class HeliosSACPolicy(PriorRegularizedSACPolicy):
     """SAC policy for skill space: prior-initialised actor, SAC critics, frozen skill model.
 
     The optimisers cover the actor and the critic only; ``skill_model`` (prior, decoder,
@@ -160,7 +293,12 @@ class HeliosSACPolicy(SACPolicy):
     :param activation_fn: the critic's activation; default LeakyReLU(0.2).
     """
 
-    actor: SkillPriorActor
+    spec_name = "skill_model_spec"
+    prior_attr = "skill_model"
+    actor_source = "the skill prior"
+    missing_spec_message = "HeliosSACPolicy needs skill_model_spec (HeliosSAC sets it from skill_model=...)"
+    sde_message = "HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian"
+    skill_model: SkillModel
 
     def __init__(
         self,
@@ -183,22 +321,13 @@ class HeliosSACPolicy(SACPolicy):
         n_critics: int = 2,
         share_features_extractor: bool = False,
     ) -> None:
-        if skill_model_spec is None:
-            raise HeliosError("HeliosSACPolicy needs skill_model_spec (HeliosSAC sets it from skill_model=...)")
-        if use_sde:
-            raise HeliosError("HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian")
-        critic_arch = critic_net_arch(net_arch, "the skill prior")
-        # Plain attributes, read by _build() which SACPolicy.__init__ calls.
-        self.skill_model_spec = skill_model_spec
-        self.init_actor_from_prior = bool(init_actor_from_prior)
         super().__init__(
-            observation_space, action_space, lr_schedule, dict(pi=[], qf=critic_arch), activation_fn,
-            use_sde, log_std_init, use_expln, clip_mean, features_extractor_class, features_extractor_kwargs,
-            normalize_images, optimizer_class, optimizer_kwargs, n_critics, share_features_extractor,
+            observation_space, action_space, lr_schedule, skill_model_spec, init_actor_from_prior, net_arch, use_sde,
+            **sac_policy_kwargs(locals()),
         )
 
-    def _build(self, lr_schedule: Schedule) -> None:
-        skill_model = SkillModel.from_spec(self.skill_model_spec)
+    def _build_prior(self, spec: dict[str, Any]) -> SkillModel:
+        skill_model = SkillModel.from_spec(spec)
         obs_space, act_space = self.observation_space, self.action_space
         if not isinstance(obs_space, spaces.Box) or obs_space.shape != (skill_model.obs_dim,):
             raise HeliosError(
@@ -210,56 +339,21 @@ class HeliosSACPolicy(SACPolicy):
                 f"the action space {act_space} is not the skill model's {skill_model.latent_dim}-D latent box; "
                 "wrap the env with SkillActionWrapper"
             )
-        # Frozen before _build creates the optimisers (which only see actor and critic anyway).
-        skill_model.requires_grad_(False)
-        self.skill_model = skill_model.eval()
-        super()._build(lr_schedule)
+        return skill_model
 
-    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SkillPriorActor:
-        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        if actor_kwargs["features_dim"] != self.skill_model.obs_dim:
-            raise HeliosError(
-                "the actor is a copy of the skill prior, which reads the raw flat observation; "
-                "keep the default features extractor (FlattenExtractor)"
-            )
+    def _make_actor_network(self) -> SkillPrior:
         cfg = self.skill_model.net_config
-        prior_net = SkillPrior(
+        return SkillPrior(
             self.skill_model.obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
             cfg.log_std_bounds,
         )
-        return SkillPriorActor(
-            self.observation_space, self.action_space, prior_net, actor_kwargs["features_extractor"],
-            actor_kwargs["features_dim"], normalize_images=self.normalize_images,
-        ).to(self.device)
 
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(skill_model_spec=self.skill_model_spec, init_actor_from_prior=self.init_actor_from_prior)
-        return data
+    def _prior_network(self, prior: nn.Module) -> SkillPrior:
+        return prior.prior  # type: ignore[return-value]
 
-    @th.no_grad()
     def load_skill_model(self, skill_model: SkillModel) -> None:
         """Copy ``skill_model``'s weights into the frozen submodule and (re)initialise the actor from its prior."""
-        self.skill_model.load_state_dict(skill_model.state_dict())
-        if self.init_actor_from_prior:
-            self.actor.prior_net.load_state_dict(self.skill_model.prior.state_dict())
-        else:
-            self.actor.prior_net.obs_norm.load_state_dict(self.skill_model.prior.obs_norm.state_dict())
-
-    @th.no_grad()
-    def prior_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """(mu, log_std) of the frozen prior p(z | obs)."""
-        return self.skill_model.prior_params(obs)
-
-    def set_training_mode(self, mode: bool) -> None:
-        super().set_training_mode(mode)
-        self.skill_model.eval()
-
-    def train(self, mode: bool = True) -> HeliosSACPolicy:
-        super().train(mode)
-        self.skill_model.eval()
-        _keep_batch_norm_eval(self.actor)
-        return self
+        self.load_prior(skill_model)
 
 
 MlpPolicy = HeliosSACPolicy

@@ -9,8 +9,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
-import pickle
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +18,7 @@ import torch
 from torch import nn
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_torch_save
+from sb3_helios.common.io import load_artifact, save_artifact
 from sb3_helios.skills.networks import SkillDecoder, SkillEncoder, SkillPrior
 
 ARTIFACT_FORMAT = "sb3-helios-skill-model"
@@ -184,39 +182,20 @@ class SkillModel(nn.Module):
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the artifact atomically (temp file, then rename); returns the path."""
-        payload = {
-            "format": ARTIFACT_FORMAT,
-            "format_version": FORMAT_VERSION,
-            "spec": self.to_spec(),
-            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
-        }
-        atomic_torch_save(payload, path)
-        return Path(path)
+        return save_artifact(path, ARTIFACT_FORMAT, FORMAT_VERSION, self.to_spec(), self)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> "SkillModel":
         """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
-        path = Path(path)
-        if not path.is_file():
-            raise HeliosError(f"skill model {str(path)!r} does not exist; pass the skill_model.pt written by `helios-sb3 pretrain`")
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=False)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-            raise HeliosError(
-                f"{str(path)!r} is not a readable skill model ({type(exc).__name__}); it may be truncated or of another kind"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
-            raise HeliosError(f"{str(path)!r} is not an sb3-helios skill model (no {ARTIFACT_FORMAT!r} header)")
-        version = payload.get("format_version")
-        if version != FORMAT_VERSION:
-            raise HeliosError(
-                f"{str(path)!r} has skill-model format version {version}; this sb3-helios reads version {FORMAT_VERSION}"
-            )
+        payload = load_artifact(
+            path, ARTIFACT_FORMAT, FORMAT_VERSION, "skill model",
+            "pass the skill_model.pt written by `helios-sb3 pretrain`",
+        )
         try:
             model = cls.from_spec(payload["spec"])
             model.load_state_dict(payload["state_dict"])
         except (KeyError, RuntimeError, TypeError) as exc:
-            raise HeliosError(f"{str(path)!r} is a damaged skill model: {exc}") from None
+            raise HeliosError(f"{str(Path(path))!r} is a damaged skill model: {exc}") from None
         return model.to(device).eval()
 
 
