@@ -46,7 +46,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text
+from sb3_helios.common.io import atomic_path, atomic_write_text, yaml_safe
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.train import (
@@ -496,17 +496,7 @@ def check_settings(out: Path, settings: dict[str, Any]) -> None:
         record["hyperparams"] = {**old_hp, **new_hp}
         record["methods"] = list(dict.fromkeys([*(old.get("methods") or []), *settings["methods"]]))
         record["seeds"] = sorted({*(old.get("seeds") or []), *settings["seeds"]})
-    atomic_write_text(yaml.safe_dump(_plain(record), sort_keys=False), path)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
+    atomic_write_text(yaml.safe_dump(yaml_safe(record), sort_keys=False), path)
 
 
 def run_learning_benchmark(
@@ -587,11 +577,11 @@ def run_learning_benchmark(
         if bad:
             raise HeliosError(f"hyperparameter(s) {bad} are not valid for {method}")
     dataset_text = str(Path(dataset).resolve()) if Path(str(dataset)).is_dir() else str(dataset)
-    overrides = _plain(dict(pretrain_overrides or {}))
+    overrides = yaml_safe(dict(pretrain_overrides or {}))
     settings = {
         "dataset": dataset_text, "tasks": train_kwargs["tasks"], "eval_tasks": eval_kwargs["tasks"],
         "env_kwargs": {k: v for k, v in train_kwargs.items() if k != "tasks"}, "eval_freq": int(eval_freq),
-        "eval_episodes": int(eval_episodes), "hyperparams": _plain(per_method), "pretrain_epochs": pretrain_epochs,
+        "eval_episodes": int(eval_episodes), "hyperparams": yaml_safe(per_method), "pretrain_epochs": pretrain_epochs,
         "pretrain_overrides": overrides, "priors": given,
         "n_timesteps": n_timesteps, "methods": methods, "seeds": seeds,
     }  # fmt: skip

@@ -45,7 +45,7 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text
+from sb3_helios.common.io import atomic_path, atomic_write_text, yaml_safe
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.envs.kitchen import (
     DEFAULT_MAX_EPISODE_STEPS,
@@ -684,20 +684,7 @@ class TrainResult:
 
 
 def _dump_yaml(data: Mapping[str, Any], path: Path) -> None:
-    atomic_write_text(yaml.safe_dump(_plain(dict(data)), sort_keys=True), path)
-
-
-def _plain(value: Any) -> Any:
-    """YAML-safe copy: tuples -> lists, paths -> str, numpy scalars -> Python."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+    atomic_write_text(yaml.safe_dump(yaml_safe(dict(data)), sort_keys=True), path)
 
 
 def _skill_model_of(model: BaseAlgorithm) -> Any:

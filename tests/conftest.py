@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import os
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+
+from sb3_helios.common.io import temporary_env
 
 
 @dataclass
@@ -33,18 +34,9 @@ class MinariFixture:
         return self.root / self.dataset_id
 
 
-@contextlib.contextmanager
-def minari_env(root: Path) -> Iterator[None]:
+def minari_env(root: Path) -> contextlib.AbstractContextManager[None]:
     """Set ``MINARI_DATASETS_PATH`` to ``root`` inside the block (restored afterwards)."""
-    old = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(root)
-    try:
-        yield
-    finally:
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
+    return temporary_env("MINARI_DATASETS_PATH", str(root))
 
 
 def _stack(items: list[Any]) -> Any:

@@ -40,6 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import temporary_env
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, SKILL_TYPICAL_STEPS, make_skill
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
@@ -323,20 +324,6 @@ def load_collected(out: str | os.PathLike):
     return minari.load_dataset(str(out)) if is_id else minari.MinariDataset(path / "data")
 
 
-@contextlib.contextmanager
-def _minari_root(root: Path) -> Iterator[None]:
-    """Point ``MINARI_DATASETS_PATH`` at ``root`` for the duration (datasets are built aside)."""
-    old = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(root)
-    try:
-        yield
-    finally:
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
-
-
 def _buffer(ep: EpisodeResult):
     from minari.data_collector import EpisodeBuffer
 
@@ -448,7 +435,7 @@ def collect_dataset(
     stats = _Stats(config.tasks)
     start = time.perf_counter()
     try:
-        with _minari_root(tmp_root):
+        with temporary_env("MINARI_DATASETS_PATH", str(tmp_root)):
             dataset = minari.create_dataset_from_buffers(
                 dataset_id,
                 [],
