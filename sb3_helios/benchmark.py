@@ -227,7 +227,7 @@ class LearningCurveCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self._start, self._eval_time = time.perf_counter(), 0.0
         if self.next_point == 0 and env_steps_of(self.model) == 0:
-            self._evaluate(0)
+            self._evaluate(0, wall=self._offset)  # nothing trained yet: the clock reads exactly 0
 
     def _on_step(self) -> bool:
         steps = env_steps_of(self.model)
@@ -244,11 +244,11 @@ class LearningCurveCallback(BaseCallback):
         """Training wall time so far (evaluations excluded), over every invocation of the run."""
         return self._offset + time.perf_counter() - self._start - self._eval_time
 
-    def _evaluate(self, point: int) -> None:
+    def _evaluate(self, point: int, wall: float | None = None) -> None:
         from sb3_helios.evaluate import run_episode
 
         t0 = time.perf_counter()
-        wall = self.wall_time()
+        wall = self.wall_time() if wall is None else wall
         n_tasks = len(self.env_kwargs["tasks"])
         devices = [self.model.device] if self.model.device.type == "cuda" else []
         # Stochastic actions draw from torch's RNG: fork it so evaluating does not change training.
