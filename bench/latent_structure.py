@@ -1,0 +1,61 @@
+"""Is the skill space multi-modal? Encode windows with a trained skill model and compare
+cluster counts: the model's own DPM, a cold refit of our DPM, and diagonal GMMs by BIC.
+
+Usage: python bench/latent_structure.py SKILL_MODEL.pt [--dataset ID] [--windows 20000] [--out MD]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from sklearn.mixture import GaussianMixture
+
+from sb3_helios import DirichletProcessMixture, SkillModel, SkillWindows, load_episodes
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("skill_model", type=Path)
+    parser.add_argument("--dataset", default="helios/kitchen-scripted-v0")
+    parser.add_argument("--windows", type=int, default=20_000)
+    parser.add_argument("--out", type=Path, default=Path("bench/results/latent_structure.md"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    model = SkillModel.load(args.skill_model)
+    windows = SkillWindows(load_episodes(args.dataset), model.horizon)
+    states, actions = windows.sample(args.windows, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        mu, log_std = model.encode(states, actions)
+    mu, std = mu.numpy().astype(np.float64), log_std.exp().numpy().astype(np.float64)
+    z = mu + std * np.random.default_rng(0).standard_normal(mu.shape)
+
+    lines = [
+        "# Structure of the skill latent space",
+        "",
+        f"Command: `python bench/latent_structure.py {args.skill_model} --dataset {args.dataset} --windows {args.windows}`",
+        "",
+        f"- posterior-mean std per latent dim: {np.round(mu.std(0), 3).tolist()}",
+        f"- mean posterior std per latent dim: {np.round(std.mean(0), 3).tolist()}",
+    ]
+    if model.dpm is not None:
+        lines.append(f"- the model's DPM: K = {model.dpm.n_components_}, weights {np.round(np.sort(model.dpm.weights_)[::-1], 3).tolist()}")
+    for data, name in ((mu, "posterior means"), (z, "posterior samples")):
+        dpm = DirichletProcessMixture(random_state=0, sF=0.1).fit(data)
+        lines.append(f"- cold DPM fit (sF = 0.1) on {name}: K = {dpm.n_components_}, "
+                     f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}")
+    lines += ["", "| diagonal GMM on posterior samples, K | BIC (lower is better) |", "|---:|---:|"]
+    for k in (1, 2, 4, 8, 12):
+        bic = GaussianMixture(k, covariance_type="diag", random_state=0).fit(z).bic(z)
+        lines.append(f"| {k} | {bic:.0f} |")
+    text = "\n".join(lines) + "\n"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
