@@ -83,6 +83,15 @@ DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 DEFAULT_EVAL_FREQ = 25_000
 DEFAULT_EVAL_EPISODES = 10
 DEFAULT_CHECKPOINT_FREQ = 100_000
+#: The benchmark's kitchen: episodes as long as the play data's (450 steps), because the scripted
+#: experts need ~340 steps for the 4 tasks and cannot finish them in the env's default 280
+#: (``bench/results/scripted_ceiling.md``; docs/design.md). ``env_kwargs`` entries override it.
+BENCH_ENV_KWARGS: dict[str, Any] = {"max_episode_steps": 450}
+
+
+def bench_env_kwargs(env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The benchmark's kitchen kwargs: :data:`BENCH_ENV_KWARGS` updated by ``env_kwargs``."""
+    return {**BENCH_ENV_KWARGS, **(env_kwargs or {})}
 #: Episode i of every evaluation is seeded EVAL_SEED + i (away from the training seeds).
 EVAL_SEED = 1_000_000
 MODES: tuple[str, ...] = ("deterministic", "stochastic")
@@ -541,7 +550,8 @@ def run_learning_benchmark(
     :param eval_freq: env steps between evaluation points; ``eval_episodes`` episodes per mode.
     :param tasks: training tasks (default: the four of the paper); ``eval_tasks`` those the
         policies are evaluated on (default: ``tasks``; another list gives a zero-shot transfer).
-    :param env_kwargs: kitchen kwargs of training and evaluation (e.g. ``max_episode_steps``).
+    :param env_kwargs: kitchen kwargs of training and evaluation, over :data:`BENCH_ENV_KWARGS`
+        (450-step episodes; ``{"max_episode_steps": 280}`` gives the env's default).
     :param hyperparams: ``{method: {key: value}}`` overrides of the methods' zoo configs.
     :param checkpoint_freq: env steps between checkpoints (what an interrupted run resumes from).
     :param save_replay_buffer: save the replay buffer with each checkpoint (a faithful resume).
@@ -569,6 +579,7 @@ def run_learning_benchmark(
             raise HeliosError(f"unknown prior {name!r}; priors are: {', '.join(PRIORS)}")
         if not Path(path).is_file():
             raise HeliosError(f"the given {name} prior {path!r} does not exist")
+    env_kwargs = bench_env_kwargs(env_kwargs)
     train_kwargs = default_env_kwargs(tasks, env_kwargs)
     eval_kwargs = default_env_kwargs(eval_tasks or train_kwargs["tasks"], env_kwargs)
     per_method = {m: dict((hyperparams or {}).get(m) or {}) for m in methods}

@@ -13,6 +13,7 @@ import yaml
 
 from sb3_helios.benchmark import (
     CSV_COLUMNS,
+    bench_env_kwargs,
     METHODS,
     parse_method_params,
     RunSpec,
@@ -177,6 +178,11 @@ def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) ->
     assert all(r["mean_subtasks"] <= 1 for r in read_rows(out / "evaluations.csv"))
     run_args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
     assert run_args["env_kwargs"]["tasks"] == ["microwave", "kettle"]  # trained on --tasks
+
+
+def test_the_benchmark_kitchen_has_the_play_datas_episode_length() -> None:
+    assert bench_env_kwargs() == {"max_episode_steps": 450}
+    assert bench_env_kwargs({"max_episode_steps": 280, "tasks": ["kettle"]}) == {"max_episode_steps": 280, "tasks": ["kettle"]}
 
 
 def test_parameter_parsing() -> None:

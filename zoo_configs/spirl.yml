@@ -19,7 +19,7 @@ FrankaKitchen-v1:
   tau: 0.005
   train_freq: 1                   # one gradient step per skill
   gradient_steps: 1
-  ent_coef: 'auto_1.0'            # alpha_0 = 1, tuned towards target_divergence
+  ent_coef: 'auto_0.01'           # alpha_0 = 0.01 (reference 1: see docs/design.md), tuned towards target_divergence
   target_divergence: 5.0          # delta: KL(pi || prior) in nats, summed over latent dims
   kl_estimator: 'analytic'        # SPIRL's default: the closed-form KL of the two Gaussians
   latent_bound: 2.0               # the latent action box [-2, 2]
