@@ -111,7 +111,8 @@ def test_config_defaults_schedule_and_packaged_files():
     assert len(fits) == 33 and fits[:19] == list(range(19))
     kitchen = yaml.safe_load((CONFIG_DIR / "kitchen.yml").read_text())
     assert load_config("kitchen").to_dict() == PretrainConfig.from_dict(
-        {"data": {"obs_dim": 59, "action_dim": 9}}).to_dict()
+        {"data": {"obs_dim": 59, "action_dim": 9}, "net": {"obs_features": "kitchen_positions"}}).to_dict()
+    assert load_config("kitchen").net.obs_features == tuple(range(9)) + tuple(range(18, 39))
     assert kitchen["dpm"]["gamma0"] == 5.0
     spirl = load_config("spirl")
     assert not spirl.dpm.enabled and not any(spirl.dpm.refits_after(e) for e in range(100))
@@ -125,6 +126,34 @@ def test_config_defaults_schedule_and_packaged_files():
     explicit = load_config({"dpm": {"refit_epochs": [3]}})
     assert [e for e in range(10) if explicit.dpm.refits_after(e)] == [3]
     assert load_config({"optim": {"lr": "1e-3"}}).optim.lr == 1e-3
+
+
+def test_position_only_networks_ignore_velocities_and_round_trip(tmp_path):
+    cfg = load_config({"net": {"obs_features": "kitchen_positions", "hidden_size": 16, "decoder_layers": 1,
+                               "prior_layers": 1}}).net
+    model = SkillModel(59, 9, cfg).eval()
+    assert model.decoder.net[0].in_features == 30 + cfg.latent_dim and model.prior.net[0].in_features == 30
+    obs, z = torch.randn(8, 59), torch.randn(8, cfg.latent_dim)
+    moved = obs.clone()
+    moved[:, 9:18] += 3.0  # joint velocities
+    moved[:, 39:] -= 3.0  # object velocities
+    torch.testing.assert_close(model.decode(obs, z), model.decode(moved, z), rtol=0, atol=0)
+    torch.testing.assert_close(model.prior_params(obs)[0], model.prior_params(moved)[0], rtol=0, atol=0)
+    moved[:, 0] += 1.0  # a joint position does matter
+    assert not torch.equal(model.decode(obs, z), model.decode(moved, z))
+    loaded = SkillModel.load(model.save(tmp_path / "m.pt"))
+    assert loaded.net_config.obs_features == cfg.obs_features
+    torch.testing.assert_close(loaded.decode(obs, z), model.decode(obs, z), rtol=0, atol=0)
+
+
+def test_obs_feature_errors_name_the_fix():
+    with pytest.raises(HeliosError, match="unknown net.obs_features 'velocities'.*kitchen_positions"):
+        load_config({"net": {"obs_features": "velocities"}})
+    with pytest.raises(HeliosError, match="distinct indices"):
+        load_config({"net": {"obs_features": [1, 1]}})
+    with pytest.raises(HeliosError, match="selects index 70 but observations have 59 entries"):
+        SkillModel(59, 9, load_config({"net": {"obs_features": [0, 70]}}).net)
+    assert load_config({"net": {"obs_features": [3, 1]}}).net.obs_features == (3, 1)
 
 
 def test_config_errors_name_the_valid_keys(tmp_path):

@@ -345,7 +345,7 @@ class HeliosSACPolicy(PriorRegularizedSACPolicy):
         cfg = self.skill_model.net_config
         return SkillPrior(
             self.skill_model.obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
-            cfg.log_std_bounds,
+            cfg.log_std_bounds, cfg.obs_features,
         )
 
     def _prior_network(self, prior: nn.Module) -> SkillPrior:

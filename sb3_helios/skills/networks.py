@@ -2,21 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
 
 class ObsNormalizer(nn.Module):
-    """Fixed affine map ``(obs - mean) / std`` with statistics of the pretraining data.
+    """Fixed affine map ``(obs - mean) / std`` with statistics of the pretraining data, then the
+    selection of the observation features the network may see.
 
     Identity until :meth:`set` is called. Each network owns one, so a copy of the prior (the
-    RL policy's initialisation) carries the normalisation with it.
+    RL policy's initialisation) carries the normalisation and the selection with it.
+
+    :param features: indices of the observation entries to keep (None: all). The kitchen skill
+        networks see positions only: with joint velocities, which echo the previous action, a
+        closed-loop decoder learns to copy its last action and drifts (docs/design.md).
     """
 
-    def __init__(self, obs_dim: int) -> None:
+    def __init__(self, obs_dim: int, features: Sequence[int] | None = None) -> None:
         super().__init__()
         self.register_buffer("mean", torch.zeros(obs_dim))
         self.register_buffer("std", torch.ones(obs_dim))
+        self.features: torch.Tensor | None
+        if features is None:
+            self.features = None
+        else:
+            idx = torch.as_tensor(list(features), dtype=torch.long)
+            if idx.numel() == 0 or int(idx.min()) < 0 or int(idx.max()) >= obs_dim or idx.unique().numel() != idx.numel():
+                raise ValueError(f"obs features must be distinct indices in [0, {obs_dim}), got {list(features)}")
+            self.register_buffer("features", idx)
+
+    @property
+    def out_dim(self) -> int:
+        """Size of the normalised, selected observation."""
+        return self.mean.numel() if self.features is None else int(self.features.numel())
 
     def set(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Use ``mean`` and ``std`` (clamped away from zero) from now on."""
@@ -24,7 +44,8 @@ class ObsNormalizer(nn.Module):
         self.std.copy_(torch.as_tensor(std, dtype=self.std.dtype).clamp_min(1e-3))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.mean) / self.std
+        out = (obs - self.mean) / self.std
+        return out if self.features is None else out.index_select(-1, self.features)
 
 
 def mlp(
@@ -63,14 +84,15 @@ class SkillEncoder(nn.Module):
         cell: str = "gru",
         use_states: bool = True,
         log_std_bounds: tuple[float, float] = (-10.0, 2.0),
+        obs_features: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         if cell not in ("gru", "lstm"):
             raise ValueError(f"encoder cell must be 'gru' or 'lstm', not {cell!r}")
         self.use_states = use_states
         self.log_std_bounds = tuple(log_std_bounds)
-        self.obs_norm = ObsNormalizer(obs_dim)
-        in_dim = action_dim + (obs_dim if use_states else 0)
+        self.obs_norm = ObsNormalizer(obs_dim, obs_features)
+        in_dim = action_dim + (self.obs_norm.out_dim if use_states else 0)
         rnn_cls = nn.GRU if cell == "gru" else nn.LSTM
         self.rnn = rnn_cls(in_dim, hidden_size, num_layers=1, batch_first=True)
         self.head = nn.Linear(hidden_size, 2 * latent_dim)
@@ -101,11 +123,12 @@ class SkillDecoder(nn.Module):
         n_hidden: int = 5,
         batch_norm: bool = True,
         squash: bool = True,
+        obs_features: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         self.squash = squash
-        self.obs_norm = ObsNormalizer(obs_dim)
-        self.net = mlp(obs_dim + latent_dim, action_dim, hidden_size, n_hidden, batch_norm)
+        self.obs_norm = ObsNormalizer(obs_dim, obs_features)
+        self.net = mlp(self.obs_norm.out_dim + latent_dim, action_dim, hidden_size, n_hidden, batch_norm)
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Actions for ``obs`` (N, S) under skills ``z`` (N, nz)."""
@@ -124,11 +147,12 @@ class SkillPrior(nn.Module):
         n_hidden: int = 6,
         batch_norm: bool = True,
         log_std_bounds: tuple[float, float] = (-10.0, 2.0),
+        obs_features: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         self.log_std_bounds = tuple(log_std_bounds)
-        self.obs_norm = ObsNormalizer(obs_dim)
-        self.net = mlp(obs_dim, 2 * latent_dim, hidden_size, n_hidden, batch_norm)
+        self.obs_norm = ObsNormalizer(obs_dim, obs_features)
+        self.net = mlp(self.obs_norm.out_dim, 2 * latent_dim, hidden_size, n_hidden, batch_norm)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Return (mu, log_std) of p(z | obs)."""

@@ -34,7 +34,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_text
 from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
 from sb3_helios.skills.losses import LossConfig, skill_loss
-from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
+from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig, resolve_obs_features
 
 CHECKPOINT_NAME = "checkpoint.pt"
 MODEL_NAME = "skill_model.pt"
@@ -237,6 +237,8 @@ def _build_section(name: str, section_cls: type, given: dict[str, Any]) -> Any:
         raise HeliosError(f"unknown key(s) {unknown} in pretrain config section {name!r}; valid keys: {sorted(fields)}")
     hints = typing.get_type_hints(section_cls)
     given = {key: _yaml_float(value, hints[key]) for key, value in given.items()}
+    if section_cls is SkillNetConfig and given.get("obs_features") is not None:
+        given["obs_features"] = resolve_obs_features(given["obs_features"])  # a name or a list
     for key, value in given.items():
         if not _check_type(value, hints[key]):
             raise HeliosError(f"pretrain config {name}.{key}={value!r} has the wrong type; expected {hints[key]}")

@@ -11,6 +11,7 @@ import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,12 @@ from sb3_helios.skills.networks import SkillDecoder, SkillEncoder, SkillPrior
 
 ARTIFACT_FORMAT = "sb3-helios-skill-model"
 FORMAT_VERSION = 1
+
+#: Named observation subsets for ``net.obs_features``. FrankaKitchen-v1's 59-D vector is robot
+#: joint positions (0-8), joint velocities (9-17), object positions (18-38), object velocities (39-58).
+OBS_FEATURE_SETS: dict[str, tuple[int, ...]] = {
+    "kitchen_positions": tuple(range(0, 9)) + tuple(range(18, 39)),
+}
 
 
 @dataclass
@@ -39,6 +46,9 @@ class SkillNetConfig:
     batch_norm: bool = True
     squash_actions: bool = True
     log_std_bounds: tuple[float, float] = (-10.0, 2.0)
+    #: observation entries the three networks see: None (all), a list of indices, or a name of
+    #: :data:`OBS_FEATURE_SETS` (``kitchen_positions``: joint and object positions, no velocities).
+    obs_features: tuple[int, ...] | None = None
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "SkillNetConfig":
@@ -50,12 +60,33 @@ class SkillNetConfig:
         values = dict(values)
         if "log_std_bounds" in values:
             values["log_std_bounds"] = tuple(float(v) for v in values["log_std_bounds"])
+        if values.get("obs_features") is not None:
+            values["obs_features"] = resolve_obs_features(values["obs_features"])
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         out["log_std_bounds"] = list(self.log_std_bounds)
+        out["obs_features"] = None if self.obs_features is None else list(self.obs_features)
         return out
+
+
+def resolve_obs_features(value: str | Sequence[int]) -> tuple[int, ...]:
+    """Indices of ``net.obs_features``: a name of :data:`OBS_FEATURE_SETS` or a list of ints."""
+    if isinstance(value, str):
+        if value not in OBS_FEATURE_SETS:
+            raise HeliosError(
+                f"unknown net.obs_features {value!r}; use null (all), a list of indices or one of: "
+                f"{', '.join(OBS_FEATURE_SETS)}"
+            )
+        return OBS_FEATURE_SETS[value]
+    try:
+        indices = tuple(int(v) for v in value)
+    except (TypeError, ValueError):
+        raise HeliosError(f"net.obs_features must be null, a list of indices or a name, not {value!r}") from None
+    if not indices or min(indices) < 0 or len(set(indices)) != len(indices):
+        raise HeliosError(f"net.obs_features must be distinct indices >= 0, got {list(indices)}")
+    return indices
 
 
 class SkillModel(nn.Module):
@@ -84,17 +115,22 @@ class SkillModel(nn.Module):
         self.net_config = cfg
         self.dpm = dpm
         self.metadata: dict[str, Any] = dict(metadata or {})
+        if cfg.obs_features is not None and max(cfg.obs_features) >= obs_dim:
+            raise HeliosError(
+                f"net.obs_features selects index {max(cfg.obs_features)} but observations have {obs_dim} entries; "
+                "fix the list or use null (all)"
+            )
         self.encoder = SkillEncoder(
             obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.encoder_cell,
-            cfg.encoder_uses_states, cfg.log_std_bounds,
+            cfg.encoder_uses_states, cfg.log_std_bounds, cfg.obs_features,
         )
         self.decoder = SkillDecoder(
             obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.decoder_layers,
-            cfg.batch_norm, cfg.squash_actions,
+            cfg.batch_norm, cfg.squash_actions, cfg.obs_features,
         )
         self.prior = SkillPrior(
             obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
-            cfg.log_std_bounds,
+            cfg.log_std_bounds, cfg.obs_features,
         )
 
     # ----------------------------------------------------------------- dimensions

@@ -22,6 +22,11 @@ net:
   batch_norm: true
   squash_actions: true    # tanh in training and at run time (the reference only at run time)
   log_std_bounds: [-10.0, 2.0]
+  # Deviation: the networks see joint and object POSITIONS only (30 of the 59 entries), like
+  # D4RL's kitchen observation. With the joint velocities, which echo the last action, the
+  # closed-loop decoder copies its previous action and drifts off the demonstrations
+  # (bench/results/skill_replay.md, docs/design.md). null: all 59 entries.
+  obs_features: kitchen_positions
 
 optim:
   lr: 1.0e-3              # RAdam

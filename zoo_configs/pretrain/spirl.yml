@@ -22,6 +22,7 @@ net:
   batch_norm: true
   squash_actions: true    # tanh in training and at run time (the reference only at run time)
   log_std_bounds: [-10.0, 2.0]
+  obs_features: kitchen_positions   # positions only, as the helios config (see kitchen.yml)
 
 optim:
   lr: 1.0e-3              # RAdam
