@@ -46,7 +46,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text, yaml_safe
+from sb3_helios.common.io import atomic_path, atomic_write_text, die_with_parent, yaml_safe
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.train import (
@@ -668,7 +668,8 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
     waiting = list(todo)
     futures: dict[cf.Future, Any] = {}
     context = multiprocessing.get_context("spawn")  # torch and MuJoCo do not survive fork
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo) + len(pretrain_jobs)), mp_context=context) as pool:
+    with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo) + len(pretrain_jobs)), mp_context=context,
+                                initializer=die_with_parent) as pool:
 
         def submit_ready() -> None:
             for spec in list(waiting):

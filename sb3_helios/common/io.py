@@ -121,3 +121,22 @@ def temporary_env(name: str, value: str) -> Iterator[None]:
             os.environ.pop(name, None)
         else:
             os.environ[name] = old
+
+
+def die_with_parent() -> None:
+    """Worker-process initializer: end this process when its parent dies (Linux; elsewhere a no-op).
+
+    A benchmark or collection stopped with ``kill <pid>`` (SIGTERM to the parent only) would
+    otherwise leave its spawn workers training on, unseen, holding the CPU cores.
+    """
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return

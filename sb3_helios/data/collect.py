@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import temporary_env
+from sb3_helios.common.io import die_with_parent, temporary_env
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, SKILL_TYPICAL_STEPS, make_skill
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
@@ -263,6 +263,7 @@ def _worker_init(config: PlayConfig) -> None:
     import warnings
 
     warnings.filterwarnings("ignore")
+    die_with_parent()
     _WORKER_CONFIG = config
     _WORKER_ENV = make_play_env(config.tasks, config.episode_steps)
 

@@ -1,0 +1,40 @@
+"""Shared helpers (sb3_helios.common): worker processes end with their parent."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+PARENT = """
+import concurrent.futures as cf, multiprocessing, time
+from sb3_helios.common.io import die_with_parent
+pool = cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent)
+pool.submit(time.sleep, 0).result()  # the worker is up
+print(*pool._processes, flush=True)
+pool.submit(time.sleep, 120)
+time.sleep(0.5)
+import os; os._exit(0)  # the parent dies without shutting the pool down (like `kill <pid>`)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie waiting to be reaped is dead too
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux-only")
+def test_spawn_workers_end_when_their_parent_is_killed():
+    out = subprocess.run([sys.executable, "-c", PARENT], capture_output=True, text=True, timeout=120)
+    worker = int(out.stdout.split()[0])
+    deadline = time.time() + 20
+    while _alive(worker) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _alive(worker), "the worker outlived its parent"
