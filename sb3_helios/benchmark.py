@@ -902,6 +902,10 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     lines = ["# Learning benchmark: FrankaKitchen-v1", ""]
     lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
                  f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: `{settings.get('dataset', '?')}`.")  # fmt: skip
+    env_kwargs = settings.get("env_kwargs") or {}
+    if env_kwargs:
+        lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
+                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark uses 450).")
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
     if n_timesteps < PAPER_BUDGET:
