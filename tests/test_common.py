@@ -15,7 +15,7 @@ from sb3_helios.common.io import die_with_parent
 pool = cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent)
 pool.submit(time.sleep, 0).result()  # the worker is up
 print(*pool._processes, flush=True)
-pool.submit(time.sleep, 120)
+pool.submit(time.sleep, 300)
 time.sleep(0.5)
 import os; os._exit(0)  # the parent dies without shutting the pool down (like `kill <pid>`)
 """
@@ -31,10 +31,12 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux-only")
-def test_spawn_workers_end_when_their_parent_is_killed():
-    out = subprocess.run([sys.executable, "-c", PARENT], capture_output=True, text=True, timeout=120)
-    worker = int(out.stdout.split()[0])
-    deadline = time.time() + 20
+def test_spawn_workers_end_when_their_parent_is_killed(tmp_path):
+    log = tmp_path / "parent.out"
+    with open(log, "w") as f:  # a file, not a pipe: a surviving worker must not keep run() waiting
+        subprocess.run([sys.executable, "-c", PARENT], stdout=f, stderr=subprocess.DEVNULL, timeout=600, check=True)
+    worker = int(log.read_text().split()[0])
+    deadline = time.time() + 120  # generous: CI machines can be slow
     while _alive(worker) and time.time() < deadline:
         time.sleep(0.2)
     assert not _alive(worker), "the worker outlived its parent"
