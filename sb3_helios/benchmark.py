@@ -87,11 +87,6 @@ DEFAULT_CHECKPOINT_FREQ = 100_000
 #: experts need ~340 steps for the 4 tasks and cannot finish them in the env's default 280
 #: (``bench/results/scripted_ceiling.md``; docs/design.md). ``env_kwargs`` entries override it.
 BENCH_ENV_KWARGS: dict[str, Any] = {"max_episode_steps": 450}
-
-
-def bench_env_kwargs(env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The benchmark's kitchen kwargs: :data:`BENCH_ENV_KWARGS` updated by ``env_kwargs``."""
-    return {**BENCH_ENV_KWARGS, **(env_kwargs or {})}
 #: Episode i of every evaluation is seeded EVAL_SEED + i (away from the training seeds).
 EVAL_SEED = 1_000_000
 MODES: tuple[str, ...] = ("deterministic", "stochastic")
@@ -105,6 +100,11 @@ _FIXED_SETTINGS = ("dataset", "tasks", "eval_tasks", "env_kwargs", "eval_freq", 
 
 
 # --------------------------------------------------------------------------- inputs
+def bench_env_kwargs(env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The benchmark's kitchen kwargs: :data:`BENCH_ENV_KWARGS` updated by ``env_kwargs``."""
+    return {**BENCH_ENV_KWARGS, **(env_kwargs or {})}
+
+
 def parse_method_params(items: Sequence[str] | None, methods: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``-params`` of the benchmark: ``KEY:VALUE`` for every method, ``METHOD.KEY:VALUE`` for one; checked per method."""
     per_method: dict[str, dict[str, Any]] = {m: {} for m in methods if m in METHODS}  # others: refused later

@@ -24,14 +24,12 @@ class ObsNormalizer(nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(obs_dim))
         self.register_buffer("std", torch.ones(obs_dim))
-        self.features: torch.Tensor | None
-        if features is None:
-            self.features = None
-        else:
-            idx = torch.as_tensor(list(features), dtype=torch.long)
-            if idx.numel() == 0 or int(idx.min()) < 0 or int(idx.max()) >= obs_dim or idx.unique().numel() != idx.numel():
-                raise ValueError(f"obs features must be distinct indices in [0, {obs_dim}), got {list(features)}")
-            self.register_buffer("features", idx)
+        idx = None if features is None else torch.as_tensor(list(features), dtype=torch.long)
+        if idx is not None and (
+            idx.numel() == 0 or int(idx.min()) < 0 or int(idx.max()) >= obs_dim or idx.unique().numel() != idx.numel()
+        ):
+            raise ValueError(f"obs features must be distinct indices in [0, {obs_dim}), got {list(features)}")
+        self.register_buffer("features", idx)  # None: every entry (and nothing in the state dict)
 
     @property
     def out_dim(self) -> int:
