@@ -208,12 +208,17 @@ class LearningCurveCallback(BaseCallback):
     :param env_kwargs: the evaluation env (tasks, episode length).
     :param eval_freq: env steps between evaluation points.
     :param episodes: episodes per mode and point.
+    :param budget: the run's env-step budget. When training ends between two grid points (a skill
+        method's episodes can end mid-skill, so its skill budget covers slightly fewer env steps),
+        the end of training is evaluated too and labelled with the budget, so every run has a
+        final point.
     """
 
     def __init__(self, method: str, seed: int, csv_path: Path, family: str, env_kwargs: Mapping[str, Any],
-                 eval_freq: int, episodes: int, verbose: int = 0) -> None:  # fmt: skip
+                 eval_freq: int, episodes: int, budget: int | None = None, verbose: int = 0) -> None:  # fmt: skip
         super().__init__(verbose)
         self.method, self.seed, self.csv_path, self.family = method, int(seed), Path(csv_path), family
+        self.budget = None if budget is None else int(budget)
         self.env_kwargs = dict(env_kwargs)
         self.eval_freq, self.episodes = int(eval_freq), int(episodes)
         self.rows: list[dict[str, Any]] = []
@@ -245,6 +250,9 @@ class LearningCurveCallback(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
+        last = max((r["env_steps"] for r in self.rows), default=-1)
+        if self._env is not None and self.budget is not None and last < self.budget < env_steps_of(self.model) + self.eval_freq:
+            self._evaluate(self.budget)  # the final policy, if the grid missed it
         if self._env is not None:
             self._env.close()
             self._env = None
@@ -374,7 +382,8 @@ def execute_run(spec: RunSpec) -> RunOutcome:
             shutil.rmtree(Path(spec.folder) / spec.method, ignore_errors=True)
             spec.csv_path.unlink(missing_ok=True)
         callback = LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method],
-                                         spec.eval_env_kwargs, spec.eval_freq, spec.eval_episodes, verbose=1)  # fmt: skip
+                                         spec.eval_env_kwargs, spec.eval_freq, spec.eval_episodes,
+                                         budget=spec.n_timesteps, verbose=1)  # fmt: skip
         try:
             train(
                 algo=spec.method, env_id=KITCHEN_ENV_ID, prior=spec.prior, n_timesteps=spec.n_timesteps, seed=spec.seed,

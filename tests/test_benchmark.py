@@ -181,6 +181,18 @@ def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) ->
     assert run_args["env_kwargs"]["tasks"] == ["microwave", "kettle"]  # trained on --tasks
 
 
+def test_a_skill_run_that_ends_between_grid_points_is_evaluated_at_its_end(tmp_path: Path, kitchen_dataset) -> None:
+    # 25-step episodes cut every third skill to 5 steps: 6 skills cover 50 env steps of the budget of 60.
+    out = tmp_path / "short_skills"
+    run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
+                                          env_kwargs={"max_episode_steps": 25}))  # fmt: skip
+    model = zip_data(final_zip(out, "ssp"))
+    assert model["num_timesteps"] == 6 and model["num_env_steps"] < BUDGET
+    rows = read_rows(out / "evaluations.csv")
+    assert sorted({r["env_steps"] for r in rows}) == [0, 30, BUDGET]  # the final policy, labelled with the budget
+    assert rows[-1]["wall_time_s"] >= rows[-3]["wall_time_s"]
+
+
 def test_the_benchmark_kitchen_has_the_play_datas_episode_length() -> None:
     assert bench_env_kwargs() == {"max_episode_steps": 450}
     assert bench_env_kwargs({"max_episode_steps": 280, "tasks": ["kettle"]}) == {"max_episode_steps": 280, "tasks": ["kettle"]}
