@@ -330,7 +330,9 @@ class RunOutcome:
 
     method: str
     seed: int
-    status: str  # "done" (finished earlier), "trained", "resumed", "failed", "skipped" (its prior failed)
+    # "done" (finished earlier), "trained", "resumed", "final point evaluated" (finished earlier; its curve
+    # lacked the budget point), "failed", "skipped" (its prior failed)
+    status: str
     log_path: str
     error: str | None = None
     elapsed_s: float = 0.0
@@ -353,6 +355,33 @@ def run_state(spec: RunSpec) -> str:
         return "new"  # a damaged run folder: start it over
 
 
+def lacks_final_point(spec: RunSpec) -> bool:
+    """A finished run whose curve stops short of its budget (trained before the end of training was evaluated)."""
+    rows = read_rows(spec.csv_path)
+    return bool(rows) and max(r["env_steps"] for r in rows) < spec.n_timesteps
+
+
+def evaluate_final_point(spec: RunSpec) -> None:
+    """Evaluate a finished run's final zip at its budget, as :class:`LearningCurveCallback` does at the end of training.
+
+    The point keeps the run's last recorded wall time: the training time after it was not measured.
+    """
+    from stable_baselines3.common.logger import configure
+
+    from sb3_helios.evaluate import load_for_evaluation
+
+    model, _ = load_for_evaluation(spec.run_dir / f"{KITCHEN_ENV_ID}.zip", algo=spec.method, device=spec.device)
+    model.set_logger(configure(None, []))
+    callback = LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method],
+                                     spec.eval_env_kwargs, spec.eval_freq, spec.eval_episodes,
+                                     budget=spec.n_timesteps, verbose=1)  # fmt: skip
+    callback.init_callback(model)
+    try:
+        callback._evaluate(spec.n_timesteps, wall=callback._offset)
+    finally:
+        callback._env.close()
+
+
 @contextlib.contextmanager
 def _logging_to(path: str) -> Iterator[None]:
     """stdout and stderr of this process appended to ``path`` inside the block."""
@@ -371,11 +400,24 @@ def execute_run(spec: RunSpec) -> RunOutcome:
 
     start = time.perf_counter()
     state = run_state(spec)
-    if state == "done":
+    if state == "done" and not lacks_final_point(spec):
         return RunOutcome(spec.method, spec.seed, "done", spec.log_path)
     if spec.num_threads > 0:
         torch.set_num_threads(spec.num_threads)
     with _logging_to(spec.log_path):
+        if state == "done":
+            print(f"=== {_stamp()} {spec.method} seed {spec.seed}: finished earlier; evaluating its final zip "
+                  f"at the budget, {spec.n_timesteps} env steps", flush=True)  # fmt: skip
+            try:
+                evaluate_final_point(spec)
+            except Exception as exc:  # recorded like a failed run
+                import traceback
+
+                traceback.print_exc()
+                return RunOutcome(spec.method, spec.seed, "failed", spec.log_path, f"{type(exc).__name__}: {exc}",
+                                  time.perf_counter() - start)  # fmt: skip
+            return RunOutcome(spec.method, spec.seed, "final point evaluated", spec.log_path,
+                              elapsed_s=time.perf_counter() - start)  # fmt: skip
         print(f"=== {_stamp()} {spec.method} seed {spec.seed}: {'resuming' if state == 'resume' else 'new run'} "
               f"to {spec.n_timesteps} env steps", flush=True)  # fmt: skip
         if state == "new":
@@ -664,7 +706,7 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
     outcomes: dict[tuple[str, int], RunOutcome] = {}
     todo = []
     for spec in specs:
-        if run_state(spec) == "done":
+        if run_state(spec) == "done" and not lacks_final_point(spec):
             outcomes[(spec.method, spec.seed)] = RunOutcome(spec.method, spec.seed, "done", spec.log_path)
         else:
             todo.append(spec)

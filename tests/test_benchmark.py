@@ -22,6 +22,7 @@ from sb3_helios.benchmark import (
     read_rows,
     run_learning_benchmark,
     run_state,
+    write_rows,
 )
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
@@ -191,6 +192,19 @@ def test_a_skill_run_that_ends_between_grid_points_is_evaluated_at_its_end(tmp_p
     rows = read_rows(out / "evaluations.csv")
     assert sorted({r["env_steps"] for r in rows}) == [0, 30, BUDGET]  # the final policy, labelled with the budget
     assert rows[-1]["wall_time_s"] >= rows[-3]["wall_time_s"]
+    # A run finished before this evaluation existed: the next invocation evaluates its final zip, once.
+    write_rows([r for r in rows if r["env_steps"] < BUDGET], out / "runs" / "ssp" / "seed_0" / "evaluations.csv")
+    stamp = final_zip(out, "ssp").stat().st_mtime_ns
+    again = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
+                                                  env_kwargs={"max_episode_steps": 25}))  # fmt: skip
+    assert [o.status for o in again.runs] == ["final point evaluated"]
+    backfilled = read_rows(out / "evaluations.csv")
+    assert [(r["env_steps"], r["mode"]) for r in backfilled] == [(r["env_steps"], r["mode"]) for r in rows]
+    assert backfilled[-2] == rows[-2] | {"wall_time_s": rows[-4]["wall_time_s"]}  # same policy, same episodes
+    assert final_zip(out, "ssp").stat().st_mtime_ns == stamp  # evaluated, not retrained
+    third = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
+                                                  env_kwargs={"max_episode_steps": 25}))  # fmt: skip
+    assert [o.status for o in third.runs] == ["done"]
 
 
 def test_the_benchmark_kitchen_has_the_play_datas_episode_length() -> None:
