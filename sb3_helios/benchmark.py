@@ -779,6 +779,34 @@ def collect_rows(out: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def run_finished(run_folder: Path, method: str) -> bool:
+    """Whether the run in ``runs/<method>/seed_<k>`` reached the budget it was trained to (its args.yml).
+
+    An interrupted run has only checkpoints, or the zip that Ctrl-C saves short of that budget.
+    """
+    run_dir = run_folder / method / f"{KITCHEN_ENV_ID}_1"
+    final, args_path = run_dir / f"{KITCHEN_ENV_ID}.zip", run_dir / KITCHEN_ENV_ID / "args.yml"
+    if not (final.is_file() and args_path.is_file()):
+        return False
+    try:
+        args = read_yaml(args_path, "run arguments")
+        return int(zip_data(final).get("num_timesteps", 0)) >= int(args["agent_timesteps"])
+    except (HeliosError, KeyError, TypeError, ValueError):
+        return False
+
+
+def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:
+    """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress)."""
+    finished, in_progress = [], {}
+    for row in rows:
+        key = (row["method"], int(row["seed"]))
+        if run_finished(out / "runs" / key[0] / f"seed_{key[1]}", key[0]):
+            finished.append(row)
+        else:
+            in_progress[key] = max(in_progress.get(key, 0), int(row["env_steps"]))
+    return finished, in_progress
+
+
 def curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(env steps, mean over seeds, std over seeds) of ``key`` for one method and mode."""
     by_step: dict[int, list[float]] = {}
@@ -840,7 +868,7 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     if not rows:
-        axes[0, 0].text(0.5, 0.5, "no evaluations yet", ha="center", va="center", transform=axes[0, 0].transAxes)
+        axes[0, 0].text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=axes[0, 0].transAxes)
     else:
         axes[0, 1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, handlelength=3.5)
     fig.suptitle("Learning curves: mean ± std over seeds (solid: deterministic, dashed: stochastic)", fontsize=10)
@@ -935,11 +963,12 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
                  eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset()) -> BenchResult:  # fmt: skip
     """``evaluations.csv``, ``learning_curves.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
     out.mkdir(parents=True, exist_ok=True)
-    rows = collect_rows(out)
+    all_rows = collect_rows(out)
     csv_path = out / "evaluations.csv"
-    write_rows(rows, csv_path)
+    write_rows(all_rows, csv_path)  # every point, finished runs or not
+    rows, in_progress = split_finished(out, all_rows)  # the table and figure: finished runs only
     curves_path = plot_learning_curves(rows, out / "learning_curves.png", len(eval_tasks))
-    methods = list(dict.fromkeys([*(r["method"] for r in rows), *(o.method for o in outcomes)]))
+    methods = list(dict.fromkeys([*(r["method"] for r in all_rows), *(o.method for o in outcomes)]))
     facts = []
     for name, path in sorted(prior_paths.items(), key=lambda item: PRIORS.index(item[0])):
         if Path(path).is_file():
@@ -976,6 +1005,10 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
             f"{_fmt([r['success_rate'] for r in sto], 1, 100)} | {_fmt([r['wall_time_s'] for r in det], 0)} | "
             f"{PAPER_RESULTS.get(method, '–')} |"
         )
+    if in_progress:
+        lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
+                  "(their points are in `evaluations.csv`; the same command resumes them): "
+                  + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
     lines += ["", "Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
               "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. Wall time: training only (evaluations excluded), "
               "summed over resumed invocations.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip

@@ -170,6 +170,20 @@ def test_report_only_from_the_cli(bench: tuple[Path, Any, Path], capsys: pytest.
     assert "Budget 90 env steps" in md and "| helios | helios |" in md
 
 
+def test_the_report_keeps_unfinished_runs_out_of_the_table(bench: tuple[Path, Any, Path], tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(bench[0], out)
+    final = final_zip(out, "helios")
+    final.rename(final.with_name("rl_model_3_steps.zip"))  # helios interrupted after a checkpoint
+    assert main(["bench", "--out", str(out), "--report-only", "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "| helios | 0 | – |" in md and "| spirl | 1 |" in md
+    assert "helios seed 0 (last point 60 env steps)" in md and "the same command resumes them" in md
+    assert {r["method"] for r in read_rows(out / "evaluations.csv")} == set(METHODS)  # the CSV keeps every point
+
+
 def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) -> None:
     out = tmp_path / "zero_shot"
     run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["sac"], n_timesteps=30, workers=1,
