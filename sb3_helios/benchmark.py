@@ -8,7 +8,11 @@ is evaluated by the same callback every ``eval_freq`` env steps (and before trai
 deterministic AND the stochastic policy, ``eval_episodes`` episodes each, episode i seeded
 ``EVAL_SEED + i`` for every method, seed and evaluation point, with the torch RNG of training
 untouched. An evaluation point is recorded at its grid value ``k * eval_freq`` (a skill agent
-crosses it by less than one skill).
+crosses it by less than one skill). If training ends between two grid points (a skill agent's
+skill budget can cover slightly fewer env steps than the budget, as episodes cut skills short),
+the final policy is evaluated too and recorded at the budget; a finished run from before this
+rule gets that point from its final zip on the next invocation. The report's table and figure
+hold finished runs only; the others are listed as in progress.
 
 Runs go to worker processes. A run whose final zip holds its budget is not redone; any other run
 with a snapshot (a checkpoint, or the zip saved on Ctrl-C) resumes through ``train(resume=True)``
