@@ -1,0 +1,96 @@
+"""Copy a learning-benchmark folder's results into the repository (``bench/results/learning``).
+
+Regenerates the report of ``SRC`` (``helios-sb3 bench --out SRC --report-only``), then copies
+what a reader needs and git can hold: the report (results.md, evaluations.csv,
+learning_curves.png, bench.yml, phase1/), each prior (artifact, config, metrics, plots), each
+run's evaluations.csv, progress.csv and config, the final zip of finished runs of the seeds in
+``--zip-seeds`` (13 MB each), and the timestamp and evaluation lines of every log. Paths to
+``SRC`` in the copied text files are rewritten to ``DST``. Files already in ``DST`` that this does
+not write (e.g. ``zero_shot/``) are left as they are.
+
+    python bench/publish_learning.py runs/bench_v2 bench/results/learning --zip-seeds 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from sb3_helios.benchmark import run_finished
+from sb3_helios.cli import main as cli_main
+from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+
+REPORT_FILES = ("results.md", "evaluations.csv", "learning_curves.png", "bench.yml")
+PRIOR_FILES = ("skill_model.pt", "flat_prior.pt", "config.yml", "metrics.csv")
+LOG_MARKERS = ("===", "[bench]")  # run start / end stamps and evaluation points
+
+
+def copy_text(src: Path, dst: Path, replace: tuple[str, str]) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_text(src.read_text().replace(*replace))
+
+
+def copy_file(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(src, dst)
+
+
+def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
+    """Copy the report, priors, runs and log lines of ``src`` into ``dst``; returns the files written."""
+    if cli_main(["bench", "--out", str(src), "--report-only", "--verbose", "0"]) != 0:
+        raise SystemExit(f"the report of {src} could not be made")
+    replace = (str(src).rstrip("/") + "/", str(dst).rstrip("/") + "/")
+    written: list[Path] = []
+
+    def text(a: Path, b: Path) -> None:
+        copy_text(a, b, replace)
+        written.append(b)
+
+    def binary(a: Path, b: Path) -> None:
+        copy_file(a, b)
+        written.append(b)
+
+    for name in REPORT_FILES:
+        (text if name.endswith((".md", ".csv", ".yml")) else binary)(src / name, dst / name)
+    for path in sorted((src / "phase1").glob("*")):
+        (text if path.suffix == ".csv" else binary)(path, dst / "phase1" / path.name)
+    for prior in sorted(p for p in (src / "priors").glob("*") if p.is_dir()):
+        for name in PRIOR_FILES:
+            if (prior / name).is_file():
+                (binary if name.endswith(".pt") else text)(prior / name, dst / "priors" / prior.name / name)
+        for png in sorted((prior / "plots").glob("*.png")):
+            binary(png, dst / "priors" / prior.name / "plots" / png.name)
+    for folder in sorted((src / "runs").glob("*/seed_*")):
+        method, seed = folder.parent.name, int(folder.name.split("_")[1])
+        out = dst / "runs" / method / folder.name
+        run_dir = folder / method / f"{KITCHEN_ENV_ID}_1"
+        if (folder / "evaluations.csv").is_file():
+            text(folder / "evaluations.csv", out / "evaluations.csv")
+        if (run_dir / "progress.csv").is_file():
+            text(run_dir / "progress.csv", out / "progress.csv")
+        for name in ("args.yml", "config.yml"):
+            if (run_dir / KITCHEN_ENV_ID / name).is_file():
+                text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)
+        if seed in zip_seeds and run_finished(folder, method):
+            binary(run_dir / f"{KITCHEN_ENV_ID}.zip", out / f"{KITCHEN_ENV_ID}.zip")
+    for log in sorted((src / "logs").glob("*.log")):
+        lines = [line for line in log.read_text().splitlines() if line.startswith(LOG_MARKERS)]
+        (dst / "logs").mkdir(parents=True, exist_ok=True)
+        (dst / "logs" / log.name).write_text("\n".join(lines).replace(*replace) + "\n")
+        written.append(dst / "logs" / log.name)
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("src", type=Path, help="the bench folder (`helios-sb3 bench --out SRC`)")
+    parser.add_argument("dst", type=Path, help="where the results go, e.g. bench/results/learning")
+    parser.add_argument("--zip-seeds", type=int, nargs="*", default=[0], help="seeds whose final zips are copied")
+    args = parser.parse_args()
+    written = publish(args.src, args.dst, set(args.zip_seeds))
+    print(f"{len(written)} files written to {args.dst}")
+
+
+if __name__ == "__main__":
+    main()
