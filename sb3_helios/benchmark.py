@@ -708,15 +708,19 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
         for method in methods for seed in seeds
     ]
     outcomes: dict[tuple[str, int], RunOutcome] = {}
-    todo = []
+    todo, final_points = [], 0
     for spec in specs:
-        if run_state(spec) == "done" and not lacks_final_point(spec):
+        state = run_state(spec)
+        if state == "done" and not lacks_final_point(spec):
             outcomes[(spec.method, spec.seed)] = RunOutcome(spec.method, spec.seed, "done", spec.log_path)
         else:
             todo.append(spec)
+            final_points += state == "done"
     if verbose >= 1:
-        print(f"bench {out}: {len(specs) - len(todo)} of {len(specs)} runs finished earlier; "
-              f"{len(pretrain_jobs)} prior(s) to pretrain, {len(todo)} run(s) to train with {workers} worker(s)")  # fmt: skip
+        finals = f", {final_points} to evaluate at their budget" if final_points else ""
+        print(f"bench {out}: {len(specs) - len(todo)} of {len(specs)} runs finished earlier{finals}; "
+              f"{len(pretrain_jobs)} prior(s) to pretrain, {len(todo) - final_points} run(s) to train "
+              f"with {workers} worker(s)")  # fmt: skip
     if not todo:
         return [outcomes[(s.method, s.seed)] for s in specs], prior_paths
 
@@ -857,8 +861,8 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
     fig, axes = _figure(11.0, 4.2, 2)
     colours = {m: f"C{i}" for i, m in enumerate(METHODS)}
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    for ax, key, label in ((axes[0, 0], "mean_subtasks", f"subtasks completed (of {n_tasks})"),
-                           (axes[0, 1], "success_rate", "success rate (all tasks)")):  # fmt: skip
+    for ax, key, label, top in ((axes[0, 0], "mean_subtasks", f"subtasks completed (of {n_tasks})", n_tasks),
+                                (axes[0, 1], "success_rate", "success rate (all tasks)", 1.0)):  # fmt: skip
         for method in methods:
             for mode, style in zip(MODES, ("-", "--")):
                 steps, mean, std = curves(rows, method, mode, key)
@@ -867,7 +871,7 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
                 colour = colours.get(method, "k")
                 ax.plot(steps, mean, style, color=colour, marker="." if len(steps) < 30 else None,
                         label=f"{method} ({mode})")  # fmt: skip
-                ax.fill_between(steps, mean - std, mean + std, color=colour, alpha=0.12 if mode == MODES[0] else 0.06)
+                ax.fill_between(steps, np.clip(mean - std, 0, top), np.clip(mean + std, 0, top), color=colour, alpha=0.12 if mode == MODES[0] else 0.06)
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

@@ -25,3 +25,5 @@ methods:
 - spirl
 seeds:
 - 0
+- 1
+- 2
