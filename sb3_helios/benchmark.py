@@ -894,6 +894,7 @@ class PriorFacts:
     epochs: int | None = None
     final_loss: float | None = None
     num_clusters: int | None = None
+    max_clusters: int | None = None  # the DPM's truncation cap (max_components)
     metrics: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -919,7 +920,26 @@ def prior_facts(name: str, path: str, given: bool, methods: Sequence[str]) -> Pr
         from sb3_helios.skills.skill_model import SkillModel
 
         facts.num_clusters = int(SkillModel.load(path).n_components)
+    if name == "helios":
+        facts.max_clusters = dpm_cap(Path(path).parent / "config.yml")
     return facts
+
+
+def dpm_cap(config_path: Path) -> int | None:
+    """``max_components`` of the DPM a pretraining config asked for (its extra_kwargs, else the class default)."""
+    import inspect
+
+    from sb3_helios.skills.dpm import DirichletProcessMixture
+
+    default = inspect.signature(DirichletProcessMixture).parameters["max_components"].default
+    if not config_path.is_file():
+        return None
+    try:
+        config = read_yaml(config_path, "pretraining config")
+        extra = ((config or {}).get("dpm") or {}).get("extra_kwargs") or {}
+        return int(extra.get("max_components", default))
+    except (HeliosError, AttributeError, TypeError, ValueError):
+        return None
 
 
 def _number(text: str) -> Any:
@@ -1025,6 +1045,8 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     for f in facts:
         clusters = "– (action prior)" if f.name == "flat_prior" else ("1 (single Gaussian, no DPM)" if f.name == "spirl"
                                                                      else str(f.num_clusters))  # fmt: skip
+        if f.max_clusters is not None and f.num_clusters is not None:
+            clusters += f" (cap {f.max_clusters})"
         loss = "–" if f.final_loss is None else f"{f.final_loss:.4g}"
         lines.append(f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{f.path}`) | {f.epochs or '–'} | {loss} | {clusters} |")
     if phase1 is not None:

@@ -99,7 +99,7 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
         assert f"| {method} | 1 | 60 |" in md
     assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
     assert "Kitchen settings: `max_episode_steps: 30`" in md
-    assert "| helios | helios |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md
+    assert "| helios | helios |" in md and "(cap 50) |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md
     settings = yaml.safe_load((out / "bench.yml").read_text())
     assert settings["eval_tasks"] == settings["tasks"] and settings["hyperparams"]["bc"]["bc_epochs"] == 1
 
