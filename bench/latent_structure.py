@@ -2,6 +2,7 @@
 cluster counts: the model's own DPM, a cold refit of our DPM, and diagonal GMMs by BIC.
 
 Usage: python bench/latent_structure.py SKILL_MODEL.pt [--dataset ID] [--windows 20000] [--out MD]
+       [--sF 0.1 ...] [--max-components 50] [--gmm-k 1 2 4 8 12]
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ def main() -> None:
     parser.add_argument("--dataset", default="helios/kitchen-scripted-v0")
     parser.add_argument("--windows", type=int, default=20_000)
     parser.add_argument("--out", type=Path, default=Path("bench/results/latent_structure.md"))
+    parser.add_argument("--sF", type=float, nargs="+", default=[0.1], help="prior covariance scales of the cold DPM fits")
+    parser.add_argument("--max-components", type=int, default=50, help="truncation cap of the cold DPM fits")
+    parser.add_argument("--gmm-k", type=int, nargs="+", default=[1, 2, 4, 8, 12], help="GMM sizes scored by BIC")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -36,19 +40,22 @@ def main() -> None:
     lines = [
         "# Structure of the skill latent space",
         "",
-        f"Command: `python bench/latent_structure.py {args.skill_model} --dataset {args.dataset} --windows {args.windows}`",
+        f"Command: `python bench/latent_structure.py {args.skill_model} --dataset {args.dataset} --windows {args.windows}"
+        + (f" --sF {' '.join(map(str, args.sF))} --max-components {args.max_components} --gmm-k {' '.join(map(str, args.gmm_k))}`"
+           if (args.sF, args.max_components, args.gmm_k) != ([0.1], 50, [1, 2, 4, 8, 12]) else "`"),
         "",
         f"- posterior-mean std per latent dim: {np.round(mu.std(0), 3).tolist()}",
         f"- mean posterior std per latent dim: {np.round(std.mean(0), 3).tolist()}",
     ]
     if model.dpm is not None:
         lines.append(f"- the model's DPM: K = {model.dpm.n_components_}, weights {np.round(np.sort(model.dpm.weights_)[::-1], 3).tolist()}")
-    for data, name in ((mu, "posterior means"), (z, "posterior samples")):
-        dpm = DirichletProcessMixture(random_state=0, sF=0.1).fit(data)
-        lines.append(f"- cold DPM fit (sF = 0.1) on {name}: K = {dpm.n_components_}, "
-                     f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}")
+    for sF in args.sF:
+        for data, name in ((mu, "posterior means"), (z, "posterior samples")):
+            dpm = DirichletProcessMixture(random_state=0, sF=sF, max_components=args.max_components).fit(data)
+            lines.append(f"- cold DPM fit (sF = {sF}, cap {args.max_components}) on {name}: K = {dpm.n_components_}, "
+                         f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}")
     lines += ["", "| diagonal GMM on posterior samples, K | BIC (lower is better) |", "|---:|---:|"]
-    for k in (1, 2, 4, 8, 12):
+    for k in args.gmm_k:
         bic = GaussianMixture(k, covariance_type="diag", random_state=0).fit(z).bic(z)
         lines.append(f"| {k} | {bic:.0f} |")
     text = "\n".join(lines) + "\n"
