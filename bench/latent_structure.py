@@ -2,12 +2,13 @@
 cluster counts: the model's own DPM, a cold refit of our DPM, and diagonal GMMs by BIC.
 
 Usage: python bench/latent_structure.py SKILL_MODEL.pt [--dataset ID] [--windows 20000] [--out MD]
-       [--sF 0.1 ...] [--max-components 50] [--gmm-k 1 2 4 8 12]
+       [--sF 0.1 ...] [--max-components 50] [--gmm-k 1 2 4 8 12] [--warm-refits 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,16 @@ import torch
 from sklearn.mixture import GaussianMixture
 
 from sb3_helios import DirichletProcessMixture, SkillModel, SkillWindows, load_episodes
+
+
+def command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this output."""
+    words = ["python bench/latent_structure.py", str(args.skill_model), "--dataset", args.dataset, "--windows", str(args.windows)]
+    if (args.sF, args.max_components, args.gmm_k) != ([0.1], 50, [1, 2, 4, 8, 12]):
+        words += ["--sF", *map(str, args.sF), "--max-components", str(args.max_components), "--gmm-k", *map(str, args.gmm_k)]
+    if args.warm_refits:
+        words += ["--warm-refits", str(args.warm_refits)]
+    return " ".join(words)
 
 
 def main() -> None:
@@ -25,6 +36,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench/results/latent_structure.md"))
     parser.add_argument("--sF", type=float, nargs="+", default=[0.1], help="prior covariance scales of the cold DPM fits")
     parser.add_argument("--max-components", type=int, default=50, help="truncation cap of the cold DPM fits")
+    parser.add_argument("--warm-refits", type=int, default=0,
+                        help="refit the model's own DPM warm this many times on the samples, with its moves and with stronger ones")
     parser.add_argument("--gmm-k", type=int, nargs="+", default=[1, 2, 4, 8, 12], help="GMM sizes scored by BIC")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -40,9 +53,7 @@ def main() -> None:
     lines = [
         "# Structure of the skill latent space",
         "",
-        f"Command: `python bench/latent_structure.py {args.skill_model} --dataset {args.dataset} --windows {args.windows}"
-        + (f" --sF {' '.join(map(str, args.sF))} --max-components {args.max_components} --gmm-k {' '.join(map(str, args.gmm_k))}`"
-           if (args.sF, args.max_components, args.gmm_k) != ([0.1], 50, [1, 2, 4, 8, 12]) else "`"),
+        "Command: `" + command(args) + "`",
         "",
         f"- posterior-mean std per latent dim: {np.round(mu.std(0), 3).tolist()}",
         f"- mean posterior std per latent dim: {np.round(std.mean(0), 3).tolist()}",
@@ -54,6 +65,13 @@ def main() -> None:
             dpm = DirichletProcessMixture(random_state=0, sF=sF, max_components=args.max_components).fit(data)
             lines.append(f"- cold DPM fit (sF = {sF}, cap {args.max_components}) on {name}: K = {dpm.n_components_}, "
                          f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}")
+    if model.dpm is not None and args.warm_refits > 0:
+        for label, params in (("its own moves", {}),
+                              ("stronger moves (50 merge pairs, 10 deletes per lap, 4 laps)",
+                               {"merge_max_pairs": 50, "delete_max_per_lap": 10, "n_laps": 4})):  # fmt: skip
+            dpm = copy.deepcopy(model.dpm).set_params(**params)
+            ks = [dpm.partial_fit(z).n_components_ for _ in range(args.warm_refits)]
+            lines.append(f"- the model's DPM refit warm on the posterior samples with {label}: K after each refit {ks}")
     lines += ["", "| diagonal GMM on posterior samples, K | BIC (lower is better) |", "|---:|---:|"]
     for k in args.gmm_k:
         bic = GaussianMixture(k, covariance_type="diag", random_state=0).fit(z).bic(z)
