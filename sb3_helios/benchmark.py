@@ -805,10 +805,12 @@ def run_finished(run_folder: Path, method: str) -> bool:
 
 def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:
     """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress)."""
-    finished, in_progress = [], {}
+    finished, in_progress, state = [], {}, {}
     for row in rows:
         key = (row["method"], int(row["seed"]))
-        if run_finished(out / "runs" / key[0] / f"seed_{key[1]}", key[0]):
+        if key not in state:
+            state[key] = run_finished(out / "runs" / key[0] / f"seed_{key[1]}", key[0])
+        if state[key]:
             finished.append(row)
         else:
             in_progress[key] = max(in_progress.get(key, 0), int(row["env_steps"]))
