@@ -18,10 +18,10 @@ from sklearn.mixture import GaussianMixture
 from sb3_helios import DirichletProcessMixture, SkillModel, SkillWindows, load_episodes
 
 
-def command(args: argparse.Namespace) -> str:
-    """The command line that reproduces this output."""
+def command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> str:
+    """The command line that reproduces this output (the fit options spelled out unless all are defaults)."""
     words = ["python bench/latent_structure.py", str(args.skill_model), "--dataset", args.dataset, "--windows", str(args.windows)]
-    if (args.sF, args.max_components, args.gmm_k) != ([0.1], 50, [1, 2, 4, 8, 12]):
+    if any(getattr(args, key) != parser.get_default(key) for key in ("sF", "max_components", "gmm_k")):
         words += ["--sF", *map(str, args.sF), "--max-components", str(args.max_components), "--gmm-k", *map(str, args.gmm_k)]
     if args.warm_refits:
         words += ["--warm-refits", str(args.warm_refits)]
@@ -53,7 +53,7 @@ def main() -> None:
     lines = [
         "# Structure of the skill latent space",
         "",
-        "Command: `" + command(args) + "`",
+        "Command: `" + command(args, parser) + "`",
         "",
         f"- posterior-mean std per latent dim: {np.round(mu.std(0), 3).tolist()}",
         f"- mean posterior std per latent dim: {np.round(std.mean(0), 3).tolist()}",

@@ -17,7 +17,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from sb3_helios.benchmark import run_finished
+from sb3_helios.benchmark import run_dir_of, run_finished
 from sb3_helios.cli import main as cli_main
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
@@ -64,7 +64,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
     for folder in sorted((src / "runs").glob("*/seed_*")):
         method, seed = folder.parent.name, int(folder.name.split("_")[1])
         out = dst / "runs" / method / folder.name
-        run_dir = folder / method / f"{KITCHEN_ENV_ID}_1"
+        run_dir = run_dir_of(folder, method)
         if (folder / "evaluations.csv").is_file():
             text(folder / "evaluations.csv", out / "evaluations.csv")
         if (run_dir / "progress.csv").is_file():
@@ -72,7 +72,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
         for name in ("args.yml", "config.yml"):
             if (run_dir / KITCHEN_ENV_ID / name).is_file():
                 text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)
-        if seed in zip_seeds and run_finished(folder, method):
+        if seed in zip_seeds and run_finished(run_dir):
             binary(run_dir / f"{KITCHEN_ENV_ID}.zip", out / f"{KITCHEN_ENV_ID}.zip")
     for log in sorted((src / "logs").glob("*.log")):
         lines = [line for line in log.read_text().splitlines() if line.startswith(LOG_MARKERS)]

@@ -321,7 +321,7 @@ class RunSpec:
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.folder) / self.method / f"{KITCHEN_ENV_ID}_1"
+        return run_dir_of(self.folder, self.method)
 
     @property
     def csv_path(self) -> Path:
@@ -342,21 +342,38 @@ class RunOutcome:
     elapsed_s: float = 0.0
 
 
+def run_dir_of(folder: str | os.PathLike, method: str) -> Path:
+    """train()'s run folder inside a benchmark run's log folder ``runs/<method>/seed_<k>``."""
+    return Path(folder) / method / f"{KITCHEN_ENV_ID}_1"
+
+
+def final_zip_steps(run_dir: Path) -> int | None:
+    """Agent steps held by the run's final zip (``None`` without one)."""
+    final = run_dir / f"{KITCHEN_ENV_ID}.zip"
+    return int(zip_data(final).get("num_timesteps", 0)) if final.is_file() else None
+
+
 def run_state(spec: RunSpec) -> str:
     """``'done'`` (the final zip holds the budget), ``'resume'`` (a snapshot to continue) or ``'new'``."""
     run_dir = spec.run_dir
-    final = run_dir / f"{KITCHEN_ENV_ID}.zip"
     args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
     if not args_path.is_file():
         return "new"
     try:
         args = read_yaml(args_path, "run arguments")
         horizon = int(args.get("skill_horizon", 1))
-        if final.is_file() and int(zip_data(final).get("num_timesteps", 0)) >= spec.n_timesteps // horizon:
+        steps = final_zip_steps(run_dir)
+        if steps is not None and steps >= spec.n_timesteps // horizon:
             return "done"
         return "resume" if latest_snapshot(run_dir, KITCHEN_ENV_ID) is not None else "new"
     except (HeliosError, AttributeError, TypeError, ValueError):
         return "new"  # a damaged run folder: start it over
+
+
+def curve_callback(spec: RunSpec) -> LearningCurveCallback:
+    """The run's evaluation callback (its curve goes to ``spec.csv_path``)."""
+    return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method], spec.eval_env_kwargs,
+                                 spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1)  # fmt: skip
 
 
 def lacks_final_point(spec: RunSpec) -> bool:
@@ -376,9 +393,7 @@ def evaluate_final_point(spec: RunSpec) -> None:
 
     model, _ = load_for_evaluation(spec.run_dir / f"{KITCHEN_ENV_ID}.zip", algo=spec.method, device=spec.device)
     model.set_logger(configure(None, []))
-    callback = LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method],
-                                     spec.eval_env_kwargs, spec.eval_freq, spec.eval_episodes,
-                                     budget=spec.n_timesteps, verbose=1)  # fmt: skip
+    callback = curve_callback(spec)
     callback.init_callback(model)
     try:
         callback._evaluate(spec.n_timesteps, wall=callback._offset)
@@ -427,9 +442,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         if state == "new":
             shutil.rmtree(Path(spec.folder) / spec.method, ignore_errors=True)
             spec.csv_path.unlink(missing_ok=True)
-        callback = LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method],
-                                         spec.eval_env_kwargs, spec.eval_freq, spec.eval_episodes,
-                                         budget=spec.n_timesteps, verbose=1)  # fmt: skip
+        callback = curve_callback(spec)
         try:
             train(
                 algo=spec.method, env_id=KITCHEN_ENV_ID, prior=spec.prior, n_timesteps=spec.n_timesteps, seed=spec.seed,
@@ -787,18 +800,17 @@ def collect_rows(out: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def run_finished(run_folder: Path, method: str) -> bool:
-    """Whether the run in ``runs/<method>/seed_<k>`` reached the budget it was trained to (its args.yml).
+def run_finished(run_dir: Path) -> bool:
+    """Whether the run reached the budget it was trained to (its args.yml).
 
     An interrupted run has only checkpoints, or the zip that Ctrl-C saves short of that budget.
     """
-    run_dir = run_folder / method / f"{KITCHEN_ENV_ID}_1"
-    final, args_path = run_dir / f"{KITCHEN_ENV_ID}.zip", run_dir / KITCHEN_ENV_ID / "args.yml"
-    if not (final.is_file() and args_path.is_file()):
+    args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
+    if not args_path.is_file():
         return False
     try:
-        args = read_yaml(args_path, "run arguments")
-        return int(zip_data(final).get("num_timesteps", 0)) >= int(args["agent_timesteps"])
+        steps = final_zip_steps(run_dir)
+        return steps is not None and steps >= int(read_yaml(args_path, "run arguments")["agent_timesteps"])
     except (HeliosError, KeyError, TypeError, ValueError):
         return False
 
@@ -809,7 +821,7 @@ def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[M
     for row in rows:
         key = (row["method"], int(row["seed"]))
         if key not in state:
-            state[key] = run_finished(out / "runs" / key[0] / f"seed_{key[1]}", key[0])
+            state[key] = run_finished(run_dir_of(out / "runs" / key[0] / f"seed_{key[1]}", key[0]))
         if state[key]:
             finished.append(row)
         else:
@@ -918,30 +930,15 @@ def prior_facts(name: str, path: str, given: bool, methods: Sequence[str]) -> Pr
         facts.final_loss = None if loss is None or loss == "" else float(loss)
         if name != "flat_prior" and last.get("num_clusters") not in (None, ""):
             facts.num_clusters = int(last["num_clusters"])
-    if name != "flat_prior" and facts.num_clusters is None and Path(path).is_file():
+    if name != "flat_prior" and (facts.num_clusters is None or name == "helios") and Path(path).is_file():
         from sb3_helios.skills.skill_model import SkillModel
 
-        facts.num_clusters = int(SkillModel.load(path).n_components)
-    if name == "helios":
-        facts.max_clusters = dpm_cap(Path(path).parent / "config.yml")
+        model = SkillModel.load(path)
+        if facts.num_clusters is None:
+            facts.num_clusters = int(model.n_components)
+        if name == "helios" and model.dpm is not None:
+            facts.max_clusters = int(model.dpm.max_components)  # the truncation cap pretraining used
     return facts
-
-
-def dpm_cap(config_path: Path) -> int | None:
-    """``max_components`` of the DPM a pretraining config asked for (its extra_kwargs, else the class default)."""
-    import inspect
-
-    from sb3_helios.skills.dpm import DirichletProcessMixture
-
-    default = inspect.signature(DirichletProcessMixture).parameters["max_components"].default
-    if not config_path.is_file():
-        return None
-    try:
-        config = read_yaml(config_path, "pretraining config")
-        extra = ((config or {}).get("dpm") or {}).get("extra_kwargs") or {}
-        return int(extra.get("max_components", default))
-    except (HeliosError, AttributeError, TypeError, ValueError):
-        return None
 
 
 def _number(text: str) -> Any:
