@@ -50,7 +50,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text, die_with_parent, yaml_safe
+from sb3_helios.common.io import atomic_path, atomic_write_text, die_with_parent, Terminated, yaml_safe
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.train import (
@@ -782,8 +782,12 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
                             extra = f" ({result.error}; see {result.log_path})" if result.error else f" in {result.elapsed_s:.0f} s"
                             print(f"  {result.method} seed {result.seed}: {result.status}{extra}")
                 submit_ready()
-        except KeyboardInterrupt:
-            # The workers got the same SIGINT: train() saves each run's zip, which the next call resumes.
+        except KeyboardInterrupt as exc:
+            # Ctrl-C reaches the workers too; `kill <pid>` reaches this process only, so it is
+            # passed on. Either way train() saves each run's zip, which the next call resumes.
+            if isinstance(exc, Terminated):
+                for child in multiprocessing.active_children():
+                    child.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
             raise
     return [outcomes[(s.method, s.seed)] for s in specs], prior_paths
@@ -1015,6 +1019,10 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
                      + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark uses 450).")
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
+    overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}
+    if overrides:
+        lines.append("Hyperparameters changed from the zoo configs (`-params`): " + "; ".join(
+            f"{m}: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(hp.items())) for m, hp in overrides.items()) + ".")  # fmt: skip
     if n_timesteps < PAPER_BUDGET:
         lines.append(f"**The paper's figures are at {PAPER_BUDGET:,} env steps; this benchmark's budget is "
                      f"{n_timesteps:,}, so its numbers are not comparable to them.**")  # fmt: skip

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import Terminated, terminate_as_interrupt
 
 COMMANDS = ("collect", "pretrain", "train", "evaluate", "bench")
 
@@ -44,13 +45,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args._run(args) or 0)
+        with terminate_as_interrupt():  # `kill <pid>` stops a command like Ctrl-C: runs are saved
+            return int(args._run(args) or 0)
     except HeliosError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print("terminated" if isinstance(exc, Terminated) else "interrupted", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text, yaml_safe
+from sb3_helios.common.io import atomic_path, atomic_write_text, terminate_as_interrupt, yaml_safe
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.envs.kitchen import (
     DEFAULT_MAX_EPISODE_STEPS,
@@ -1003,7 +1003,7 @@ def train(
         if callback is not None:
             callbacks.extend([callback] if isinstance(callback, BaseCallback) else list(callback))
 
-        # 4. Learn, then save (also on Ctrl-C, as RL Zoo does).
+        # 4. Learn, then save (also on Ctrl-C or SIGTERM, as RL Zoo does on Ctrl-C).
         if verbose >= 1:
             unit = f"skills of L = {plan.horizon} env steps" if plan.horizon > 1 else "env steps"
             print(f"Training {algo} on {env_id} for {plan.remaining} {unit} (<= {plan.remaining * plan.horizon} env steps) -> {save_path}")
@@ -1015,12 +1015,13 @@ def train(
         keep_buffer = bool(plan.args_record.get("save_replay_buffer"))
         start = time.perf_counter()
         started = True
-        try:
-            model.learn(plan.remaining, **learn_kwargs)
-        except KeyboardInterrupt:
-            _save_final(model, save_path, env_id, keep_buffer)
-            print(f"Interrupted: saved {save_path / (env_id + '.zip')}; `--resume` continues", file=sys.stderr)
-            raise
+        with terminate_as_interrupt():  # `kill` (SIGTERM) saves too, as in a benchmark's workers
+            try:
+                model.learn(plan.remaining, **learn_kwargs)
+            except KeyboardInterrupt:
+                _save_final(model, save_path, env_id, keep_buffer)
+                print(f"Interrupted: saved {save_path / (env_id + '.zip')}; `--resume` continues", file=sys.stderr)
+                raise
         elapsed = time.perf_counter() - start
         model_path = _save_final(model, save_path, env_id, keep_buffer)
     except BaseException:

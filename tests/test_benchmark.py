@@ -99,6 +99,8 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
         assert f"| {method} | 1 | 60 |" in md
     assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
     assert "Kitchen settings: `max_episode_steps: 30`" in md
+    assert "Hyperparameters changed from the zoo configs (`-params`): helios: `batch_size: 16`" in md
+    assert "bc: `batch_size: 16`, `bc_epochs: 1`," in md  # each method's own overrides
     assert "| helios | helios |" in md and "(cap 50) |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md
     settings = yaml.safe_load((out / "bench.yml").read_text())
     assert settings["eval_tasks"] == settings["tasks"] and settings["hyperparams"]["bc"]["bc_epochs"] == 1
@@ -239,3 +241,37 @@ def test_parameter_parsing() -> None:
     assert prior_overrides(nested, "spirl") == {"optim": {"batch_size": 64}}
     with pytest.raises(HeliosError, match="SECTION.KEY:VALUE"):
         parse_pretrain_params(["batch_size:64"])
+
+
+def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_dataset) -> None:
+    """`kill <pid>` (SIGTERM to the parent only) is passed on to the workers, which save like on Ctrl-C."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "killed"
+    budget = 30_000  # minutes of training: the kill comes long before the end
+    command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--out", str(out), "--methods", "sac", "--seeds", "0",
+               "-n", str(budget), "--workers", "1", "--dataset", str(kitchen_dataset.path), "--eval-freq", "10000",
+               "--eval-episodes", "1", "--checkpoint-freq", "10000", "--env-kwargs", "max_episode_steps:30",
+               "--verbose", "0", "-params", "learning_starts:20", "batch_size:16", "buffer_size:2000",
+               "policy_kwargs:dict(net_arch=[32, 32])"]  # fmt: skip
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        monitor = final_zip(out, "sac").parent / "0.monitor.csv"
+        deadline = time.monotonic() + 120
+        while not (monitor.is_file() and len(monitor.read_text().splitlines()) > 4):  # training is under way
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-2000:]
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()  # its worker follows it (die_with_parent)
+    assert proc.returncode == 143, stderr[-2000:]
+    steps = zip_data(final_zip(out, "sac"))["num_timesteps"]
+    assert 0 < steps < budget
+    assert "Interrupted: saved" in (out / "logs" / "sac_seed0.log").read_text()
+    spec = RunSpec("sac", 0, budget, str(out / "runs" / "sac" / "seed_0"), "", None, None, {}, {}, {}, 10000, 1,
+                   10000, True, False, False, "cpu", 1, 0)  # fmt: skip
+    assert run_state(spec) == "resume"

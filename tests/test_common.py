@@ -40,3 +40,25 @@ def test_spawn_workers_end_when_their_parent_is_killed(tmp_path):
     while _alive(worker) and time.time() < deadline:
         time.sleep(0.2)
     assert not _alive(worker), "the worker outlived its parent"
+
+
+def test_sigterm_raises_terminated_once_then_the_old_handler_is_back() -> None:
+    import signal
+
+    from sb3_helios.common.io import Terminated, terminate_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    saved = False
+    with pytest.raises(Terminated):
+        with terminate_as_interrupt():
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)  # the handler raises here
+                pytest.fail("SIGTERM did not raise")
+            except KeyboardInterrupt:  # what train() catches to save
+                os.kill(os.getpid(), signal.SIGTERM)  # a second one (the parent's forward) is ignored
+                time.sleep(0.2)
+                saved = True
+                raise
+    assert saved
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -284,3 +284,39 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, prior: Path, case: str, c
     assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
     # Nothing half-made: no run folder for a run that never started.
     assert not list((tmp_path / "logs").rglob(f"{ENV}_*"))
+
+
+def test_sigterm_saves_the_run_like_ctrl_c_and_resume_finishes_it(tmp_path: Path, prior: Path) -> None:
+    import os
+    import signal
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_helios.common.io import Terminated
+    from sb3_helios.helios_sac import HeliosSAC
+    from sb3_helios.train import train
+
+    class KillAt(BaseCallback):
+        """Sends this process SIGTERM at agent step ``at`` (``kill <pid>`` mid-run)."""
+
+        def __init__(self, at: int) -> None:
+            super().__init__()
+            self.at = at
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps == self.at:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return True
+
+    before = signal.getsignal(signal.SIGTERM)
+    tiny = {"learning_starts": 30, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+    with pytest.raises(Terminated):
+        train("helios", prior=prior, n_timesteps=120, seed=0, hyperparams=tiny, eval_freq=0, log_folder=tmp_path,
+              env_kwargs={"max_episode_steps": EPISODE}, save_replay_buffer=True, verbose=0, callback=KillAt(13))  # fmt: skip
+    assert signal.getsignal(signal.SIGTERM) is before
+    run = tmp_path / "helios" / f"{ENV}_1"
+    saved = HeliosSAC.load(run / f"{ENV}.zip", device="cpu")
+    assert saved.num_timesteps == 13  # the step it was killed at, of 40 skills
+    assert (run / "replay_buffer.pkl").is_file()
+    assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "--verbose", "0"]) == 0
+    assert HeliosSAC.load(run / f"{ENV}.zip", device="cpu").num_timesteps == 40

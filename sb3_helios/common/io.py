@@ -123,6 +123,36 @@ def temporary_env(name: str, value: str) -> Iterator[None]:
             os.environ[name] = old
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as a KeyboardInterrupt so that ``kill`` saves a run as Ctrl-C does."""
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Inside the block, SIGTERM raises :class:`Terminated`; the old handler comes back after it.
+
+    The first SIGTERM also ignores later ones until the block ends, so the save that follows it
+    is not cut short by a second one (``kill -- -PGID`` and the parent's forward, or the
+    parent-death signal). Only the main thread can set handlers: elsewhere a no-op.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise Terminated(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def die_with_parent() -> None:
     """Worker-process initializer: end this process when its parent dies (Linux; elsewhere a no-op).
 
