@@ -16,6 +16,9 @@ eval_episodes: 10
 hyperparams:
   helios: {}
   spirl: {}
+  ssp: {}
+  sac:
+    train_freq: 10
 pretrain_epochs: 12
 pretrain_overrides: {}
 priors: {}
@@ -23,6 +26,8 @@ n_timesteps: 500000
 methods:
 - helios
 - spirl
+- ssp
+- sac
 seeds:
 - 0
 - 1
