@@ -50,7 +50,14 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text, die_with_parent, Terminated, yaml_safe
+from sb3_helios.common.io import (
+    atomic_path,
+    atomic_write_text,
+    die_with_parent,
+    exit_if_orphaned,
+    Terminated,
+    yaml_safe,
+)
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.train import (
@@ -451,6 +458,9 @@ def execute_run(spec: RunSpec) -> RunOutcome:
                 env_kwargs=spec.env_kwargs, save_replay_buffer=spec.save_replay_buffer, resume=state == "resume",
                 verbose=spec.verbose, callback=callback, dataset=spec.dataset,
             )  # fmt: skip
+        except KeyboardInterrupt:  # train() saved the run (Ctrl-C, or SIGTERM from the parent or its death)
+            exit_if_orphaned()
+            raise
         except Exception as exc:  # recorded: one failed run must not stop the others
             import traceback
 

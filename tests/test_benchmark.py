@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import time
 from pathlib import Path
@@ -243,8 +244,11 @@ def test_parameter_parsing() -> None:
         parse_pretrain_params(["batch_size:64"])
 
 
-def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_dataset) -> None:
-    """`kill <pid>` (SIGTERM to the parent only) is passed on to the workers, which save like on Ctrl-C."""
+@pytest.mark.parametrize("how", ["kill", "kill -9"])
+def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_dataset, how: str) -> None:
+    """``kill <pid>`` (SIGTERM to the parent only) is passed on to the workers, which save as on Ctrl-C.
+    ``kill -9`` of the parent reaches them as its death signal: they save, then exit."""
+    import os
     import signal
     import subprocess
     import sys
@@ -257,21 +261,38 @@ def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_datase
                "--verbose", "0", "-params", "learning_starts:20", "batch_size:16", "buffer_size:2000",
                "policy_kwargs:dict(net_arch=[32, 32])"]  # fmt: skip
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    workers: list[int] = []
     try:
         monitor = final_zip(out, "sac").parent / "0.monitor.csv"
         deadline = time.monotonic() + 120
         while not (monitor.is_file() and len(monitor.read_text().splitlines()) > 4):  # training is under way
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-2000:]
             time.sleep(0.2)
-        proc.send_signal(signal.SIGTERM)
+        workers = [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and _ppid(p) == proc.pid]
+        assert workers
+        proc.send_signal(signal.SIGTERM if how == "kill" else signal.SIGKILL)
         _, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == (143 if how == "kill" else -signal.SIGKILL), stderr[-2000:]
+        deadline = time.monotonic() + 60
+        while any(_ppid(Path(f"/proc/{pid}")) is not None for pid in workers):  # the workers end too
+            assert time.monotonic() < deadline, f"workers {workers} still alive"
+            time.sleep(0.2)
     finally:
-        if proc.poll() is None:
-            proc.kill()  # its worker follows it (die_with_parent)
-    assert proc.returncode == 143, stderr[-2000:]
+        for pid in [proc.pid, *workers]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
     steps = zip_data(final_zip(out, "sac"))["num_timesteps"]
     assert 0 < steps < budget
     assert "Interrupted: saved" in (out / "logs" / "sac_seed0.log").read_text()
     spec = RunSpec("sac", 0, budget, str(out / "runs" / "sac" / "seed_0"), "", None, None, {}, {}, {}, 10000, 1,
                    10000, True, False, False, "cpu", 1, 0)  # fmt: skip
     assert run_state(spec) == "resume"
+
+
+def _ppid(proc_dir: Path) -> int | None:
+    """The parent pid of a live process (``None`` once it is gone or a zombie)."""
+    try:
+        fields = (proc_dir / "stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None if fields[0] == "Z" else int(fields[1])

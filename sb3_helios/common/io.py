@@ -153,16 +153,23 @@ def terminate_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def die_with_parent() -> None:
-    """Worker-process initializer: end this process when its parent dies (Linux; elsewhere a no-op).
+#: The parent of a :func:`die_with_parent` worker, as it was when the worker started.
+_PARENT_PID: int | None = None
 
-    A benchmark or collection stopped with ``kill <pid>`` (SIGTERM to the parent only) would
-    otherwise leave its spawn workers training on, unseen, holding the CPU cores.
+
+def die_with_parent() -> None:
+    """Worker-process initializer: send this process SIGTERM when its parent dies (Linux; elsewhere a no-op).
+
+    A benchmark or collection whose parent dies (``kill -9``, the OOM killer) would otherwise
+    leave its spawn workers training on, unseen, holding the CPU cores. Inside
+    :func:`terminate_as_interrupt` the signal saves the run first; :func:`exit_if_orphaned` then ends it.
     """
     import ctypes
     import signal
     import sys
 
+    global _PARENT_PID
+    _PARENT_PID = os.getppid()
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -170,3 +177,18 @@ def die_with_parent() -> None:
         libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
         return
+
+
+def exit_if_orphaned(code: int = 143) -> None:
+    """In a :func:`die_with_parent` worker whose parent has died, exit now: no one is left to take its result.
+
+    Seen once: a worker that saved on its parent's death signal, after the parent had waited
+    2 min in the pool's shutdown, then blocked for ever on its queues (not reproduced since;
+    the tests' kills end their workers without this). Exiting here rules it out.
+    """
+    import sys
+
+    if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os._exit(code)
