@@ -104,6 +104,8 @@ MODES: tuple[str, ...] = ("deterministic", "stochastic")
 CSV_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "mean_subtasks", "std_subtasks", "success_rate",
                                 "episodes", "wall_time_s")  # fmt: skip
 RUN_CSV = "evaluations.csv"
+#: The report's "late" column averages each seed's last this many evaluation points (100 k env steps at the default grid).
+LATE_POINTS = 5
 SETTINGS_NAME = "bench.yml"
 #: Settings the recorded results depend on: a second invocation must repeat them.
 _FIXED_SETTINGS = ("dataset", "tasks", "eval_tasks", "env_kwargs", "eval_freq", "eval_episodes", "hyperparams",
@@ -864,6 +866,15 @@ def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> lis
     return [last[s] for s in sorted(last)]
 
 
+def late_means(rows: Sequence[Mapping[str, Any]], method: str, mode: str, points: int = LATE_POINTS) -> list[float]:
+    """Each seed's mean subtasks over its last ``points`` evaluation points: less noisy than the last point alone."""
+    by_seed: dict[int, list[tuple[int, float]]] = {}
+    for row in rows:
+        if row["method"] == method and row["mode"] == mode:
+            by_seed.setdefault(int(row["seed"]), []).append((int(row["env_steps"]), float(row["mean_subtasks"])))
+    return [float(np.mean([v for _, v in sorted(by_seed[s])[-points:]])) for s in sorted(by_seed)]
+
+
 def _figure(width: float, height: float, ncols: int) -> tuple[Any, Any]:
     import matplotlib
 
@@ -1038,8 +1049,8 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
                      f"{n_timesteps:,}, so its numbers are not comparable to them.**")  # fmt: skip
     lines += ["", "## Final evaluation (each seed's last point; mean ± std over seeds)", "",
               "| method | seeds | env steps | subtasks (deterministic) | subtasks (stochastic) | success det. (%) "
-              "| success stoch. (%) | train wall time (s) | paper (1.5M env steps) |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              f"| success stoch. (%) | last {LATE_POINTS} points, det. | train wall time (s) | paper (1.5M env steps) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for method in methods:
         det, sto = final_rows(rows, method, MODES[0]), final_rows(rows, method, MODES[1])
         steps = sorted({int(r["env_steps"]) for r in det})
@@ -1047,7 +1058,8 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
         lines.append(
             f"| {method} | {len(det)} | {steps_text} | {_fmt([r['mean_subtasks'] for r in det])} | "
             f"{_fmt([r['mean_subtasks'] for r in sto])} | {_fmt([r['success_rate'] for r in det], 1, 100)} | "
-            f"{_fmt([r['success_rate'] for r in sto], 1, 100)} | {_fmt([r['wall_time_s'] for r in det], 0)} | "
+            f"{_fmt([r['success_rate'] for r in sto], 1, 100)} | {_fmt(late_means(rows, method, MODES[0]))} | "
+            f"{_fmt([r['wall_time_s'] for r in det], 0)} | "
             f"{PAPER_RESULTS.get(method, '–')} |"
         )
     if in_progress:
@@ -1056,7 +1068,9 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
     lines += ["", "Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
               "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. Wall time: training only (evaluations excluded), "
-              "summed over resumed invocations.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
+              f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
+              f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
+              "can be a lucky one.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
     lines += ["## Phase I: the priors", "",
               "| prior | used by | source | epochs | final loss | DPM clusters |", "|---|---|---|---|---|---|"]  # fmt: skip
     for f in facts:

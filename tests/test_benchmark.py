@@ -18,6 +18,7 @@ from sb3_helios.benchmark import (
     METHODS,
     parse_method_params,
     RunSpec,
+    late_means,
     parse_pretrain_params,
     prior_overrides,
     read_rows,
@@ -99,6 +100,7 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
     for method in METHODS:
         assert f"| {method} | 1 | 60 |" in md
     assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
+    assert "| last 5 points, det. |" in md
     assert "Kitchen settings: `max_episode_steps: 30`" in md
     assert "Hyperparameters changed from the zoo configs (`-params`): helios: `batch_size: 16`" in md
     assert "bc: `batch_size: 16`, `bc_epochs: 1`," in md  # each method's own overrides
@@ -296,3 +298,14 @@ def _ppid(proc_dir: Path) -> int | None:
     except (FileNotFoundError, ProcessLookupError):
         return None
     return None if fields[0] == "Z" else int(fields[1])
+
+
+def test_late_means_average_each_seeds_last_points() -> None:
+    rows = [{"method": "helios", "seed": seed, "mode": mode, "env_steps": 25 * k, "mean_subtasks": float(k + seed)}
+            for seed in (0, 1) for mode in ("deterministic", "stochastic") for k in reversed(range(7))]  # fmt: skip
+    rows.append({"method": "spirl", "seed": 0, "mode": "deterministic", "env_steps": 150, "mean_subtasks": 9.0})
+    # Seed 0's last 5 points are 2..6 (mean 4), seed 1's 3..7 (mean 5), whatever the row order.
+    assert late_means(rows, "helios", "deterministic", points=5) == [4.0, 5.0]
+    assert late_means(rows, "helios", "deterministic", points=2) == [5.5, 6.5]
+    assert late_means(rows, "spirl", "deterministic") == [9.0]  # fewer points than asked: all of them
+    assert late_means(rows, "sac", "deterministic") == []

@@ -19,6 +19,10 @@ hyperparams:
   ssp: {}
   sac:
     train_freq: 10
+  bc:
+    train_freq: 10
+  flat_prior:
+    train_freq: 10
 pretrain_epochs: 12
 pretrain_overrides: {}
 priors: {}
@@ -28,6 +32,8 @@ methods:
 - spirl
 - ssp
 - sac
+- bc
+- flat_prior
 seeds:
 - 0
 - 1
