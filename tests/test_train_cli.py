@@ -309,7 +309,7 @@ def test_sigterm_saves_the_run_like_ctrl_c_and_resume_finishes_it(tmp_path: Path
             return True
 
     before = signal.getsignal(signal.SIGTERM)
-    tiny = {"learning_starts": 30, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+    tiny = parse_key_values(TINY)  # the CLI runs' tiny settings, as train() gets them from -params
     with pytest.raises(Terminated):
         train("helios", prior=prior, n_timesteps=120, seed=0, hyperparams=tiny, eval_freq=0, log_folder=tmp_path,
               env_kwargs={"max_episode_steps": EPISODE}, save_replay_buffer=True, verbose=0, callback=KillAt(13))  # fmt: skip
