@@ -211,11 +211,17 @@ def env_steps_of(model: Any) -> int:
     return int(getattr(model, "num_env_steps", model.num_timesteps))
 
 
+#: Model attribute that carries a run's training wall time (s) into every zip it saves.
+WALL_TIME_ATTR = "bench_train_wall_s"
+
+
 class LearningCurveCallback(BaseCallback):
     """The benchmark's evaluation: deterministic and stochastic policy every ``eval_freq`` env steps.
 
     Rows go to ``csv_path`` (rewritten atomically after each point). On resume, the rows up to the
-    resumed model's env steps are kept and the wall time continues from the last of them.
+    resumed model's env steps are kept, and the wall time continues from the one the model saved
+    (:data:`WALL_TIME_ATTR`, kept up to date every step, so a checkpoint or a save on Ctrl-C/SIGTERM
+    carries the training time since the last point); a zip without it continues from the last row.
 
     :param family: the model's family (:data:`sb3_helios.train.ALGO_FAMILY`): how to build its env.
     :param env_kwargs: the evaluation env (tasks, episode length).
@@ -248,7 +254,8 @@ class LearningCurveCallback(BaseCallback):
         done = env_steps_of(self.model)
         self.rows = [r for r in read_rows(self.csv_path) if r["env_steps"] <= done]
         last = max((r["env_steps"] for r in self.rows), default=-1)
-        self._offset = max((r["wall_time_s"] for r in self.rows), default=0.0)
+        saved = getattr(self.model, WALL_TIME_ATTR, None)
+        self._offset = float(saved) if saved is not None else max((r["wall_time_s"] for r in self.rows), default=0.0)
         self.next_point = (last // self.eval_freq + 1) * self.eval_freq if last >= 0 else 0
 
     def _on_training_start(self) -> None:
@@ -257,6 +264,7 @@ class LearningCurveCallback(BaseCallback):
             self._evaluate(0, wall=self._offset)  # nothing trained yet: the clock reads exactly 0
 
     def _on_step(self) -> bool:
+        setattr(self.model, WALL_TIME_ATTR, self.wall_time())
         steps = env_steps_of(self.model)
         if steps >= self.next_point:
             self._evaluate((steps // self.eval_freq) * self.eval_freq)
@@ -394,7 +402,8 @@ def lacks_final_point(spec: RunSpec) -> bool:
 def evaluate_final_point(spec: RunSpec) -> None:
     """Evaluate a finished run's final zip at its budget, as :class:`LearningCurveCallback` does at the end of training.
 
-    The point keeps the run's last recorded wall time: the training time after it was not measured.
+    The point gets the wall time the zip saved (:data:`WALL_TIME_ATTR`); a zip from before it was
+    saved keeps the run's last recorded wall time (the training time after it was not measured).
     """
     from stable_baselines3.common.logger import configure
 

@@ -14,7 +14,9 @@ import yaml
 
 from sb3_helios.benchmark import (
     CSV_COLUMNS,
+    WALL_TIME_ATTR,
     bench_env_kwargs,
+    curve_callback,
     METHODS,
     parse_method_params,
     RunSpec,
@@ -28,6 +30,7 @@ from sb3_helios.benchmark import (
 )
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.evaluate import load_for_evaluation
 from sb3_helios.train import zip_data
 
 ENV = "FrankaKitchen-v1"
@@ -151,6 +154,15 @@ def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[P
     assert run_state(spec) == "resume"  # the final zip (as Ctrl-C saves it) is short of the budget
     (run_dir / f"{ENV}.zip").rename(run_dir / "rl_model_3_steps.zip")  # a crash after a checkpoint
     assert run_state(spec) == "resume"
+    # The zip carries the training time since the last point (the one at 0 env steps, 0 s), and the
+    # resumed run's clock continues from it.
+    saved_wall = zip_data(final_zip(out, "sac"))[WALL_TIME_ATTR]
+    assert [r["wall_time_s"] for r in read_rows(spec.csv_path)] == [0.0, 0.0] and saved_wall > 0
+    model, _ = load_for_evaluation(final_zip(out, "sac"), algo="sac")
+    callback = curve_callback(spec)
+    callback.init_callback(model)
+    callback._env.close()
+    assert callback._offset == saved_wall
     (run_dir / "rl_model_3_steps.zip").unlink()
     assert run_state(spec) == "new"  # nothing to resume from: started over
 
@@ -219,7 +231,9 @@ def test_a_skill_run_that_ends_between_grid_points_is_evaluated_at_its_end(tmp_p
     assert [o.status for o in again.runs] == ["final point evaluated"]
     backfilled = read_rows(out / "evaluations.csv")
     assert [(r["env_steps"], r["mode"]) for r in backfilled] == [(r["env_steps"], r["mode"]) for r in rows]
-    assert backfilled[-2] == rows[-2] | {"wall_time_s": rows[-4]["wall_time_s"]}  # same policy, same episodes
+    # Same policy, same episodes; the wall time is the one the zip saved at the end of training.
+    assert backfilled[-2] == rows[-2] | {"wall_time_s": round(model[WALL_TIME_ATTR], 3)}
+    assert rows[-4]["wall_time_s"] < model[WALL_TIME_ATTR] <= rows[-2]["wall_time_s"]
     assert final_zip(out, "ssp").stat().st_mtime_ns == stamp  # evaluated, not retrained
     third = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
                                                   env_kwargs={"max_episode_steps": 25}))  # fmt: skip
@@ -289,6 +303,15 @@ def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_datase
     spec = RunSpec("sac", 0, budget, str(out / "runs" / "sac" / "seed_0"), "", None, None, {}, {}, {}, 10000, 1,
                    10000, True, False, False, "cpu", 1, 0)  # fmt: skip
     assert run_state(spec) == "resume"
+    # The zip carries the training time since the last point (the one at 0 env steps, 0 s), and the
+    # resumed run's clock continues from it.
+    saved_wall = zip_data(final_zip(out, "sac"))[WALL_TIME_ATTR]
+    assert [r["wall_time_s"] for r in read_rows(spec.csv_path)] == [0.0, 0.0] and saved_wall > 0
+    model, _ = load_for_evaluation(final_zip(out, "sac"), algo="sac")
+    callback = curve_callback(spec)
+    callback.init_callback(model)
+    callback._env.close()
+    assert callback._offset == saved_wall
 
 
 def _ppid(proc_dir: Path) -> int | None:
