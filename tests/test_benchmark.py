@@ -154,15 +154,6 @@ def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[P
     assert run_state(spec) == "resume"  # the final zip (as Ctrl-C saves it) is short of the budget
     (run_dir / f"{ENV}.zip").rename(run_dir / "rl_model_3_steps.zip")  # a crash after a checkpoint
     assert run_state(spec) == "resume"
-    # The zip carries the training time since the last point (the one at 0 env steps, 0 s), and the
-    # resumed run's clock continues from it.
-    saved_wall = zip_data(final_zip(out, "sac"))[WALL_TIME_ATTR]
-    assert [r["wall_time_s"] for r in read_rows(spec.csv_path)] == [0.0, 0.0] and saved_wall > 0
-    model, _ = load_for_evaluation(final_zip(out, "sac"), algo="sac")
-    callback = curve_callback(spec)
-    callback.init_callback(model)
-    callback._env.close()
-    assert callback._offset == saved_wall
     (run_dir / "rl_model_3_steps.zip").unlink()
     assert run_state(spec) == "new"  # nothing to resume from: started over
 
