@@ -224,7 +224,7 @@ def test_a_skill_run_that_ends_between_grid_points_is_evaluated_at_its_end(tmp_p
     assert [(r["env_steps"], r["mode"]) for r in backfilled] == [(r["env_steps"], r["mode"]) for r in rows]
     # Same policy, same episodes; the wall time is the one the zip saved at the end of training.
     assert backfilled[-2] == rows[-2] | {"wall_time_s": round(model[WALL_TIME_ATTR], 3)}
-    assert rows[-4]["wall_time_s"] < model[WALL_TIME_ATTR] <= rows[-2]["wall_time_s"]
+    assert rows[-4]["wall_time_s"] < model[WALL_TIME_ATTR] <= rows[-2]["wall_time_s"] + 1e-3  # rows are rounded to ms
     assert final_zip(out, "ssp").stat().st_mtime_ns == stamp  # evaluated, not retrained
     third = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
                                                   env_kwargs={"max_episode_steps": 25}))  # fmt: skip
