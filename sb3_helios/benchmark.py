@@ -865,23 +865,23 @@ def curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str, key: str) 
     return steps, np.array([np.mean(v) for v in values]), np.array([np.std(v) for v in values])
 
 
-def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[Mapping[str, Any]]:
-    """Each seed's last evaluation point of ``method`` in ``mode``."""
-    last: dict[int, Mapping[str, Any]] = {}
+def seed_curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[list[Mapping[str, Any]]]:
+    """Each seed's evaluation points of ``method`` in ``mode``, in env-step order (seeds in order)."""
+    by_seed: dict[int, list[Mapping[str, Any]]] = {}
     for row in rows:
         if row["method"] == method and row["mode"] == mode:
-            if row["seed"] not in last or row["env_steps"] >= last[row["seed"]]["env_steps"]:
-                last[row["seed"]] = row
-    return [last[s] for s in sorted(last)]
+            by_seed.setdefault(int(row["seed"]), []).append(row)
+    return [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
+
+
+def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[Mapping[str, Any]]:
+    """Each seed's last evaluation point of ``method`` in ``mode``."""
+    return [curve[-1] for curve in seed_curves(rows, method, mode)]
 
 
 def late_means(rows: Sequence[Mapping[str, Any]], method: str, mode: str, points: int = LATE_POINTS) -> list[float]:
     """Each seed's mean subtasks over its last ``points`` evaluation points: less noisy than the last point alone."""
-    by_seed: dict[int, list[tuple[int, float]]] = {}
-    for row in rows:
-        if row["method"] == method and row["mode"] == mode:
-            by_seed.setdefault(int(row["seed"]), []).append((int(row["env_steps"]), float(row["mean_subtasks"])))
-    return [float(np.mean([v for _, v in sorted(by_seed[s])[-points:]])) for s in sorted(by_seed)]
+    return [float(np.mean([float(r["mean_subtasks"]) for r in curve[-points:]])) for curve in seed_curves(rows, method, mode)]
 
 
 def _figure(width: float, height: float, ncols: int) -> tuple[Any, Any]:
