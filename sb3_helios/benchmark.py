@@ -628,7 +628,8 @@ def run_learning_benchmark(
     :param seeds: training seeds (one run per method and seed).
     :param n_timesteps: env-step budget of each run (a larger one on a later call extends
         finished runs: they resume from their final zip, with an empty replay buffer unless
-        ``keep_replay_buffers``).
+        ``keep_replay_buffers``, which a warm-up of ``learning_starts`` env steps refills before
+        training resumes; see :func:`sb3_helios.train.defer_training_to_refill`).
     :param dataset: Minari id or dataset directory for the pretraining and BC.
     :param workers: parallel worker processes.
     :param pretrain_epochs: epochs of every pretraining (None: the configs' 100).

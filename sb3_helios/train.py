@@ -978,6 +978,11 @@ def train(
                 model.load_replay_buffer(plan.replay_buffer)  # type: ignore[attr-defined]
                 if verbose >= 1:
                     print(f"Loaded replay buffer {plan.replay_buffer}")
+            else:
+                warmup = defer_training_to_refill(model, rh.algo_kwargs)
+                if verbose >= 1 and warmup > 0:
+                    print(f"No replay buffer to load: {warmup} warm-up steps refill it before training resumes "
+                          f"(at {model.learning_starts} agent steps)")  # fmt: skip
         model.set_logger(make_logger(save_path, verbose, continued=resume))
 
         # 3. The record of the run, then the callbacks.
@@ -1041,6 +1046,21 @@ def train(
 #: network shapes, buffer size and gamma (also in the replay buffer), are fixed by the zip).
 CONTINUATION_KEYS = ("learning_rate", "learning_starts", "batch_size", "tau", "train_freq", "gradient_steps",
                      "target_update_interval")  # fmt: skip
+
+
+def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any]) -> int:
+    """Make a loaded model without its replay buffer collect a warm-up before it trains again; returns its length.
+
+    SB3 trains once ``num_timesteps > learning_starts``, which a loaded model is already past, so
+    it would fit its critic to a buffer of one transition, then a few. Instead the model first
+    collects the config's ``learning_starts`` agent steps (at least one batch), with the warm-up
+    actions a new run uses (the prior for the skill methods, the cloned policy for bc).
+    """
+    if model.num_timesteps <= 0 or not hasattr(model, "learning_starts"):
+        return 0
+    warmup = max(int(algo_kwargs.get("learning_starts", 0)), int(getattr(model, "batch_size", 1)))
+    model.learning_starts = model.num_timesteps + warmup  # type: ignore[attr-defined]
+    return warmup
 
 
 def _apply_continuation_hyperparams(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any]) -> None:

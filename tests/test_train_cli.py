@@ -221,6 +221,23 @@ def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, 
     assert HeliosSAC.load(tmp_path / "helios" / f"{ENV}_2" / f"{ENV}.zip").num_timesteps == 40 + 10
 
 
+def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tmp_path: Path, prior: Path) -> None:
+    from sb3_helios.helios_sac import HeliosSAC
+
+    assert main(train_args("helios", tmp_path, prior, 60, "--eval-freq", "0")) == 0  # no replay buffer saved
+    run = tmp_path / "helios" / f"{ENV}_1"
+    before = HeliosSAC.load(run / f"{ENV}.zip", device="cpu")
+    # learning_starts:30 env steps = 10 skills; SB3 trains after each skill once num_timesteps > 10.
+    assert (before.num_timesteps, before.learning_starts, before._n_updates) == (20, 10, 10)
+
+    assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "120", "--verbose", "0"]) == 0
+    after = HeliosSAC.load(run / f"{ENV}.zip", device="cpu")
+    # A warm-up of max(learning_starts, batch_size) = 16 skills refills the empty buffer, so only
+    # skills 37-40 train; without it SB3 would train on all 20 new skills from a 1-transition buffer.
+    assert after.num_timesteps == 40 and after.learning_starts == 20 + 16
+    assert after._n_updates == 10 + 4
+
+
 def test_hyperparameter_parsing_and_units() -> None:
     assert parse_key_values(["learning_rate:1e-3", "train_freq:[1, 'episode']", "ent_coef:auto_0.1"]) == {
         "learning_rate": 1e-3, "train_freq": [1, "episode"], "ent_coef": "auto_0.1",

@@ -72,7 +72,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--checkpoint-freq", type=int, default=100_000, metavar="ENV_STEPS",
                         help="env steps between checkpoints, what an interrupted run resumes from (default 100000)")
     parser.add_argument("--no-replay-buffer", action="store_true",
-                        help="do not save replay buffers with checkpoints (a resumed run starts with an empty buffer)")
+                        help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
+                             "with a learning_starts warm-up before it trains)")
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
     parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
