@@ -59,7 +59,7 @@ from sb3_helios.common.io import (
     yaml_safe,
 )
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
-from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
 from sb3_helios.train import (
     ALGO_FAMILY,
     CHECKPOINT_PREFIX,
@@ -227,10 +227,10 @@ class LearningCurveCallback(BaseCallback):
     :param env_kwargs: the evaluation env (tasks, episode length).
     :param eval_freq: env steps between evaluation points.
     :param episodes: episodes per mode and point.
-    :param budget: the run's env-step budget. When training ends between two grid points (a skill
+    :param budget: the run's env-step budget. Its point is evaluated at the end of training, so it
+        is the policy of the final zip. When training ends between two grid points (a skill
         method's episodes can end mid-skill, so its skill budget covers slightly fewer env steps),
-        the end of training is evaluated too and labelled with the budget, so every run has a
-        final point.
+        that end is evaluated too and labelled with the budget, so every run has a final point.
     """
 
     def __init__(self, method: str, seed: int, csv_path: Path, family: str, env_kwargs: Mapping[str, Any],
@@ -266,14 +266,17 @@ class LearningCurveCallback(BaseCallback):
     def _on_step(self) -> bool:
         setattr(self.model, WALL_TIME_ATTR, self.wall_time())
         steps = env_steps_of(self.model)
-        if steps >= self.next_point:
-            self._evaluate((steps // self.eval_freq) * self.eval_freq)
+        point = (steps // self.eval_freq) * self.eval_freq
+        # The point at the budget waits for the end of training: SB3 calls this before the step's
+        # gradient update, so evaluating here would miss the final zip's last update.
+        if steps >= self.next_point and (self.budget is None or point < self.budget):
+            self._evaluate(point)
         return True
 
     def _on_training_end(self) -> None:
         last = max((r["env_steps"] for r in self.rows), default=-1)
         if self._env is not None and self.budget is not None and last < self.budget < env_steps_of(self.model) + self.eval_freq:
-            self._evaluate(self.budget)  # the final policy, if the grid missed it
+            self._evaluate(self.budget)  # the final policy (the final zip's), on the grid or between two points
         if self._env is not None:
             self._env.close()
             self._env = None
@@ -1021,6 +1024,12 @@ def _fmt(values: Sequence[float], digits: int = 2, scale: float = 1.0) -> str:
     return f"{arr.mean():.{digits}f} ± {arr.std():.{digits}f}" if len(arr) > 1 else f"{arr[0]:.{digits}f}"
 
 
+def _shown_path(path: str) -> str:
+    """``path`` relative to the working directory when it lies under it (a report should not name this machine's folders)."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(Path.cwd())) if resolved.is_relative_to(Path.cwd()) else str(path)
+
+
 def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping[str, str], n_timesteps: int,
                  eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset()) -> BenchResult:  # fmt: skip
     """``evaluations.csv``, ``learning_curves.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
@@ -1047,20 +1056,26 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     env_kwargs = settings.get("env_kwargs") or {}
     if env_kwargs:
         lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
-                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark uses 450).")
+                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark's default is 450).")
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
     overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}
     if overrides:
         lines.append("Hyperparameters changed from the zoo configs (`-params`): " + "; ".join(
             f"{m}: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(hp.items())) for m, hp in overrides.items()) + ".")  # fmt: skip
-    if n_timesteps < PAPER_BUDGET:
+    # The paper's figures are for its 4-task list; against another list they would mislead.
+    paper_tasks = list(eval_tasks) == list(DEFAULT_TASKS)
+    if not paper_tasks:
+        lines.append(f"**The paper's figures are for its {len(DEFAULT_TASKS)} tasks ({', '.join(DEFAULT_TASKS)}); "
+                     "these tasks differ, so the table has no paper column.**")  # fmt: skip
+    elif n_timesteps < PAPER_BUDGET:
         lines.append(f"**The paper's figures are at {PAPER_BUDGET:,} env steps; this benchmark's budget is "
                      f"{n_timesteps:,}, so its numbers are not comparable to them.**")  # fmt: skip
     lines += ["", "## Final evaluation (each seed's last point; mean ± std over seeds)", "",
               "| method | seeds | env steps | subtasks (deterministic) | subtasks (stochastic) | success det. (%) "
-              f"| success stoch. (%) | last {LATE_POINTS} points, det. | train wall time (s) | paper (1.5M env steps) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              f"| success stoch. (%) | last {LATE_POINTS} points, det. | train wall time (s) |"
+              + (" paper (1.5M env steps) |" if paper_tasks else ""),
+              "|---|---|---|---|---|---|---|---|---|" + ("---|" if paper_tasks else "")]  # fmt: skip
     for method in methods:
         det, sto = final_rows(rows, method, MODES[0]), final_rows(rows, method, MODES[1])
         steps = sorted({int(r["env_steps"]) for r in det})
@@ -1069,15 +1084,15 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
             f"| {method} | {len(det)} | {steps_text} | {_fmt([r['mean_subtasks'] for r in det])} | "
             f"{_fmt([r['mean_subtasks'] for r in sto])} | {_fmt([r['success_rate'] for r in det], 1, 100)} | "
             f"{_fmt([r['success_rate'] for r in sto], 1, 100)} | {_fmt(late_means(rows, method, MODES[0]))} | "
-            f"{_fmt([r['wall_time_s'] for r in det], 0)} | "
-            f"{PAPER_RESULTS.get(method, '–')} |"
+            f"{_fmt([r['wall_time_s'] for r in det], 0)} |" + (f" {PAPER_RESULTS.get(method, '–')} |" if paper_tasks else "")
         )
     if in_progress:
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
-    lines += ["", "Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
-              "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. Wall time: training only (evaluations excluded), "
+    paper_text = ("Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
+                  "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. ") if paper_tasks else ""
+    lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
               f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
               "can be a lucky one.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
@@ -1089,7 +1104,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
         if f.max_clusters is not None and f.num_clusters is not None:
             clusters += f" (cap {f.max_clusters})"
         loss = "–" if f.final_loss is None else f"{f.final_loss:.4g}"
-        lines.append(f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{f.path}`) | {f.epochs or '–'} | {loss} | {clusters} |")
+        lines.append(f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{_shown_path(f.path)}`) | {f.epochs or '–'} | {loss} | {clusters} |")
     if phase1 is not None:
         lines += ["", "Loss and DPM clusters per epoch (the paper's Fig. 3; the paper reports up to ~12 clusters early, "
                   "settling at 6-8):", "", "![phase 1](phase1/phase1.png)"]  # fmt: skip

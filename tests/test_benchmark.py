@@ -198,7 +198,14 @@ def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) ->
                                           tasks=["microwave", "kettle"], eval_tasks=["slide cabinet"]))  # fmt: skip
     settings = yaml.safe_load((out / "bench.yml").read_text())
     assert settings["tasks"] == ["microwave", "kettle"] and settings["eval_tasks"] == ["slide cabinet"]
-    assert "Tasks evaluated: slide cabinet (1 subtasks); trained on: microwave, kettle" in (out / "results.md").read_text()
+    md = (out / "results.md").read_text()
+    assert "Tasks evaluated: slide cabinet (1 subtasks); trained on: microwave, kettle" in md
+    # The paper's 4-task figures are not set beside another task list.
+    assert "so the table has no paper column" in md and "> 3.7" not in md and "paper (1.5M" not in md
+    lines = md.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("| method | seeds |")))
+    table = lines[start:start + 3]  # header, separator, the sac row
+    assert table[2].startswith("| sac | 1 | 30 |") and len({line.count("|") for line in table}) == 1
     assert all(r["mean_subtasks"] <= 1 for r in read_rows(out / "evaluations.csv"))
     run_args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
     assert run_args["env_kwargs"]["tasks"] == ["microwave", "kettle"]  # trained on --tasks
@@ -229,6 +236,30 @@ def test_a_skill_run_that_ends_between_grid_points_is_evaluated_at_its_end(tmp_p
     third = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["ssp"], workers=1,
                                                   env_kwargs={"max_episode_steps": 25}))  # fmt: skip
     assert [o.status for o in third.runs] == ["done"]
+
+
+def test_the_final_point_is_the_final_zips_policy(tmp_path: Path) -> None:
+    """The point at the budget is evaluated after the last gradient update, as the zip is saved."""
+    from sb3_helios.benchmark import LearningCurveCallback
+    from sb3_helios.train import train
+
+    updates_at: dict[int, int] = {}  # evaluation point -> gradient updates the model had made
+
+    class RecordingCurve(LearningCurveCallback):
+        def _evaluate(self, point: int, wall: float | None = None) -> None:
+            updates_at[point] = self.model._n_updates
+            super()._evaluate(point, wall)
+
+    callback = RecordingCurve("sac", 0, tmp_path / "curve.csv", "flat", {**bench_env_kwargs({"max_episode_steps": 30}),
+                              "tasks": ["microwave"]}, EVAL_FREQ, 1, budget=BUDGET)  # fmt: skip
+    result = train(algo="sac", env_id=ENV, n_timesteps=BUDGET, seed=0, eval_freq=-1, save_freq=-1,
+                   hyperparams=TINY, log_folder=str(tmp_path / "logs"), env_kwargs={"max_episode_steps": 30},
+                   verbose=0, callback=callback)  # fmt: skip
+    final_updates = zip_data(result.model_path)["_n_updates"]
+    # learning_starts 20: one update per env step after step 20, the last one after step 60's callback.
+    assert final_updates == BUDGET - TINY["learning_starts"]
+    assert updates_at == {0: 0, EVAL_FREQ: EVAL_FREQ - TINY["learning_starts"] - 1, BUDGET: final_updates}
+    assert sorted({r["env_steps"] for r in read_rows(tmp_path / "curve.csv")}) == [0, EVAL_FREQ, BUDGET]
 
 
 def test_the_benchmark_kitchen_has_the_play_datas_episode_length() -> None:
