@@ -1024,10 +1024,17 @@ def _fmt(values: Sequence[float], digits: int = 2, scale: float = 1.0) -> str:
     return f"{arr.mean():.{digits}f} ± {arr.std():.{digits}f}" if len(arr) > 1 else f"{arr[0]:.{digits}f}"
 
 
-def _shown_path(path: str) -> str:
-    """``path`` relative to the working directory when it lies under it (a report should not name this machine's folders)."""
-    resolved = Path(path).resolve()
-    return str(resolved.relative_to(Path.cwd())) if resolved.is_relative_to(Path.cwd()) else str(path)
+def _shown_path(path: str | Path, base: Path | None = None) -> str:
+    """``path`` relative to ``base`` (default: the working directory) when it lies under it, else as given.
+
+    A report names files beside it, not this machine's folders.
+    """
+    resolved, root = Path(path).resolve(), (Path.cwd() if base is None else Path(base)).resolve()
+    return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else str(path)
+
+
+def _table_row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
 
 
 def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping[str, str], n_timesteps: int,
@@ -1056,7 +1063,8 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     env_kwargs = settings.get("env_kwargs") or {}
     if env_kwargs:
         lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
-                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark's default is 450).")
+                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark's default is "
+                     f"{BENCH_ENV_KWARGS['max_episode_steps']}).")  # fmt: skip
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
     overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}
@@ -1071,21 +1079,21 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     elif n_timesteps < PAPER_BUDGET:
         lines.append(f"**The paper's figures are at {PAPER_BUDGET:,} env steps; this benchmark's budget is "
                      f"{n_timesteps:,}, so its numbers are not comparable to them.**")  # fmt: skip
+    columns = ["method", "seeds", "env steps", "subtasks (deterministic)", "subtasks (stochastic)", "success det. (%)",
+               "success stoch. (%)", f"last {LATE_POINTS} points, det.", "train wall time (s)"]  # fmt: skip
+    if paper_tasks:
+        columns.append("paper (1.5M env steps)")
     lines += ["", "## Final evaluation (each seed's last point; mean ± std over seeds)", "",
-              "| method | seeds | env steps | subtasks (deterministic) | subtasks (stochastic) | success det. (%) "
-              f"| success stoch. (%) | last {LATE_POINTS} points, det. | train wall time (s) |"
-              + (" paper (1.5M env steps) |" if paper_tasks else ""),
-              "|---|---|---|---|---|---|---|---|---|" + ("---|" if paper_tasks else "")]  # fmt: skip
+              _table_row(columns), "|" + "---|" * len(columns)]  # fmt: skip
     for method in methods:
         det, sto = final_rows(rows, method, MODES[0]), final_rows(rows, method, MODES[1])
         steps = sorted({int(r["env_steps"]) for r in det})
         steps_text = "–" if not steps else (f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}–{steps[-1]:,}")
-        lines.append(
-            f"| {method} | {len(det)} | {steps_text} | {_fmt([r['mean_subtasks'] for r in det])} | "
-            f"{_fmt([r['mean_subtasks'] for r in sto])} | {_fmt([r['success_rate'] for r in det], 1, 100)} | "
-            f"{_fmt([r['success_rate'] for r in sto], 1, 100)} | {_fmt(late_means(rows, method, MODES[0]))} | "
-            f"{_fmt([r['wall_time_s'] for r in det], 0)} |" + (f" {PAPER_RESULTS.get(method, '–')} |" if paper_tasks else "")
-        )
+        cells = [method, str(len(det)), steps_text, _fmt([r["mean_subtasks"] for r in det]),
+                 _fmt([r["mean_subtasks"] for r in sto]), _fmt([r["success_rate"] for r in det], 1, 100),
+                 _fmt([r["success_rate"] for r in sto], 1, 100), _fmt(late_means(rows, method, MODES[0])),
+                 _fmt([r["wall_time_s"] for r in det], 0)]  # fmt: skip
+        lines.append(_table_row(cells + [PAPER_RESULTS.get(method, "–")] if paper_tasks else cells))
     if in_progress:
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
@@ -1112,7 +1120,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
         lines += ["", "## This invocation", "", "| method | seed | status | log |", "|---|---|---|---|"]
         for o in outcomes:
             status = o.status + (f": {o.error}" if o.error else "")
-            lines.append(f"| {o.method} | {o.seed} | {status} | `{Path(o.log_path).relative_to(out) if Path(o.log_path).is_relative_to(out) else o.log_path}` |")
+            lines.append(f"| {o.method} | {o.seed} | {status} | `{_shown_path(o.log_path, out)}` |")
     md_path = out / "results.md"
     atomic_write_text("\n".join(lines) + "\n", md_path)
     return BenchResult(out, csv_path, curves_path, md_path, phase1, list(outcomes), dict(prior_paths))
