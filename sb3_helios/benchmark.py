@@ -434,8 +434,34 @@ def _stamp() -> str:
     return datetime.datetime.now().isoformat(timespec="seconds")
 
 
+_STOPPING = False  # set in a worker process once a job of it was interrupted
+
+
+@contextlib.contextmanager
+def _stop_worker_on_interrupt(what: str) -> Iterator[None]:
+    """Refuse the job if this worker was interrupted before; mark the worker interrupted if this job is.
+
+    The pool queues a job ahead of each busy worker, which ``cancel_futures`` cannot take back, so
+    a worker whose run was saved on ``kill`` would start the queued run next and the bench would
+    not stop. Here that job ends at once, before it writes anything.
+    """
+    global _STOPPING
+    if _STOPPING:
+        raise KeyboardInterrupt(f"{what}: not started, the benchmark is stopping")
+    try:
+        yield
+    except KeyboardInterrupt:
+        _STOPPING = True
+        raise
+
+
 def execute_run(spec: RunSpec) -> RunOutcome:
     """Train (or resume) one run with the evaluation callback; its output goes to ``spec.log_path``."""
+    with _stop_worker_on_interrupt(f"{spec.method} seed {spec.seed}"):
+        return _execute_run(spec)
+
+
+def _execute_run(spec: RunSpec) -> RunOutcome:
     from sb3_helios.train import train
 
     start = time.perf_counter()
@@ -518,6 +544,11 @@ class PretrainSpec:
 
 def execute_pretrain(spec: PretrainSpec) -> str:
     """Pretrain ``spec.prior`` unless its artifact exists (an interrupted skill-model run resumes); returns the artifact."""
+    with _stop_worker_on_interrupt(f"pretraining {spec.prior}"):
+        return _execute_pretrain(spec)
+
+
+def _execute_pretrain(spec: PretrainSpec) -> str:
     if spec.artifact.is_file():
         return str(spec.artifact)
     if spec.num_threads > 0:

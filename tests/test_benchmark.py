@@ -285,7 +285,8 @@ def test_parameter_parsing() -> None:
 @pytest.mark.parametrize("how", ["kill", "kill -9"])
 def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_dataset, how: str) -> None:
     """``kill <pid>`` (SIGTERM to the parent only) is passed on to the workers, which save as on Ctrl-C.
-    ``kill -9`` of the parent reaches them as its death signal: they save, then exit."""
+    ``kill -9`` of the parent reaches them as its death signal: they save, then exit. Either way
+    the run queued behind them (seed 1, one worker) does not start."""
     import os
     import signal
     import subprocess
@@ -293,7 +294,7 @@ def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_datase
 
     out = tmp_path / "killed"
     budget = 30_000  # minutes of training: the kill comes long before the end
-    command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--out", str(out), "--methods", "sac", "--seeds", "0",
+    command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--out", str(out), "--methods", "sac", "--seeds", "0", "1",
                "-n", str(budget), "--workers", "1", "--dataset", str(kitchen_dataset.path), "--eval-freq", "10000",
                "--eval-episodes", "1", "--checkpoint-freq", "10000", "--env-kwargs", "max_episode_steps:30",
                "--verbose", "0", "-params", "learning_starts:20", "batch_size:16", "buffer_size:2000",
@@ -322,6 +323,7 @@ def test_kill_of_the_bench_process_saves_its_runs(tmp_path: Path, kitchen_datase
     steps = zip_data(final_zip(out, "sac"))["num_timesteps"]
     assert 0 < steps < budget
     assert "Interrupted: saved" in (out / "logs" / "sac_seed0.log").read_text()
+    assert not (out / "logs" / "sac_seed1.log").exists() and not (out / "runs" / "sac" / "seed_1").exists()
     spec = RunSpec("sac", 0, budget, str(out / "runs" / "sac" / "seed_0"), "", None, None, {}, {}, {}, 10000, 1,
                    10000, True, False, False, "cpu", 1, 0)  # fmt: skip
     assert run_state(spec) == "resume"
