@@ -63,6 +63,7 @@ from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
 from sb3_helios.train import (
     ALGO_FAMILY,
     CHECKPOINT_PREFIX,
+    REFILLS,
     default_env_kwargs,
     int_like,
     latest_snapshot,
@@ -338,6 +339,7 @@ class RunSpec:
     device: str
     num_threads: int
     verbose: int
+    refill: str = "warmup"  # how an extension without its replay buffer refills it (train()'s ``refill``)
 
     @property
     def run_dir(self) -> Path:
@@ -496,7 +498,7 @@ def _execute_run(spec: RunSpec) -> RunOutcome:
                 hyperparams=spec.hyperparams, eval_freq=-1, eval_episodes=spec.eval_episodes,
                 save_freq=spec.checkpoint_freq, log_folder=spec.folder, device=spec.device,
                 env_kwargs=spec.env_kwargs, save_replay_buffer=spec.save_replay_buffer, resume=state == "resume",
-                verbose=spec.verbose, callback=callback, dataset=spec.dataset,
+                verbose=spec.verbose, callback=callback, dataset=spec.dataset, refill=spec.refill,
             )  # fmt: skip
         except KeyboardInterrupt:  # train() saved the run (Ctrl-C, or SIGTERM from the parent or its death)
             exit_if_orphaned()
@@ -654,6 +656,7 @@ def run_learning_benchmark(
     device: str = "auto",
     num_threads: int = 1,
     report_only: bool = False,
+    refill: str = "warmup",
     verbose: int = 1,
 ) -> BenchResult:
     """Run (or continue) the learning benchmark in ``out_dir`` and write its report; see the module docstring.
@@ -663,7 +666,7 @@ def run_learning_benchmark(
     :param n_timesteps: env-step budget of each run (a larger one on a later call extends
         finished runs: they resume from their final zip, with an empty replay buffer unless
         ``keep_replay_buffers``, which a warm-up of ``learning_starts`` env steps refills before
-        training resumes; see :func:`sb3_helios.train.defer_training_to_refill`).
+        training resumes, with ``refill``'s actions; see :func:`sb3_helios.train.defer_training_to_refill`).
     :param dataset: Minari id or dataset directory for the pretraining and BC.
     :param workers: parallel worker processes.
     :param pretrain_epochs: epochs of every pretraining (None: the configs' 100).
@@ -695,6 +698,8 @@ def run_learning_benchmark(
                              ("--eval-episodes", eval_episodes, 1)):  # fmt: skip
         if int(value) < low:
             raise HeliosError(f"{name} must be >= {low}; got {value}")
+    if refill not in REFILLS:
+        raise HeliosError(f"--refill must be one of {', '.join(REFILLS)}; got {refill!r}")
     if pretrain_epochs is not None and int(pretrain_epochs) < 1:
         raise HeliosError(f"--pretrain-epochs must be >= 1; got {pretrain_epochs}")
     given = {k: str(Path(v).resolve()) for k, v in (priors or {}).items() if v is not None}
@@ -734,7 +739,7 @@ def run_learning_benchmark(
         outcomes, prior_paths = _schedule(
             out, methods, seeds, n_timesteps, dataset_text, int(workers), pretrain_epochs, overrides, given, needed,
             per_method, train_kwargs, eval_kwargs, int(eval_freq), int(eval_episodes), int(checkpoint_freq),
-            save_replay_buffer, keep_replay_buffers, keep_checkpoints, device, int(num_threads), verbose,
+            save_replay_buffer, keep_replay_buffers, keep_checkpoints, device, int(num_threads), verbose, refill,
         )  # fmt: skip
     else:
         # The report describes the runs on disk: the folder's recorded settings win over the defaults.
@@ -754,7 +759,7 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
               per_method: dict[str, dict[str, Any]], train_kwargs: dict[str, Any], eval_kwargs: dict[str, Any],
               eval_freq: int, eval_episodes: int, checkpoint_freq: int, save_replay_buffer: bool,
               keep_replay_buffers: bool, keep_checkpoints: bool, device: str, num_threads: int,
-              verbose: int) -> tuple[list[RunOutcome], dict[str, str]]:  # fmt: skip
+              verbose: int, refill: str = "warmup") -> tuple[list[RunOutcome], dict[str, str]]:  # fmt: skip
     """Pretrain what is missing, then train every unfinished run, ``workers`` jobs at a time."""
     logs = out / "logs"
     prior_paths = {name: path for name, path in given.items() if name in needed}
@@ -773,7 +778,7 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
         RunSpec(method, seed, n_timesteps, str(out / "runs" / method / f"seed_{seed}"), str(logs / f"{method}_seed{seed}.log"),
                 None, dataset if method == "bc" else None, per_method[method], train_kwargs, eval_kwargs, eval_freq,
                 eval_episodes, checkpoint_freq, save_replay_buffer, keep_replay_buffers, keep_checkpoints, device,
-                num_threads, 1)  # fmt: skip
+                num_threads, 1, refill)  # fmt: skip
         for method in methods for seed in seeds
     ]
     outcomes: dict[tuple[str, int], RunOutcome] = {}

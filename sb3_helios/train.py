@@ -906,6 +906,7 @@ def train(
     log_interval: int = -1,
     callback: BaseCallback | Sequence[BaseCallback] | None = None,
     dataset: Any | None = None,
+    refill: str = "warmup",
 ) -> TrainResult:
     """Run one Phase II experiment in the RL Zoo layout; returns where it wrote.
 
@@ -924,9 +925,14 @@ def train(
         (and replay buffer) to the run's budget, or ``n_timesteps`` if given; the other
         settings come from its ``args.yml`` and ``config.yml``.
     :param callback: extra SB3 callbacks (library use), run after the built-in ones.
+    :param refill: how a continued run without its replay buffer refills it before training resumes
+        (:func:`defer_training_to_refill`): ``"warmup"`` acts as a new run's warm-up does,
+        ``"policy"`` with the current policy (skill methods; bc's warm-up is its policy anyway).
     :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
         used by ``-i`` / ``resume``, whose zip holds the cloned policy).
     """
+    if refill not in REFILLS:
+        raise HeliosError(f"--refill must be one of {', '.join(REFILLS)}; got {refill!r}")
     plan = plan_run(
         algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq,
         log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset=dataset,
@@ -979,10 +985,11 @@ def train(
                 if verbose >= 1:
                     print(f"Loaded replay buffer {plan.replay_buffer}")
             else:
-                warmup = defer_training_to_refill(model, rh.algo_kwargs)
+                warmup = defer_training_to_refill(model, rh.algo_kwargs, refill)
                 if verbose >= 1 and warmup > 0:
-                    print(f"No replay buffer to load: {warmup} warm-up steps refill it before training resumes "
-                          f"(at {model.learning_starts} agent steps)")  # fmt: skip
+                    source = "the policy's" if getattr(model, "policy_refill", False) else "warm-up"
+                    print(f"No replay buffer to load: {warmup} steps of {source} actions refill it before training "
+                          f"resumes (at {model.learning_starts} agent steps)")  # fmt: skip
         model.set_logger(make_logger(save_path, verbose, continued=resume))
 
         # 3. The record of the run, then the callbacks.
@@ -1048,14 +1055,23 @@ CONTINUATION_KEYS = ("learning_rate", "learning_starts", "batch_size", "tau", "t
                      "target_update_interval")  # fmt: skip
 
 
-def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any]) -> int:
+REFILLS = ("warmup", "policy")
+
+
+def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any], refill: str = "warmup") -> int:
     """Make a loaded model without its replay buffer collect a warm-up before it trains again; returns its length.
 
     SB3 trains once ``num_timesteps > learning_starts``, which a loaded model is already past, so
     it would fit its critic to a buffer of one transition, then a few. Instead the model first
-    collects the config's ``learning_starts`` agent steps (at least one batch), with the warm-up
-    actions a new run uses (the prior for the skill methods, the cloned policy for bc).
+    collects the config's ``learning_starts`` agent steps (at least one batch). ``refill="warmup"``
+    acts as a new run's warm-up does (the prior for the skill methods, the cloned policy for bc,
+    uniform for sac); ``"policy"`` acts with the current policy (:class:`HeliosSAC`'s
+    ``policy_refill``; SB3's SAC has no such option and keeps its uniform warm-up).
     """
+    if refill not in REFILLS:
+        raise HeliosError(f"refill must be one of {REFILLS}, got {refill!r}")
+    if hasattr(model, "policy_refill"):
+        model.policy_refill = refill == "policy"  # type: ignore[attr-defined]
     if model.num_timesteps <= 0 or not hasattr(model, "learning_starts"):
         return 0
     warmup = max(int(algo_kwargs.get("learning_starts", 0)), int(getattr(model, "batch_size", 1)))

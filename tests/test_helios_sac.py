@@ -165,6 +165,38 @@ def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
     np.testing.assert_allclose(uniform.var(0), 1 / 3, rtol=0.08)  # U(-1, 1) has variance 1/3
 
 
+def _latent_moments(buffer_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    latents = np.arctanh(np.clip(buffer_actions.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
+    return latents.mean(0), latents.std(0)
+
+
+def test_a_policy_refill_acts_with_the_trained_policy(toy_skill_model, make_toy_env):
+    """With ``policy_refill``, a trained model's warm-up (an extension's refill) samples its actor;
+    a new run's warm-up, or one without the flag, still samples the prior."""
+    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
+                      **{**SMALL, "learning_starts": 1000})
+    latent_dim = model.action_space.shape[0]
+    with th.no_grad():  # move the actor's mean away from the prior's: 0.5 per latent dim
+        head = [m for m in model.actor.prior_net.modules() if isinstance(m, th.nn.Linear)][-1]
+        assert head.out_features == 2 * latent_dim
+        head.bias[:latent_dim] += 0.5
+    obs = np.array([0.3, -0.7, 0.2, 1.0], np.float32)
+    n = 6000
+    model._last_obs = np.repeat(obs[None], n, axis=0)
+    prior_mean = toy_skill_model.prior_params(th.as_tensor(obs[None]))[0].detach().numpy()[0]
+    actor_mean, actor_log_std, _ = model.actor.get_action_dist_params(th.as_tensor(obs[None]))
+    actor_mean, actor_std = actor_mean.detach().numpy()[0], actor_log_std.exp().detach().numpy()[0]
+    np.testing.assert_allclose(actor_mean - prior_mean, 0.5, atol=1e-5)
+
+    for policy_refill, n_updates, expected in ((True, 0, prior_mean), (False, 5, prior_mean), (True, 5, actor_mean)):
+        model.policy_refill, model._n_updates = policy_refill, n_updates
+        assert model.num_timesteps < model.learning_starts  # a warm-up step
+        _, buffer_actions = model._sample_action(model.learning_starts, n_envs=n)
+        mean, std = _latent_moments(buffer_actions)
+        assert np.all(np.abs(mean - expected) < 0.05), (policy_refill, n_updates, mean, expected)
+    np.testing.assert_allclose(std, actor_std, rtol=0.05)
+
+
 # ---------------------------------------------------------------------------- skill discounts
 def test_buffer_discounts_are_gamma_to_the_skill_steps():
     from gymnasium import spaces

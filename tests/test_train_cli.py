@@ -221,7 +221,9 @@ def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, 
     assert HeliosSAC.load(tmp_path / "helios" / f"{ENV}_2" / f"{ENV}.zip").num_timesteps == 40 + 10
 
 
-def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tmp_path: Path, prior: Path) -> None:
+@pytest.mark.parametrize("refill", ["warmup", "policy"])
+def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tmp_path: Path, prior: Path,
+                                                                            refill: str) -> None:
     from sb3_helios.helios_sac import HeliosSAC
 
     assert main(train_args("helios", tmp_path, prior, 60, "--eval-freq", "0")) == 0  # no replay buffer saved
@@ -230,12 +232,25 @@ def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tm
     # learning_starts:30 env steps = 10 skills; SB3 trains after each skill once num_timesteps > 10.
     assert (before.num_timesteps, before.learning_starts, before._n_updates) == (20, 10, 10)
 
-    assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "120", "--verbose", "0"]) == 0
+    assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "120", "--verbose", "0",
+                 "--refill", refill]) == 0
     after = HeliosSAC.load(run / f"{ENV}.zip", device="cpu")
+    assert after.policy_refill == (refill == "policy")  # which actions refilled it: test_helios_sac.py
     # A warm-up of max(learning_starts, batch_size) = 16 skills refills the empty buffer, so only
     # skills 37-40 train; without it SB3 would train on all 20 new skills from a 1-transition buffer.
     assert after.num_timesteps == 40 and after.learning_starts == 20 + 16
     assert after._n_updates == 10 + 4
+
+
+def test_an_unknown_refill_is_a_clear_error(tmp_path: Path) -> None:
+    from sb3_helios.benchmark import run_learning_benchmark
+    from sb3_helios.train import train
+
+    with pytest.raises(HeliosError, match="--refill must be one of warmup, policy; got 'prior'"):
+        train("sac", refill="prior", log_folder=tmp_path)
+    with pytest.raises(HeliosError, match="--refill must be one of warmup, policy; got 'prior'"):
+        run_learning_benchmark(tmp_path / "bench", ["sac"], [0], 100, refill="prior")
+    assert not list(tmp_path.iterdir())  # nothing written
 
 
 def test_hyperparameter_parsing_and_units() -> None:

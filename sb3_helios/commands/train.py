@@ -87,6 +87,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="torch CPU threads (default 1: the networks are small and the decoder runs on batches of one, "
         "where more threads only add overhead, badly so on shared cores; -1 keeps torch's default)",
     )  # fmt: skip
+    parser.add_argument(
+        "--refill", choices=("warmup", "policy"), default="warmup",
+        help="a continued run without its replay buffer refills it first (learning_starts steps) with a new run's "
+        "warm-up actions (default; the prior for the skill methods) or with the current policy's",
+    )  # fmt: skip
     parser.add_argument("--log-interval", type=int, default=-1, help="episodes between log dumps (default: SB3's)")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training logs (default 1)")
     return parser
@@ -122,5 +127,6 @@ def run(args: argparse.Namespace) -> int:
         verbose=args.verbose,
         log_interval=args.log_interval,
         dataset=args.dataset,
+        refill=args.refill,
     )
     return 0

@@ -56,6 +56,9 @@ class HeliosSAC(SAC):
         ``target_entropy`` applies, the actor starts untrained unless policy_kwargs say otherwise).
     :param prior_warmup: sample warm-up skills (before ``learning_starts``) from the prior instead
         of uniformly from the box; ``None`` = only with ``regularization="prior"``.
+    :param policy_refill: the warm-up of a continued run (one already trained, e.g. loaded without its
+        replay buffer) acts with the policy instead of the prior; a new run's warm-up is unchanged.
+        :func:`sb3_helios.train.defer_training_to_refill` sets it.
     :param gamma: discount per env step; a skill of k steps is discounted by gamma**k. The
         reference discounts 0.99 per skill, i.e. gamma = 0.99 ** (1 / L) per env step.
     The other parameters are SAC's; ``ent_coef`` defaults to ``"auto_1.0"`` (alpha_0 = 1).
@@ -74,6 +77,7 @@ class HeliosSAC(SAC):
         n_kl_samples: int = 10,
         regularization: str = "prior",
         prior_warmup: bool | None = None,
+        policy_refill: bool = False,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -128,6 +132,7 @@ class HeliosSAC(SAC):
         self.n_kl_samples = int(n_kl_samples)
         self.regularization = regularization
         self.prior_warmup = (regularization == "prior") if prior_warmup is None else bool(prior_warmup)
+        self.policy_refill = bool(policy_refill)
         #: Env steps taken so far (kept up to date by SkillStatsCallback; saved with the model).
         self.num_env_steps = 0
         self.skill_wrapper_kwargs: dict[str, Any] = {}
@@ -315,7 +320,12 @@ class HeliosSAC(SAC):
         action_noise: ActionNoise | None = None,
         n_envs: int = 1,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Before ``learning_starts`` draw u ~ p(z|s) and act b * tanh(u) (with ``prior_warmup``); else SAC's."""
+        """Before ``learning_starts`` draw u ~ p(z|s) and act b * tanh(u) (with ``prior_warmup``); else SAC's.
+
+        A refill (``policy_refill`` and a policy already trained) acts with the policy throughout.
+        """
+        if self.policy_refill and self._n_updates > 0:
+            return super()._sample_action(0, action_noise, n_envs)  # SAC acts with its policy from its threshold on
         if not (self.prior_warmup and self.num_timesteps < learning_starts):
             return super()._sample_action(learning_starts, action_noise, n_envs)
         assert self._last_obs is not None, "self._last_obs was not set"
