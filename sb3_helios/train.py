@@ -906,7 +906,7 @@ def train(
     log_interval: int = -1,
     callback: BaseCallback | Sequence[BaseCallback] | None = None,
     dataset: Any | None = None,
-    refill: str = "warmup",
+    refill: str = "policy",
 ) -> TrainResult:
     """Run one Phase II experiment in the RL Zoo layout; returns where it wrote.
 
@@ -926,8 +926,8 @@ def train(
         settings come from its ``args.yml`` and ``config.yml``.
     :param callback: extra SB3 callbacks (library use), run after the built-in ones.
     :param refill: how a continued run without its replay buffer refills it before training resumes
-        (:func:`defer_training_to_refill`): ``"warmup"`` acts as a new run's warm-up does,
-        ``"policy"`` with the current policy (skill methods; bc's warm-up is its policy anyway).
+        (:func:`defer_training_to_refill`): ``"policy"`` acts with the current policy (the skill
+        methods; bc's warm-up is its policy anyway), ``"warmup"`` as a new run's warm-up does.
     :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
         used by ``-i`` / ``resume``, whose zip holds the cloned policy).
     """
@@ -1055,18 +1055,20 @@ CONTINUATION_KEYS = ("learning_rate", "learning_starts", "batch_size", "tau", "t
                      "target_update_interval")  # fmt: skip
 
 
-REFILLS = ("warmup", "policy")
+REFILLS = ("policy", "warmup")
 
 
-def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any], refill: str = "warmup") -> int:
+def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any], refill: str = "policy") -> int:
     """Make a loaded model without its replay buffer collect a warm-up before it trains again; returns its length.
 
     SB3 trains once ``num_timesteps > learning_starts``, which a loaded model is already past, so
     it would fit its critic to a buffer of one transition, then a few. Instead the model first
-    collects the config's ``learning_starts`` agent steps (at least one batch). ``refill="warmup"``
-    acts as a new run's warm-up does (the prior for the skill methods, the cloned policy for bc,
-    uniform for sac); ``"policy"`` acts with the current policy (:class:`HeliosSAC`'s
-    ``policy_refill``; SB3's SAC has no such option and keeps its uniform warm-up).
+    collects the config's ``learning_starts`` agent steps (at least one batch). ``refill="policy"``
+    acts with the current policy (:class:`HeliosSAC`'s ``policy_refill``; SB3's SAC has no such
+    option and keeps its uniform warm-up); ``"warmup"`` acts as a new run's warm-up does (the prior
+    for the skill methods, the cloned policy for bc). A prior-sampled refill does ~0.7 of the 4
+    subtasks where a 500 k-step policy does ~3.2, and training on it cost two evaluation dips in
+    the 1 M extensions (``docs/results.md``).
     """
     if refill not in REFILLS:
         raise HeliosError(f"refill must be one of {REFILLS}, got {refill!r}")

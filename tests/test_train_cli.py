@@ -246,9 +246,9 @@ def test_an_unknown_refill_is_a_clear_error(tmp_path: Path) -> None:
     from sb3_helios.benchmark import run_learning_benchmark
     from sb3_helios.train import train
 
-    with pytest.raises(HeliosError, match="--refill must be one of warmup, policy; got 'prior'"):
+    with pytest.raises(HeliosError, match="--refill must be one of policy, warmup; got 'prior'"):
         train("sac", refill="prior", log_folder=tmp_path)
-    with pytest.raises(HeliosError, match="--refill must be one of warmup, policy; got 'prior'"):
+    with pytest.raises(HeliosError, match="--refill must be one of policy, warmup; got 'prior'"):
         run_learning_benchmark(tmp_path / "bench", ["sac"], [0], 100, refill="prior")
     assert not list(tmp_path.iterdir())  # nothing written
 

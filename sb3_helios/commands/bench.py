@@ -74,9 +74,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--no-replay-buffer", action="store_true",
                         help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
                              "with a learning_starts warm-up before it trains)")
-    parser.add_argument("--refill", choices=("warmup", "policy"), default="warmup",
-                        help="an extended run without its replay buffer refills it with a new run's warm-up actions "
-                             "(default; the prior for the skill methods) or with the current policy's")
+    parser.add_argument("--refill", choices=("policy", "warmup"), default="policy",
+                        help="an extended run without its replay buffer refills it with the current policy's actions "
+                             "(default) or with a new run's warm-up actions (the prior for the skill methods)")
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
     parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")

@@ -88,9 +88,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "where more threads only add overhead, badly so on shared cores; -1 keeps torch's default)",
     )  # fmt: skip
     parser.add_argument(
-        "--refill", choices=("warmup", "policy"), default="warmup",
-        help="a continued run without its replay buffer refills it first (learning_starts steps) with a new run's "
-        "warm-up actions (default; the prior for the skill methods) or with the current policy's",
+        "--refill", choices=("policy", "warmup"), default="policy",
+        help="a continued run without its replay buffer refills it first (learning_starts steps) with the current "
+        "policy's actions (default) or with a new run's warm-up actions (the prior for the skill methods)",
     )  # fmt: skip
     parser.add_argument("--log-interval", type=int, default=-1, help="episodes between log dumps (default: SB3's)")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training logs (default 1)")
