@@ -4,7 +4,7 @@ Regenerates the report of ``SRC`` (``helios-sb3 bench --out SRC --report-only``)
 what a reader needs and git can hold: the report (results.md, evaluations.csv,
 learning_curves.png, bench.yml, phase1/), each prior (artifact, config, metrics, plots), each
 run's evaluations.csv, progress.csv and config, the final zip of finished runs of the seeds in
-``--zip-seeds`` (13 MB each), and the timestamp and evaluation lines of every log. Paths to
+``--zip-seeds`` (13 MB each), and the timestamp, evaluation and replay-buffer lines of every log. Paths to
 ``SRC`` in the copied text files are rewritten to ``DST``. Files already in ``DST`` that this does
 not write (e.g. ``zero_shot/``) are left as they are.
 
@@ -23,7 +23,7 @@ from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
 REPORT_FILES = ("results.md", "evaluations.csv", "learning_curves.png", "bench.yml")
 PRIOR_FILES = ("skill_model.pt", "flat_prior.pt", "config.yml", "metrics.csv")
-LOG_MARKERS = ("===", "[bench]")  # run start / end stamps and evaluation points
+LOG_MARKERS = ("===", "[bench]", "No replay buffer", "Loaded replay buffer")  # run stamps, evaluation points, buffers
 
 
 def copy_text(src: Path, dst: Path, replace: tuple[str, str]) -> None:

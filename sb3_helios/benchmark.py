@@ -759,7 +759,7 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
               per_method: dict[str, dict[str, Any]], train_kwargs: dict[str, Any], eval_kwargs: dict[str, Any],
               eval_freq: int, eval_episodes: int, checkpoint_freq: int, save_replay_buffer: bool,
               keep_replay_buffers: bool, keep_checkpoints: bool, device: str, num_threads: int,
-              verbose: int, refill: str = "policy") -> tuple[list[RunOutcome], dict[str, str]]:  # fmt: skip
+              verbose: int, refill: str) -> tuple[list[RunOutcome], dict[str, str]]:  # fmt: skip
     """Pretrain what is missing, then train every unfinished run, ``workers`` jobs at a time."""
     logs = out / "logs"
     prior_paths = {name: path for name, path in given.items() if name in needed}

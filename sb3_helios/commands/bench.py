@@ -73,7 +73,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="env steps between checkpoints, what an interrupted run resumes from (default 100000)")
     parser.add_argument("--no-replay-buffer", action="store_true",
                         help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
-                             "with a learning_starts warm-up before it trains)")
+                             "with learning_starts steps before it trains; see --refill)")
     parser.add_argument("--refill", choices=("policy", "warmup"), default="policy",
                         help="an extended run without its replay buffer refills it with the current policy's actions "
                              "(default) or with a new run's warm-up actions (the prior for the skill methods)")
