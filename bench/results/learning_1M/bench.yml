@@ -15,12 +15,15 @@ eval_freq: 25000
 eval_episodes: 10
 hyperparams:
   helios: {}
+  spirl: {}
 pretrain_epochs: 12
 pretrain_overrides: {}
 priors: {}
 n_timesteps: 1000000
 methods:
 - helios
+- spirl
 seeds:
+- 0
 - 1
 - 2
