@@ -63,7 +63,7 @@ from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
 from sb3_helios.train import (
     ALGO_FAMILY,
     CHECKPOINT_PREFIX,
-    REFILLS,
+    check_refill,
     default_env_kwargs,
     int_like,
     latest_snapshot,
@@ -698,8 +698,7 @@ def run_learning_benchmark(
                              ("--eval-episodes", eval_episodes, 1)):  # fmt: skip
         if int(value) < low:
             raise HeliosError(f"{name} must be >= {low}; got {value}")
-    if refill not in REFILLS:
-        raise HeliosError(f"--refill must be one of {', '.join(REFILLS)}; got {refill!r}")
+    check_refill(refill)
     if pretrain_epochs is not None and int(pretrain_epochs) < 1:
         raise HeliosError(f"--pretrain-epochs must be >= 1; got {pretrain_epochs}")
     given = {k: str(Path(v).resolve()) for k, v in (priors or {}).items() if v is not None}

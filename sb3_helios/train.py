@@ -145,6 +145,15 @@ def check_algo(algo: str) -> None:
         raise HeliosError(f"unknown algo {algo!r}; choose one of: {', '.join(ALGOS)}")
 
 
+#: How a continued run without its replay buffer refills it (:func:`defer_training_to_refill`).
+REFILLS = ("policy", "warmup")
+
+
+def check_refill(refill: str) -> None:
+    if refill not in REFILLS:
+        raise HeliosError(f"--refill must be one of {', '.join(REFILLS)}; got {refill!r}")
+
+
 def check_env_id(env_id: str) -> None:
     if env_id not in ENV_IDS:
         raise HeliosError(f"unknown env id {env_id!r}; sb3-helios trains on: {', '.join(ENV_IDS)}")
@@ -931,8 +940,7 @@ def train(
     :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
         used by ``-i`` / ``resume``, whose zip holds the cloned policy).
     """
-    if refill not in REFILLS:
-        raise HeliosError(f"--refill must be one of {', '.join(REFILLS)}; got {refill!r}")
+    check_refill(refill)
     plan = plan_run(
         algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq,
         log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset=dataset,
@@ -1055,9 +1063,6 @@ CONTINUATION_KEYS = ("learning_rate", "learning_starts", "batch_size", "tau", "t
                      "target_update_interval")  # fmt: skip
 
 
-REFILLS = ("policy", "warmup")
-
-
 def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any], refill: str = "policy") -> int:
     """Make a loaded model without its replay buffer collect a warm-up before it trains again; returns its length.
 
@@ -1070,8 +1075,7 @@ def defer_training_to_refill(model: BaseAlgorithm, algo_kwargs: Mapping[str, Any
     subtasks where a 500 k-step policy does ~3.2, and training on it cost two evaluation dips in
     the 1 M extensions (``docs/results.md``).
     """
-    if refill not in REFILLS:
-        raise HeliosError(f"refill must be one of {REFILLS}, got {refill!r}")
+    check_refill(refill)
     if hasattr(model, "policy_refill"):
         model.policy_refill = refill == "policy"  # type: ignore[attr-defined]
     if model.num_timesteps <= 0 or not hasattr(model, "learning_starts"):

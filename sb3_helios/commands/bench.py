@@ -74,7 +74,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--no-replay-buffer", action="store_true",
                         help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
                              "with learning_starts steps before it trains; see --refill)")
-    parser.add_argument("--refill", choices=("policy", "warmup"), default="policy",
+    parser.add_argument("--refill", default="policy", metavar="{policy,warmup}",  # checked by the library
                         help="an extended run without its replay buffer refills it with the current policy's actions "
                              "(default) or with a new run's warm-up actions (the prior for the skill methods)")
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")

@@ -88,7 +88,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "where more threads only add overhead, badly so on shared cores; -1 keeps torch's default)",
     )  # fmt: skip
     parser.add_argument(
-        "--refill", choices=("policy", "warmup"), default="policy",
+        "--refill", default="policy", metavar="{policy,warmup}",  # checked by the library, as --algo
         help="a continued run without its replay buffer refills it first (learning_starts steps) with the current "
         "policy's actions (default) or with a new run's warm-up actions (the prior for the skill methods)",
     )  # fmt: skip
