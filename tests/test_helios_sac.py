@@ -143,6 +143,11 @@ def test_default_critic_is_the_reference_mlp(toy_skill_model, make_toy_env):
 
 
 # ---------------------------------------------------------------------------- warm-up
+def _latent_moments(buffer_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    latents = np.arctanh(np.clip(buffer_actions.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
+    return latents.mean(0), latents.std(0)
+
+
 def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
     model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
                       **{**SMALL, "learning_starts": 1000})
@@ -151,11 +156,11 @@ def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
     model._last_obs = np.repeat(obs[None], n, axis=0)
     actions, buffer_actions = model._sample_action(model.learning_starts, n_envs=n)
     np.testing.assert_allclose(actions, 2.0 * buffer_actions, atol=1e-6)
-    latents = np.arctanh(np.clip(buffer_actions.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
+    latent_mean, latent_std = _latent_moments(buffer_actions)
     mean, log_std = (t.detach().numpy()[0] for t in toy_skill_model.prior_params(th.as_tensor(obs[None])))
     std = np.exp(log_std)
-    assert np.all(np.abs(latents.mean(0) - mean) < 4 * std / np.sqrt(n) + 1e-3), (latents.mean(0), mean)
-    np.testing.assert_allclose(latents.std(0), std, rtol=0.05)
+    assert np.all(np.abs(latent_mean - mean) < 4 * std / np.sqrt(n) + 1e-3), (latent_mean, mean)
+    np.testing.assert_allclose(latent_std, std, rtol=0.05)
 
     # without the prior (SSP baseline) the warm-up is SB3's uniform box sampling
     ssp = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
@@ -163,11 +168,6 @@ def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
     ssp._last_obs = model._last_obs
     _, uniform = ssp._sample_action(ssp.learning_starts, n_envs=n)
     np.testing.assert_allclose(uniform.var(0), 1 / 3, rtol=0.08)  # U(-1, 1) has variance 1/3
-
-
-def _latent_moments(buffer_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    latents = np.arctanh(np.clip(buffer_actions.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
-    return latents.mean(0), latents.std(0)
 
 
 def test_a_policy_refill_acts_with_the_trained_policy(toy_skill_model, make_toy_env):
