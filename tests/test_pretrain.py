@@ -297,6 +297,28 @@ def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monke
     assert SkillModel.load(tmp_path / "run" / "skill_model.pt").metadata["dataset_id"] == "tests/synthetic-v0"
 
 
+def test_cli_without_config_uses_the_kitchen_config(kitchen_dataset, synthetic_dataset, tmp_path, capsys):
+    # The README's `helios-sb3 pretrain --out runs/prior` must train what the benchmark trains:
+    # the kitchen config (positions only), not the generic defaults (all 59 entries).
+    out = tmp_path / "run"
+    assert main(["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--epochs", "1",
+                 "--no-progress", "--threads", "1"]) == 0, capsys.readouterr().err
+    written = yaml.safe_load((out / "config.yml").read_text())
+    assert written == load_config("kitchen").to_dict() | {"optim": written["optim"]}
+    assert len(written["net"]["obs_features"]) == 30 and SkillModel.load(out / "skill_model.pt").obs_dim == 59
+    # On --resume the run's own config stays the default (here not the kitchen one).
+    tiny = tmp_path / "tiny"
+    base = ["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(tiny), "--no-progress"]
+    assert main(base + ["--config", str(_config(tmp_path)), "--epochs", "1"]) == 0
+    assert main(base + ["--epochs", "2", "--resume"]) == 0, capsys.readouterr().err
+    assert len(_rows(tiny)) == 2
+    # Other data without --config: one line naming the mismatch and the fix.
+    capsys.readouterr()
+    assert main(base[:4] + [str(tmp_path / "other"), "--epochs", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "data.obs_dim=59" in err and "data.obs_dim: null" in err
+
+
 def test_flat_prior_config_dispatches_to_the_action_prior(kitchen_dataset, tmp_path, capsys):
     from sb3_helios.baselines import FlatActionPrior
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+#: The packaged pretraining config the CLI uses without --config: the HELIOS one, made for the
+#: default (kitchen) data. The library's ``pretrain(config=None)`` keeps the generic defaults.
+DEFAULT_CONFIG = "kitchen"
+
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``pretrain`` sub-command."""
@@ -26,8 +30,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
         "--config", default=None,
-        help="YAML file merged onto the reference defaults, or a packaged name: kitchen (HELIOS), spirl, "
-        "flat_prior (the flat action prior, kind: flat_action_prior)",
+        help="a packaged name: kitchen (HELIOS; the default, made for the default data), spirl, "
+        "flat_prior (the flat action prior, kind: flat_action_prior); or a YAML file merged onto the "
+        "generic defaults (copy zoo_configs/pretrain/kitchen.yml to change the kitchen one). "
+        "On --resume the default is the run's own config",
     )
     parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
@@ -46,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.resume and args.force:
         raise HeliosError("--resume and --force contradict each other; pass one of them")
+    if args.config is None and not args.resume:
+        args.config = DEFAULT_CONFIG
     kind = config_kind(args.config)
     if kind == "flat_action_prior" and args.resume:
         raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")

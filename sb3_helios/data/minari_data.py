@@ -176,11 +176,13 @@ def load_episodes(
     episodes = Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped})
     if obs_dim is not None and episodes.obs_dim != int(obs_dim):
         raise HeliosError(
-            f"dataset {dataset_id!r} has {episodes.obs_dim}-D observations but the config expects data.obs_dim={obs_dim}"
+            f"dataset {dataset_id!r} has {episodes.obs_dim}-D observations but the config expects data.obs_dim={obs_dim}; "
+            "pass a config made for this data (data.obs_dim: null takes the dataset's size, net.obs_features: null all its entries)"
         )
     if action_dim is not None and episodes.action_dim != int(action_dim):
         raise HeliosError(
-            f"dataset {dataset_id!r} has {episodes.action_dim}-D actions but the config expects data.action_dim={action_dim}"
+            f"dataset {dataset_id!r} has {episodes.action_dim}-D actions but the config expects data.action_dim={action_dim}; "
+            "pass a config made for this data (data.action_dim: null takes the dataset's size)"
         )
     if any(o.shape[1] != episodes.obs_dim for o in observations) or any(a.shape[1] != episodes.action_dim for a in actions):
         raise HeliosError(f"episodes of {dataset_id!r} have differing observation or action sizes")
