@@ -18,7 +18,6 @@ metrics and config, so the numbers stay with the settings that made them.
 from __future__ import annotations
 
 import argparse
-import csv
 import shutil
 from pathlib import Path
 
@@ -29,7 +28,9 @@ import yaml
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from sb3_helios.benchmark import prior_facts  # noqa: E402
 from sb3_helios.common.io import atomic_path, atomic_write_text  # noqa: E402
+from sb3_helios.skills.pretrain import CONFIG_NAME, METRICS_NAME, MODEL_NAME  # noqa: E402
 
 #: The config entries the table names for each run (what these experiments vary).
 SHOWN_SETTINGS = (("optim", "steps_per_epoch"), ("dpm", "sF_later"), ("dpm", "n_laps"), ("dpm", "samples"),
@@ -43,22 +44,16 @@ def parse_run(text: str) -> tuple[str, Path]:
     if not sep or not label:
         raise SystemExit(f"error: run {text!r} is not label=folder")
     path = Path(folder)
-    if not all((path / name).is_file() for name in ("metrics.csv", "config.yml", "skill_model.pt")):
+    if not all((path / name).is_file() for name in (METRICS_NAME, CONFIG_NAME, MODEL_NAME)):
         raise SystemExit(f"error: {folder!r} lacks metrics.csv, config.yml or skill_model.pt; pass a finished helios-sb3 pretrain --out folder")
     return label, path
-
-
-def read_metrics(path: Path) -> list[dict[str, str]]:
-    """The rows of a pretraining run's metrics.csv, one per epoch."""
-    with open(path / "metrics.csv", newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def mixture_weights(folder: Path) -> list[float]:
     """The final DPM's mixture weights, from the run's skill_model.pt."""
     from sb3_helios.skills.skill_model import SkillModel
 
-    dpm = SkillModel.load(folder / "skill_model.pt").dpm
+    dpm = SkillModel.load(folder / MODEL_NAME).dpm
     return [] if dpm is None else [float(w) for w in dpm.weights_]
 
 
@@ -67,8 +62,9 @@ def settings(config: dict, shown=SHOWN_SETTINGS) -> str:
 
 
 def report(runs: dict[str, Path], out: Path) -> str:
-    metrics = {label: read_metrics(path) for label, path in runs.items()}
-    configs = {label: yaml.safe_load((path / "config.yml").read_text()) for label, path in runs.items()}
+    # The benchmark report's reader of a prior's metrics.csv (typed rows, one per epoch).
+    metrics = {label: prior_facts(label, str(path / MODEL_NAME), True, ()).metrics for label, path in runs.items()}
+    configs = {label: yaml.safe_load((path / CONFIG_NAME).read_text()) for label, path in runs.items()}
     epochs = max(len(rows) for rows in metrics.values())
     lines = ["# Phase I: DPM clusters under different DPM and epoch settings", "",
              "Same data, seed 0 and networks; only the settings named below differ. An epoch is "
@@ -88,7 +84,7 @@ def report(runs: dict[str, Path], out: Path) -> str:
     lines += ["", "DPM clusters after each epoch's refit (epochs 0-11, then every 10th):", "",
               "| epoch | " + " | ".join(metrics) + " |", "|---:|" + "---:|" * len(metrics)]
     for epoch in shown:
-        cells = [rows[epoch]["num_clusters"] if epoch < len(rows) else "" for rows in metrics.values()]
+        cells = [str(rows[epoch]["num_clusters"]) if epoch < len(rows) else "" for rows in metrics.values()]
         lines.append(f"| {epoch} | " + " | ".join(cells) + " |")
     lines += ["", "![clusters](dpm_moves.png)", ""]
 
@@ -107,7 +103,7 @@ def report(runs: dict[str, Path], out: Path) -> str:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     for label, path in runs.items():
-        for name in ("metrics.csv", "config.yml"):
+        for name in (METRICS_NAME, CONFIG_NAME):
             if (path / name).resolve() != (out / f"{label}_{name}").resolve():
                 shutil.copyfile(path / name, out / f"{label}_{name}")
     text = "\n".join(lines)
