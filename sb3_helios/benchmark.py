@@ -88,6 +88,8 @@ PRETRAIN_SECTIONS: tuple[str, ...] = ("data", "net", "optim", "loss", "dpm", "pl
 PAPER_RESULTS: dict[str, str] = {"helios": "> 3.7", "spirl": "below HELIOS", "ssp": "< 0.5", "flat_prior": "not reported",
                                  "bc": "< 0.5", "sac": "< 0.5"}  # fmt: skip
 PAPER_BUDGET = 1_500_000
+#: Episode length of the paper, SPIRL and FrankaKitchen-v1.
+PAPER_EPISODE_STEPS = 280
 DEFAULT_DATASET = DEFAULT_DATASET_ID
 DEFAULT_OUT = Path("bench") / "results" / "learning"
 DEFAULT_BUDGET = PAPER_BUDGET
@@ -95,10 +97,9 @@ DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 DEFAULT_EVAL_FREQ = 25_000
 DEFAULT_EVAL_EPISODES = 10
 DEFAULT_CHECKPOINT_FREQ = 100_000
-#: The benchmark's kitchen: episodes as long as the play data's (450 steps), because the scripted
-#: experts need ~340 steps for the 4 tasks and cannot finish them in the env's default 280
-#: (``bench/results/scripted_ceiling.md``; docs/design.md). ``env_kwargs`` entries override it.
-BENCH_ENV_KWARGS: dict[str, Any] = {"max_episode_steps": 450}
+#: The benchmark's kitchen: the paper's and the env's own 280-step episodes (the results before
+#: the 280-paced play data ran 450, ``bench/results/learning*/``). ``env_kwargs`` entries override it.
+BENCH_ENV_KWARGS: dict[str, Any] = {"max_episode_steps": 280}
 #: Episode i of every evaluation is seeded EVAL_SEED + i (away from the training seeds).
 EVAL_SEED = 1_000_000
 MODES: tuple[str, ...] = ("deterministic", "stochastic")
@@ -678,7 +679,7 @@ def run_learning_benchmark(
     :param tasks: training tasks (default: the four of the paper); ``eval_tasks`` those the
         policies are evaluated on (default: ``tasks``; another list gives a zero-shot transfer).
     :param env_kwargs: kitchen kwargs of training and evaluation, over :data:`BENCH_ENV_KWARGS`
-        (450-step episodes; ``{"max_episode_steps": 280}`` gives the env's default).
+        (the env's own 280-step episodes, as the paper).
     :param hyperparams: ``{method: {key: value}}`` overrides of the methods' zoo configs.
     :param checkpoint_freq: env steps between checkpoints (what an interrupted run resumes from).
     :param save_replay_buffer: save the replay buffer with each checkpoint (a faithful resume).
@@ -1097,9 +1098,10 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
                  f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: `{settings.get('dataset', '?')}`.")  # fmt: skip
     env_kwargs = settings.get("env_kwargs") or {}
     if env_kwargs:
+        paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
         lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
-                     + " (the env's own episode limit is 280 steps; docs/design.md says why the benchmark's default is "
-                     f"{BENCH_ENV_KWARGS['max_episode_steps']}).")  # fmt: skip
+                     + (" (the paper's and the env's own episode length)." if paper_episode else
+                        f" (not the paper's: its episodes, like the env's own, are {PAPER_EPISODE_STEPS} steps)."))  # fmt: skip
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
     overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}

@@ -262,8 +262,19 @@ def test_the_final_point_is_the_final_zips_policy(tmp_path: Path) -> None:
     assert sorted({r["env_steps"] for r in read_rows(tmp_path / "curve.csv")}) == [0, EVAL_FREQ, BUDGET]
 
 
-def test_the_benchmark_kitchen_has_the_play_datas_episode_length() -> None:
-    assert bench_env_kwargs() == {"max_episode_steps": 450}
+def test_the_benchmark_kitchen_has_the_papers_280_step_episodes() -> None:
+    from sb3_helios.envs.kitchen import make_kitchen_env
+
+    assert bench_env_kwargs() == {"max_episode_steps": 280}
+    env = make_kitchen_env(**bench_env_kwargs())
+    env.reset(seed=0)
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample() * 0)
+        steps += 1
+        assert not terminated
+    assert steps == 280
+    env.close()
     assert bench_env_kwargs({"max_episode_steps": 280, "tasks": ["kettle"]}) == {"max_episode_steps": 280, "tasks": ["kettle"]}
 
 

@@ -268,7 +268,8 @@ def test_subtasks_and_env_steps_are_logged(toy_skill_model, make_toy_env):
     assert writer.last("rollout/ep_env_len_mean") == 9.0
     assert writer.last("time/env_steps") == writer.last("time/total_timesteps") * 3
     assert model.num_env_steps == 90
-    assert writer.last("train/kl_prior") >= 0.0
+    # the default estimator is the 10-sample MC KL: unbiased, but a draw can fall below 0 near pi = prior
+    assert np.isfinite(writer.last("train/kl_prior")) and writer.last("train/kl_prior") > -1.0
     assert 0.0 < writer.last("train/alpha") < 1.0  # D < delta at first: alpha decreases from 1
 
 
@@ -296,10 +297,27 @@ def test_same_seed_same_updates(toy_skill_model, make_toy_env, kl_estimator):
     assert any(not th.equal(runs[0][k], runs[2][k]) for k in runs[0] if "critic." in k)
 
 
+def test_the_reference_mc_estimator_is_the_default_of_helios_and_spirl():
+    import inspect
+
+    import yaml
+
+    from sb3_helios.baselines import FlatPriorSAC
+    from sb3_helios.train import config_dir
+
+    for cls in (HeliosSAC, FlatPriorSAC):
+        params = inspect.signature(cls.__init__).parameters
+        assert params["kl_estimator"].default == "mc" and params["n_kl_samples"].default == 10
+    for algo in ("helios", "spirl", "flat_prior"):
+        config = yaml.safe_load((config_dir() / f"{algo}.yml").read_text())["FrankaKitchen-v1"]
+        assert (config["kl_estimator"], config["n_kl_samples"]) == ("mc", 10), algo
+
+
 def test_kitchen_run_with_mc_estimator(tiny_skill_model):
     env = SkillActionWrapper(make_kitchen_env(max_episode_steps=30), tiny_skill_model)
-    model = HeliosSAC("MlpPolicy", env, skill_model=tiny_skill_model, kl_estimator="mc", n_kl_samples=4,
+    model = HeliosSAC("MlpPolicy", env, skill_model=tiny_skill_model, n_kl_samples=4,
                       **{**SMALL, "learning_starts": 20})
+    assert model.kl_estimator == "mc"
     writer = _capture(model)
     model.learn(60, log_interval=1)  # 180 env steps
     assert model.num_env_steps == 180

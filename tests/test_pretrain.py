@@ -13,7 +13,7 @@ from torch.distributions import Normal, kl_divergence
 
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.skills.losses import LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
+from sb3_helios.skills.losses import HALF_LOG_2PI, LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
 from sb3_helios.skills.pretrain import (
     CONFIG_DIR, METRIC_COLUMNS, PretrainConfig, config_kind, load_config, pretrain,
 )
@@ -90,7 +90,11 @@ def test_skill_loss_terms_and_gradients():
     recon, actions = torch.randn(8, 5, 2, generator=gen), torch.randn(8, 5, 2, generator=gen)
     cfg = LossConfig()
     loss = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, cfg)
-    torch.testing.assert_close(loss.rec, ((recon - actions) ** 2).mean())
+    # the reference's reconstruction term: the NLL of a unit-variance Gaussian, mean over entries
+    unit_gaussian = torch.distributions.Normal(recon, torch.ones_like(recon))
+    torch.testing.assert_close(loss.rec, -unit_gaussian.log_prob(actions).mean())
+    mse = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, LossConfig(rec_loss="mse"))
+    torch.testing.assert_close(mse.rec, ((recon - actions) ** 2).mean())
     torch.testing.assert_close(loss.kl, kl_standard_normal(mu, log_std, "mean"))
     torch.testing.assert_close(loss.total, loss.rec + 5e-4 * loss.kl + loss.prior)
     # the prior KL trains the prior only: without the middle term, q gets no gradient
@@ -100,6 +104,8 @@ def test_skill_loss_terms_and_gradients():
     assert prior_mu.grad.abs().sum() > 0
     with pytest.raises(HeliosError, match="reduction"):
         LossConfig(dpm_kl_reduction="max")
+    with pytest.raises(HeliosError, match="rec_loss must be one of"):
+        LossConfig(rec_loss="l1")
 
 
 # --------------------------------------------------------------------------- config
@@ -108,7 +114,20 @@ def test_config_defaults_schedule_and_packaged_files():
     assert defaults.optim.lr == 1e-3 and defaults.optim.batch_size == 128 and defaults.optim.epochs == 100
     assert defaults.loss.kl_weight == 5e-4 and defaults.net.latent_dim == 10 and defaults.net.horizon == 10
     fits = [e for e in range(100) if defaults.dpm.refits_after(e)]
-    assert len(fits) == 33 and fits[:19] == list(range(19))
+    # the reference's schedule: the gap after a refit at epoch e is int(exp(4 e / 100))
+    assert fits == list(range(19)) + [20, 22, 24, 26, 28, 31, 34, 37, 41, 46, 52, 60, 71, 88]
+    assert defaults.loss.rec_loss == "nll" and load_config("kitchen").loss.rec_loss == "nll"
+    former = load_config({"dpm": {"refit_schedule": "dense_then_every"}})
+    assert [e for e in range(100) if former.dpm.refits_after(e)] == list(range(19)) + list(range(19, 100, 6))
+    # one epoch: one pass over the steps; the reference's: 50 passes of a loader of steps / (L + 1) windows
+    assert defaults.optim.gradient_steps_per_epoch(137_000, 10) == 137_000 // 128
+    reference = load_config("kitchen_reference_epochs")
+    assert reference.optim.epoch_cycles == 50 and reference.optim.gradient_steps_per_epoch(137_000, 10) == 4_864
+    assert reference.to_dict() == load_config("kitchen", {"optim": {"epoch_cycles": 50}}).to_dict()
+    with pytest.raises(HeliosError, match="epoch_cycles must be at least 1"):
+        load_config({"optim": {"epoch_cycles": 0}})
+    with pytest.raises(HeliosError, match="refit_schedule must be one of"):
+        load_config({"dpm": {"refit_schedule": "sometimes"}})
     kitchen = yaml.safe_load((CONFIG_DIR / "kitchen.yml").read_text())
     assert load_config("kitchen").to_dict() == PretrainConfig.from_dict(
         {"data": {"obs_dim": 59, "action_dim": 9}, "net": {"obs_features": "kitchen_positions"}}).to_dict()
@@ -165,7 +184,7 @@ def test_config_errors_name_the_valid_keys(tmp_path):
         load_config({"net": {"width": 3}})
     with pytest.raises(HeliosError, match="optim.batch_size=.*wrong type"):
         load_config({"optim": {"batch_size": "big"}})
-    with pytest.raises(HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, spirl"):
+    with pytest.raises(HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, kitchen_reference_epochs, spirl"):
         load_config(tmp_path / "missing.yml")
 
 
@@ -261,9 +280,10 @@ def test_reconstruction_improves_on_structured_data(synthetic_dataset, tmp_path)
     cfg = _config(tmp_path, {"optim": {"steps_per_epoch": 60, "batch_size": 64}})
     pretrain(synthetic_dataset.path, tmp_path / "run", cfg, epochs=6, seed=0, progress=False)
     rows = _rows(tmp_path / "run")
-    first, last = float(rows[0]["rec_loss"]), float(rows[-1]["rec_loss"])
+    # the NLL's error part (0.5 x MSE) above its constant 0.5 log(2 pi)
+    first, last = (float(rows[i]["rec_loss"]) - HALF_LOG_2PI for i in (0, -1))
     assert last < 0.4 * first, (first, last)
-    assert float(rows[-1]["val_rec_loss"]) < 0.5 * float(rows[0]["val_rec_loss"])
+    assert float(rows[-1]["val_rec_loss"]) - HALF_LOG_2PI < 0.5 * (float(rows[0]["val_rec_loss"]) - HALF_LOG_2PI)
 
 
 def test_spirl_config_has_no_dpm(synthetic_dataset, tmp_path):

@@ -21,6 +21,7 @@ FrankaKitchen-v1:
   gradient_steps: 1
   ent_coef: 'auto_0.01'           # alpha_0 = 0.01 (reference 1: see docs/design.md), tuned towards target_divergence
   target_divergence: 5.0          # delta: KL(pi || prior) in nats, summed over latent dims
-  kl_estimator: 'analytic'        # SPIRL's default: the closed-form KL of the two Gaussians
+  kl_estimator: 'mc'              # the SPIRL reference default (analytic_KL: False): 10-sample Monte-Carlo,
+  n_kl_samples: 10                # as HELIOS's; 'analytic' gives the closed form (same value, less noise)
   latent_bound: 2.0               # the latent action box [-2, 2]
   policy_kwargs: "dict(net_arch=dict(qf=[256, 256, 256, 256, 256, 256]))"  # critic 256 x 6, LeakyReLU(0.2)

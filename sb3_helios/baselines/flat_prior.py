@@ -479,7 +479,7 @@ class FlatPriorSAC(HeliosSAC):
         loading: the zip holds its weights and spec).
     :param target_divergence: delta, the KL (nats per env step, summed over action dims) the
         temperature aims at.
-    :param kl_estimator: ``"analytic"`` or ``"mc"`` (``n_kl_samples`` reparametrised draws).
+    :param kl_estimator: ``"mc"`` (reference default, ``n_kl_samples`` reparametrised draws) or ``"analytic"``.
     :param prior_warmup: sample warm-up actions from the prior instead of uniformly from the box.
     The other parameters are SAC's, checked as HeliosSAC checks them (no gSDE, no n-step returns,
     ``target_divergence`` instead of ``target_entropy``); ``ent_coef`` defaults to ``"auto_1.0"``.
@@ -494,7 +494,7 @@ class FlatPriorSAC(HeliosSAC):
         env: GymEnv | str,
         prior: FlatActionPrior | str | os.PathLike | None = None,
         target_divergence: float = 1.0,
-        kl_estimator: str = "analytic",
+        kl_estimator: str = "mc",
         n_kl_samples: int = 10,
         prior_warmup: bool = True,
         learning_rate: float | Schedule = 3e-4,

@@ -64,7 +64,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation and mode (default 10)")
     parser.add_argument("--tasks", nargs="+", default=None, help="training tasks (default: microwave kettle 'bottom burner' 'light switch')")
     parser.add_argument("--eval-tasks", nargs="+", default=None, help="evaluate on these tasks instead (zero-shot transfer)")
-    parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs (default max_episode_steps:450, the play data's episode length; max_episode_steps:280 is the env's own)")
+    parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs (default max_episode_steps:280, the env's own and the paper's episode length)")
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", default=None, metavar="[METHOD.]KEY:VALUE",
         help="zoo-config overrides for every method (batch_size:64) or one (bc.bc_epochs:10)",

@@ -50,7 +50,8 @@ class HeliosSAC(SAC):
     :param skill_model: the Phase I :class:`SkillModel` or the path of its artifact (not needed
         when loading: the zip holds its weights and spec).
     :param target_divergence: delta, the KL (nats, summed over latent dims) the temperature aims at.
-    :param kl_estimator: ``"analytic"`` (closed form) or ``"mc"`` (``n_kl_samples`` reparametrised draws).
+    :param kl_estimator: ``"mc"`` (the reference default of SPIRL and HELIOS: ``n_kl_samples``
+        reparametrised draws) or ``"analytic"`` (the closed form: same expectation, no noise).
     :param n_kl_samples: samples per state of the Monte-Carlo estimate.
     :param regularization: ``"prior"`` (HELIOS / SPIRL) or ``"entropy"`` (SSP: SAC's entropy,
         ``target_entropy`` applies, the actor starts untrained unless policy_kwargs say otherwise).
@@ -73,7 +74,7 @@ class HeliosSAC(SAC):
         env: GymEnv | str,
         skill_model: SkillModel | str | os.PathLike | None = None,
         target_divergence: float = 5.0,
-        kl_estimator: str = "analytic",
+        kl_estimator: str = "mc",
         n_kl_samples: int = 10,
         regularization: str = "prior",
         prior_warmup: bool | None = None,

@@ -1,6 +1,6 @@
 """Phase I losses: reconstruction, the DPM (or N(0, I)) KL on q(z|a) and the prior KL.
 
-``L = zeta1 * MSE(recon, a) + zeta2 * KL_dpm + zeta3 * KL(q.detach() || p(z|s_0))`` with
+``L = zeta1 * NLL(recon, a) + zeta2 * KL_dpm + zeta3 * KL(q.detach() || p(z|s_0))`` with
 
 ``KL_dpm_i = sum_k r_ik KL(q(z|a_i) || N(m_k, V_k))``: responsibilities ``r_ik`` of the
 posterior sample ``z_i`` and the component parameters are constants, so the gradient reaches
@@ -9,6 +9,7 @@ only the encoder. Before the first DPM fit (and for SPIRL) the middle term is KL
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -80,11 +81,21 @@ def kl_prior(
     return _reduce_latent(gaussian_kl(mu_q.detach(), log_std_q.detach(), mu_p, log_std_p), reduction)
 
 
+#: Reconstruction losses of :class:`LossConfig`.
+REC_LOSSES = ("nll", "mse")
+#: The constant of a unit-variance Gaussian's NLL per action entry.
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
 @dataclass
 class LossConfig:
     """Weights and reductions of the three terms (reference values as defaults).
 
-    :param rec_weight: zeta1, weight of the action MSE (unit-variance Gaussian NLL).
+    :param rec_loss: ``"nll"`` (reference): NLL of a unit-variance Gaussian on the actions,
+        ``0.5 * (a_hat - a)**2 + 0.5 * log(2 pi)`` averaged over batch x time x action dims;
+        ``"mse"``: the plain mean squared error (twice the NLL's gradient: it halves the
+        effective beta), the former default.
+    :param rec_weight: zeta1, weight of the reconstruction term.
     :param kl_weight: zeta2 = beta, weight of the DPM / N(0, I) KL.
     :param prior_weight: zeta3, weight of KL(q.detach() || p(z|s_0)).
     :param dpm_kl_reduction: latent reduction of the DPM KL (reference HELIOS: sum).
@@ -92,6 +103,7 @@ class LossConfig:
     :param prior_kl_reduction: latent reduction of the prior KL (reference SPIRL: mean).
     """
 
+    rec_loss: str = "nll"
     rec_weight: float = 1.0
     kl_weight: float = 5e-4
     prior_weight: float = 1.0
@@ -100,12 +112,20 @@ class LossConfig:
     prior_kl_reduction: str = "mean"
 
     def __post_init__(self) -> None:
+        if self.rec_loss not in REC_LOSSES:
+            raise HeliosError(f"loss.rec_loss must be one of {REC_LOSSES}, not {self.rec_loss!r}")
         for name in ("dpm_kl_reduction", "normal_kl_reduction", "prior_kl_reduction"):
             if getattr(self, name) not in REDUCTIONS:
                 raise HeliosError(f"loss.{name} must be one of {REDUCTIONS}, not {getattr(self, name)!r}")
         for name in ("rec_weight", "kl_weight", "prior_weight"):
             if getattr(self, name) < 0:
                 raise HeliosError(f"loss.{name} must be >= 0, not {getattr(self, name)}")
+
+
+def reconstruction_loss(recon: torch.Tensor, actions: torch.Tensor, kind: str = "nll") -> torch.Tensor:
+    """Mean reconstruction loss of the actions: unit-variance Gaussian NLL or plain MSE."""
+    mse = F.mse_loss(recon, actions)
+    return 0.5 * mse + HALF_LOG_2PI if kind == "nll" else mse
 
 
 class SkillLoss(NamedTuple):
@@ -130,7 +150,7 @@ def skill_loss(
     responsibilities: torch.Tensor | None = None,
 ) -> SkillLoss:
     """The Phase I objective; with no DPM parameters the middle term is KL to N(0, I)."""
-    rec = F.mse_loss(recon, actions)
+    rec = reconstruction_loss(recon, actions, config.rec_loss)
     if dpm_means is None:
         kl = kl_standard_normal(mu, log_std, config.normal_kl_reduction)
     else:

@@ -33,7 +33,7 @@ import yaml
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_text
 from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
-from sb3_helios.skills.losses import LossConfig, skill_loss
+from sb3_helios.skills.losses import LossConfig, reconstruction_loss, skill_loss
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig, resolve_obs_features
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -83,8 +83,11 @@ class DataConfig:
 class OptimConfig:
     """RAdam and the epoch length.
 
-    :param steps_per_epoch: gradient steps per epoch (None: train steps // batch_size, one
-        pass over the data's steps).
+    :param steps_per_epoch: gradient steps per epoch (None: from ``epoch_cycles``, or train
+        steps // batch_size, one pass over the data's steps).
+    :param epoch_cycles: an epoch of the reference: this many passes of SPIRL's data loader,
+        whose length is train steps / (L + 1) windows (the closed-loop kitchen config: 50, about
+        4.8 k gradient steps on kitchen-mixed). None: one pass over the data's steps.
     :param grad_clip_norm: clip the gradient norm to this (None: no clipping, as the reference).
     """
 
@@ -92,17 +95,51 @@ class OptimConfig:
     batch_size: int = 128
     epochs: int = 100
     steps_per_epoch: int | None = None
+    epoch_cycles: int | None = None
     weight_decay: float = 0.0
     grad_clip_norm: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("steps_per_epoch", "epoch_cycles"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise HeliosError(f"optim.{name} must be at least 1 (or null), not {value}")
+
+    def gradient_steps_per_epoch(self, train_steps: int, horizon: int) -> int:
+        """Gradient steps of one epoch on ``train_steps`` env steps of data with skills of ``horizon``."""
+        if self.steps_per_epoch:
+            return int(self.steps_per_epoch)
+        if self.epoch_cycles:
+            return max(1, int(self.epoch_cycles) * (train_steps // (horizon + 1)) // self.batch_size)
+        return max(1, train_steps // self.batch_size)
+
+
+REFIT_SCHEDULES = ("reference", "dense_then_every")
+
+
+def _reference_refit_epochs(n_epochs: int) -> set[int]:
+    """The reference's refit epochs below ``n_epochs``: each gap is ``int(exp(4 e / 100))`` (>= 1).
+
+    (The literal ``epoch % int(exp(4 * epoch / 100)) == 0`` would give 31 fits, not the 33 the
+    reference reports; the gap form gives its list exactly.)
+    """
+    epochs, epoch = set(), 0
+    while epoch < n_epochs:
+        epochs.add(epoch)
+        epoch += max(1, int(math.exp(4 * epoch / 100)))
+    return epochs
 
 
 @dataclass
 class DPMConfig:
     """The Dirichlet-process mixture over z and when it is refit.
 
-    Refits happen after the training of epochs ``0 .. refit_dense_epochs - 1``, then every
-    ``refit_every`` epochs (19 dense + every 6th = 33 fits in 100 epochs, as the reference);
-    an explicit ``refit_epochs`` list overrides the rule.
+    ``refit_schedule: reference`` (default) refits as the HELIOS reference does: after a refit at
+    epoch ``e`` the next one comes ``int(exp(4 e / 100))`` epochs later (at least 1), i.e. after
+    epochs 0-18, 20, 22, 24, 26, 28, 31, 34, 37, 41, 46, 52, 60, 71 and 88 (33 fits in 100
+    epochs). ``refit_schedule: dense_then_every`` is the former default: epochs
+    ``0 .. refit_dense_epochs - 1``, then every ``refit_every``-th. An explicit ``refit_epochs``
+    list overrides either rule.
 
     :param enabled: False trains the SPIRL model: KL to N(0, I) throughout, no DPM.
     :param gamma0: DP concentration.
@@ -123,6 +160,7 @@ class DPMConfig:
     sF_later: float = 0.01
     n_laps: int = 2
     min_birth_atoms: int = 800
+    refit_schedule: str = "reference"
     refit_dense_epochs: int = 19
     refit_every: int = 6
     refit_epochs: list[int] | None = None
@@ -133,6 +171,8 @@ class DPMConfig:
     def __post_init__(self) -> None:
         if self.samples not in ("training", "windows"):
             raise HeliosError(f"dpm.samples must be 'training' or 'windows', not {self.samples!r}")
+        if self.refit_schedule not in REFIT_SCHEDULES:
+            raise HeliosError(f"dpm.refit_schedule must be one of {REFIT_SCHEDULES}, not {self.refit_schedule!r}")
 
     def refits_after(self, epoch: int) -> bool:
         """Whether the DPM is refit at the end of ``epoch`` (0-based)."""
@@ -140,6 +180,8 @@ class DPMConfig:
             return False
         if self.refit_epochs is not None:
             return epoch in set(self.refit_epochs)
+        if self.refit_schedule == "reference":
+            return epoch in _reference_refit_epochs(epoch + 1)
         if epoch < self.refit_dense_epochs:
             return True
         return self.refit_every > 0 and (epoch - self.refit_dense_epochs) % self.refit_every == 0
@@ -425,7 +467,7 @@ class _Trainer:
         self.n_fits = 0
         self.epoch_samples: list[torch.Tensor] = []
         n_steps = int(train.actions.shape[0])
-        self.steps_per_epoch = cfg.optim.steps_per_epoch or max(1, n_steps // cfg.optim.batch_size)
+        self.steps_per_epoch = cfg.optim.gradient_steps_per_epoch(n_steps, cfg.net.horizon)
         # Fixed validation windows, drawn from their own generator so they never move the
         # training RNG streams.
         self.val_index = None
@@ -509,7 +551,7 @@ class _Trainer:
 
     @torch.no_grad()
     def validate(self) -> float:
-        """Reconstruction MSE of the fixed validation windows with z = the posterior mean."""
+        """Reconstruction loss (``loss.rec_loss``) of the fixed validation windows, z = posterior mean."""
         if self.val_index is None:
             return math.nan
         self.model.eval()
@@ -519,7 +561,7 @@ class _Trainer:
             states, actions = states.to(self.device), actions.to(self.device)
             mu, _ = self.model.encode(states, actions)
             recon = self.model.reconstruct(states, mu)
-            total += float(((recon - actions) ** 2).mean()) * len(states)
+            total += float(reconstruction_loss(recon, actions, self.cfg.loss.rec_loss)) * len(states)
             count += len(states)
         self.model.train()
         return total / count

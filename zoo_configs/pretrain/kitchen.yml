@@ -32,12 +32,14 @@ optim:
   lr: 1.0e-3              # RAdam
   batch_size: 128
   epochs: 100
-  steps_per_epoch: null   # null: train steps // batch_size (one pass over the data's steps)
+  steps_per_epoch: null   # null: train steps // batch_size (one pass over the data's steps) ...
+  epoch_cycles: null      # ... or this many passes of SPIRL's loader (train steps / (L + 1) windows); the reference: 50
   weight_decay: 0.0
   grad_clip_norm: null
 
 loss:
-  rec_weight: 1.0         # zeta1: MSE of the reconstructed actions
+  rec_loss: nll           # reference: NLL of a unit-variance Gaussian (0.5 x MSE + const); mse: plain MSE (halves beta)
+  rec_weight: 1.0         # zeta1: weight of the reconstruction term
   kl_weight: 5.0e-4       # zeta2 = beta: KL(q || DPM), N(0, I) before the first fit
   prior_weight: 1.0       # zeta3: KL(q.detach() || p(z | s_0))
   dpm_kl_reduction: sum   # over latent dims, then mean over the batch (HELIOS)
@@ -51,9 +53,10 @@ dpm:
   sF_later: 0.01          # ... and for every warm refit after it
   n_laps: 2
   min_birth_atoms: 800
-  refit_dense_epochs: 19  # refit after epochs 0-18 ...
-  refit_every: 6          # ... then every 6th epoch: 33 fits in 100 epochs
-  refit_epochs: null      # an explicit list of epochs overrides the rule
+  refit_schedule: reference  # gap int(exp(4 e / 100)) after a refit at epoch e: 0-18, 20, 22, ..., 71, 88 (33 fits)
+  refit_dense_epochs: 19  # refit_schedule: dense_then_every (the former default): epochs 0-18 ...
+  refit_every: 6          # ... then every 6th epoch
+  refit_epochs: null      # an explicit list of epochs overrides the schedule
   samples: training       # refit on the z ~ q the epoch's gradient steps drew (reference) ...
   windows_per_epoch: null # ... or with `samples: windows` on a fresh pass (null: every window once)
   extra_kwargs: {}        # further DirichletProcessMixture arguments

@@ -33,7 +33,8 @@ optim:
   grad_clip_norm: null
 
 loss:
-  rec_weight: 1.0         # zeta1: MSE of the reconstructed actions
+  rec_loss: nll           # reference: NLL of a unit-variance Gaussian (0.5 x MSE + const); mse: plain MSE (halves beta)
+  rec_weight: 1.0         # zeta1: weight of the reconstruction term
   kl_weight: 5.0e-4       # zeta2 = beta: KL(q || DPM), N(0, I) before the first fit
   prior_weight: 1.0       # zeta3: KL(q.detach() || p(z | s_0))
   dpm_kl_reduction: sum   # over latent dims, then mean over the batch (HELIOS)

@@ -1,0 +1,69 @@
+# The kitchen config with the reference's epoch length: each epoch is 50 passes (SPIRL's
+# `epoch_cycles_train: 50`) of SPIRL's data loader, whose length is train steps / (L + 1)
+# windows; on the default scripted data (~193 k train steps) that is 50 x 137 = 6,850 gradient
+# steps an epoch, ~685 k over 100 epochs (the reference's ~480 k on kitchen-mixed's ~137 k
+# steps). Cost on this machine: see docs/results.md (Phase I). Merged onto the generic defaults
+# like any --config file, so it repeats the kitchen settings it needs.
+# Usage: helios-sb3 pretrain --out runs/prior_ref --config kitchen_reference_epochs
+data:
+  obs_key: observation    # the 59-D vector of FrankaKitchen-v1's dict observation
+  obs_dim: 59             # refuse data of another size (null: take the dataset's)
+  action_dim: 9
+  val_fraction: 0.01      # 99 % / 1 % split by episode (>= 1 validation episode)
+  split_seed: 0
+  normalize_obs: true     # deviation: the reference does not normalise states
+  val_windows: 2048
+
+net:
+  latent_dim: 10          # nz
+  horizon: 10             # L actions per skill (windows of L + 1 states)
+  hidden_size: 128
+  encoder_cell: gru       # the paper's GRU (the stored reference code has an LSTM)
+  encoder_uses_states: true   # concat(a_t, s_t) per encoder step, as the reference
+  decoder_layers: 5       # closed-loop MLP on concat(s_t, z), BatchNorm + LeakyReLU(0.2)
+  prior_layers: 6         # p(z | s_0): MLP
+  batch_norm: true
+  squash_actions: true    # tanh in training and at run time (the reference only at run time)
+  log_std_bounds: [-10.0, 2.0]
+  # Deviation: the networks see joint and object POSITIONS only (30 of the 59 entries), like
+  # D4RL's kitchen observation. With the joint velocities, which echo the last action, the
+  # closed-loop decoder copies its previous action and drifts off the demonstrations
+  # (bench/results/skill_replay.md, docs/design.md). null: all 59 entries.
+  obs_features: kitchen_positions
+
+optim:
+  lr: 1.0e-3              # RAdam
+  batch_size: 128
+  epochs: 100
+  steps_per_epoch: null   # null: from epoch_cycles
+  epoch_cycles: 50        # the reference: 50 passes of a loader of train steps / (L + 1) windows
+  weight_decay: 0.0
+  grad_clip_norm: null
+
+loss:
+  rec_loss: nll           # reference: NLL of a unit-variance Gaussian (0.5 x MSE + const); mse: plain MSE (halves beta)
+  rec_weight: 1.0         # zeta1: weight of the reconstruction term
+  kl_weight: 5.0e-4       # zeta2 = beta: KL(q || DPM), N(0, I) before the first fit
+  prior_weight: 1.0       # zeta3: KL(q.detach() || p(z | s_0))
+  dpm_kl_reduction: sum   # over latent dims, then mean over the batch (HELIOS)
+  normal_kl_reduction: mean   # mean over batch x dims (SPIRL)
+  prior_kl_reduction: mean
+
+dpm:
+  enabled: true
+  gamma0: 5.0             # DP concentration
+  sF: 0.1                 # prior covariance scale for the first fit ...
+  sF_later: 0.01          # ... and for every warm refit after it
+  n_laps: 2
+  min_birth_atoms: 800
+  refit_schedule: reference  # gap int(exp(4 e / 100)) after a refit at epoch e: 0-18, 20, 22, ..., 71, 88 (33 fits)
+  refit_dense_epochs: 19  # refit_schedule: dense_then_every (the former default): epochs 0-18 ...
+  refit_every: 6          # ... then every 6th epoch
+  refit_epochs: null      # an explicit list of epochs overrides the schedule
+  samples: training       # refit on the z ~ q the epoch's gradient steps drew (reference) ...
+  windows_per_epoch: null # ... or with `samples: windows` on a fresh pass (null: every window once)
+  extra_kwargs: {}        # further DirichletProcessMixture arguments
+
+plots:
+  enabled: true
+  tsne_samples: 2000
