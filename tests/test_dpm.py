@@ -85,11 +85,18 @@ def test_single_component_elbo_is_the_exact_log_marginal_likelihood():
     assert model.elbo_ * n == pytest.approx(logp + log_pz, rel=1e-9)
 
 
-def test_elbo_never_decreases(fitted):
+def test_objective_never_decreases(fitted):
+    """Batch steps raise the ELBO; moves raise ELBO - margin x (K - 1) (the ELBO of an
+    accepted merge / delete may drop by less than the margin)."""
     model, _, _ = fitted
     h = model.elbo_history_
     assert len(h) > 8  # batch steps of every lap plus accepted moves
-    assert np.all(np.diff(h) >= -1e-8 * np.abs(h[:-1]))
+    assert len(model.k_history_) == len(h)
+    obj = model.objective_history_
+    assert np.allclose(obj, h - model.component_margin * (model.k_history_ - 1))
+    assert np.all(np.diff(obj) >= -1e-8 * np.abs(obj[:-1]))
+    same_k = np.diff(model.k_history_) == 0
+    assert np.all(np.diff(h)[same_k] >= -1e-8 * np.abs(h[:-1][same_k]))
     assert h[-1] > h[0] + 1.0  # going from K=1 to 7 clusters raises the per-datum ELBO a lot
     assert model.elbo_ == pytest.approx(h[-1])
 
@@ -140,13 +147,18 @@ def test_duplicated_component_is_merged(merge):
 
 
 def test_overlapping_clusters_are_not_merged():
-    """Two 3-sigma-apart blobs: the merge must use the exact merged entropy, not its bound."""
+    """Two 3-sigma-apart blobs: the merge must use the exact merged entropy, not its bound.
+
+    Their split is worth only ~0.05 nats per datum, less than the default
+    ``component_margin``, so the exact-ELBO behaviour is tested with the margin off.
+    """
     rng = np.random.default_rng(0)
     y = np.repeat([0, 1], 3000)
     X = rng.normal(0.0, 0.5, size=(6000, 2))
     X[:, 0] += np.where(y == 0, -0.75, 0.75)
     for seed in range(3):
-        model = DirichletProcessMixture(n_batches=2, random_state=seed).fit(X)
+        model = DirichletProcessMixture(n_batches=2, component_margin=0.0,
+                                        random_state=seed).fit(X)
         assert model.n_components_ == 2
         assert adjusted_rand_score(y, model.predict(X)) > 0.65
 
@@ -254,9 +266,146 @@ def test_bad_input_raises_helios_error(fitted):
         fresh.fit([["a", "b"], ["c", "d"]])
     with pytest.raises(HeliosError, match="gamma0"):
         DirichletProcessMixture(gamma0=0.0)
+    with pytest.raises(HeliosError, match="component_margin"):
+        DirichletProcessMixture(component_margin=-0.1)
     with pytest.raises(HeliosError, match="n_laps"):
         DirichletProcessMixture(n_laps=0)
     with pytest.raises(HeliosError, match="no parameter"):
         fresh.set_params(bogus=1)
     with pytest.raises(HeliosError, match="get_state"):
         DirichletProcessMixture.from_state({"version": 999})
+
+
+# --------------------------------------------------------------------------- issue 16
+def _conjugate_posterior(N, S1, S2, D, sF, kappa0):
+    """Normal-Gamma posterior from summed statistics, written out independently of dpm.py."""
+    a0, b0 = (D + 2) / 2, sF * D / 2
+    kappa = kappa0 + N
+    m = S1 / kappa[:, None]
+    b = b0 + 0.5 * (S2 - kappa[:, None] * m * m)
+    return kappa, m, a0 + 0.5 * N, b
+
+
+def test_every_batch_step_uses_the_posterior_of_the_summed_statistics(fitted):
+    """(a) memoization: before each batch's local step the global posterior is the conjugate
+    posterior of the sum over batches of each batch's LATEST statistics (old ones replaced)."""
+    model, _, _ = fitted
+    warm = DirichletProcessMixture.from_state(model.get_state()).set_params(
+        birth=False, merge=False, delete=False, shuffle=False, n_batches=3, n_laps=2)
+    calls = []
+    local = warm._local
+
+    def spy(XX, post, elogpi, pairs=None):
+        out = local(XX, post, elogpi, pairs)
+        calls.append((XX.__array_interface__["data"][0], post, out[:3]))
+        return out
+
+    warm._local = spy
+    warm.partial_fit(seven_clusters(5)[0])
+    B, D = 3, 10
+    assert len(calls) == B * (1 + 1 + 2)  # warm full pass, warm sweep, one sweep per lap
+    latest: dict[int, tuple] = {}
+    for t, (key, post, stats) in enumerate(calls):
+        if t >= B:  # after the warm-start pass every step follows a global update
+            N = sum(v[0] for v in latest.values())
+            S1 = sum(v[1] for v in latest.values())
+            S2 = sum(v[2] for v in latest.values())
+            kappa, m, a, b = _conjugate_posterior(N, S1, S2, D, warm.sF, warm.kappa)
+            np.testing.assert_allclose(post.kappa, kappa, rtol=1e-10)
+            np.testing.assert_allclose(post.m, m, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(post.a, a, rtol=1e-10)
+            np.testing.assert_allclose(post.b, b, rtol=1e-7)
+        latest[key] = stats
+    assert len(latest) == B
+    N = sum(v[0] for v in latest.values())
+    S1 = sum(v[1] for v in latest.values())
+    S2 = sum(v[2] for v in latest.values())
+    _, m, a, b = _conjugate_posterior(N, S1, S2, D, warm.sF, warm.kappa)
+    np.testing.assert_allclose(warm.counts_, N, rtol=1e-10)
+    assert N.sum() == pytest.approx(len(seven_clusters(5)[0]))
+    np.testing.assert_allclose(warm.means_, m, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(warm.covariances_, b / (a[:, None] - 1.0), rtol=1e-7)
+
+
+def test_warm_start_from_a_saved_state_is_the_saved_posterior(fitted):
+    """(b) a restored model (get_state/from_state, as skill_model.pt stores it, or pickle)
+    predicts exactly like the saved one, and its warm refit starts from that posterior."""
+    import pickle
+
+    model, X, _ = fitted
+    state = model.get_state()
+    for restored in (DirichletProcessMixture.from_state(state),
+                     pickle.loads(pickle.dumps(model))):
+        for attr in ("means_", "covariances_", "weights_", "counts_", "component_ids_"):
+            assert np.array_equal(getattr(restored, attr), getattr(model, attr)), attr
+        assert np.array_equal(restored.predict_proba(X), model.predict_proba(X))
+        calls = []
+        local = restored._local
+        restored._local = lambda XX, post, elogpi, pairs=None: (
+            calls.append((post, elogpi)) or local(XX, post, elogpi, pairs))
+        restored.partial_fit(seven_clusters(6)[0])
+        post, elogpi = calls[0]
+        assert np.array_equal(post.m, model.means_)
+        assert np.array_equal(post.b / (post.a[:, None] - 1.0), model.covariances_)
+        assert np.array_equal(post.kappa, state["kappa"]) and np.array_equal(post.a, state["a"])
+        # E[log pi] of the saved sticks: exp of it is the saved weights up to normalisation
+        w = np.exp(elogpi)
+        assert np.allclose(w / w.sum(), model.weights_, atol=0.02)
+        assert restored.component_ids_.tolist() == model.component_ids_.tolist()
+
+
+def curve_and_sheet(n: int, seed: int) -> np.ndarray:
+    """Smooth data with no clusters: half on a closed curve, half on a curved sheet, 10-D."""
+    layout = np.random.default_rng(77)
+    A = layout.normal(0, 1, (6, 10)) / np.sqrt(6)
+    B = layout.normal(0, 1, (6, 10)) / np.sqrt(6)
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(0, 1, n // 2)
+    fc = np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t), np.cos(4 * np.pi * t),
+                   np.sin(4 * np.pi * t), 2 * t - 1, (2 * t - 1) ** 2], 1)
+    u, v = rng.uniform(-1, 1, (2, n - n // 2))
+    fs = np.stack([u, v, u * v, np.sin(np.pi * u), np.cos(np.pi * v), u * u - v], 1)
+    X = np.concatenate([fc @ A, fs @ B + 0.5], 0) + 0.03 * rng.normal(size=(n, 10))
+    return X[rng.permutation(n)]
+
+
+def test_count_does_not_creep_on_unclustered_data():
+    """(c) cold fit, then warm refits (sF 0.1 -> 0.01 as in pretraining) on fresh draws of
+    the same smooth distribution: the count must not grow (it grew by up to 24 per refit)."""
+    model = DirichletProcessMixture(n_batches=2, random_state=0).fit(curve_and_sheet(12_000, 0))
+    counts = [model.n_components_]
+    model.set_params(sF=0.01)
+    for r in range(4):
+        model.partial_fit(curve_and_sheet(12_000, r + 1))
+        counts.append(model.n_components_)
+    assert counts[0] < 20
+    assert max(counts[1:]) <= counts[0] + 1, counts
+    assert counts[-1] <= counts[1], counts
+
+
+def test_small_nonempty_component_is_deleted():
+    """(d) a fitted 3 % satellite of a big cluster (kept by the plain ELBO) is deleted when
+    it is worth less than the margin; its mass goes to the big cluster."""
+    X, _ = seven_clusters(0)
+    means = np.random.default_rng(1234).normal(0.0, 1.5, (len(SIZES), 10))
+    stds = np.random.default_rng(99).uniform(0.1, 0.25, (len(SIZES), 10))
+    rng = np.random.default_rng(5)
+    sat = (means[6] + stds[6] * np.sign(rng.normal(size=10))
+           + 0.5 * stds[6] * rng.normal(size=(300, 10)))
+    X = np.concatenate([X, sat])
+    exact = DirichletProcessMixture(n_batches=2, component_margin=0.0, random_state=0).fit(X)
+    assert exact.n_components_ == 8
+    small = int(np.argmin(((exact.means_ - sat.mean(0)) ** 2).sum(1)))  # the satellite
+    assert 250 < exact.counts_[small] < 0.05 * len(X)
+    for delete in (False, True):
+        model = DirichletProcessMixture.from_state(exact.get_state()).set_params(
+            birth=False, merge=False, delete=delete, component_margin=0.2, n_laps=3)
+        # (one delete per lap, rotating over the small components: the satellite's turn
+        # comes by the third lap)
+        model.partial_fit(X)
+        if delete:
+            assert model.n_components_ == 7
+            assert exact.component_ids_[small] not in model.component_ids_
+            assert np.sort(model.counts_)[-1] == pytest.approx(SIZES[6] + 300, abs=30)
+        else:
+            assert model.n_components_ == 8

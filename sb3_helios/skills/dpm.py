@@ -13,32 +13,49 @@ variational inference for Dirichlet process mixture models"), as implemented in 
 * data split into batches whose sufficient statistics (``N_k``, ``sum x``, ``sum x^2``,
   assignment entropy) are cached; each batch visit does a local step (responsibilities) and a
   global step from the summed statistics, so the ELBO never decreases;
-* every move is accepted only when the exact ELBO of the proposed state beats the current one.
+* every move is judged on the exact ELBO of the proposed state against the current one, with
+  a price per component (``component_margin``, see below).
 
 Everything is float64 numpy; the only heavy work is a (batch, K) matrix of expected
 log-likelihoods per local step.
 
 Where this differs from bnpy (deliberately, to bound the cost of a refit):
 
+* A price per component. On smooth data without clusters (a curve, a sheet) the ELBO keeps
+  rising with more Gaussians (each extra piece fits the curvature better, and the gain grows
+  with the sample size), so "accept if the ELBO rises" never stops: the count grew by the
+  whole birth budget at every warm refit of unchanged data (25 -> 49 -> 50 = cap) while the
+  held-out density kept improving. Every move therefore maximises
+  ``ELBO - component_margin * n * (K - 1)``: a birth adding m components must raise the ELBO
+  by more than ``m * component_margin * n`` nats, a merge or delete is kept if it loses less
+  than ``component_margin * n``. The margin is per datum, so the count no longer grows with
+  the sample size and a refit on a fresh draw of the same distribution faces the same gains
+  as the fit before it. ``component_margin=0`` is the plain-ELBO rule.
 * Moves have a fixed budget per lap (``birth_max_per_lap``, ``merge_max_pairs``,
   ``delete_max_per_lap``); bnpy's births dominated its run time.
-* Birth = split: the target's hard-assigned points (subsampled to ``birth_max_atoms``) get a
-  fresh k-means++ / VB mixture of ``birth_n_new`` components; a fresh mixture that does not
-  beat one Gaussian on the subsample is dropped at once. Otherwise the target keeps its id as
-  the largest fresh part, the others are appended, ``birth_refine_passes`` passes over all
-  data follow, and the proposal is kept only if its exact ELBO beats the current one (bnpy
-  instead carries the newborns through a lap before judging them).
+* Birth = split: the target's hard-assigned points (subsampled to ``birth_max_atoms``) get
+  fresh k-means++ / VB mixtures of 2 .. ``birth_n_new`` components; the size that best beats
+  one Gaussian on the subsample by the (scaled) margin is proposed, none if no size does.
+  The target keeps its id as the fresh part nearest its mean before the refit (the largest
+  part in a cold fit), the others are appended, ``birth_refine_passes`` passes over all data
+  follow, and the proposal is judged as above (bnpy instead carries the newborns through a
+  lap before judging them). Targets whose split failed are not retried within the same fit.
 * Merge pairs are pre-selected with an exact upper bound of the merge gain (merged entropy
   replaced by ``H_j + H_k``); the exact merged entropies of those pairs are accumulated during
   the lap, so merge decisions use the exact ELBO.
-* Delete proposals reassign the component's mass with one local pass over all data.
+* Delete proposals reassign the component's mass with one local pass over all data; one per
+  lap by default (bnpy's rule), rotating over the small components across refits (the one
+  tried longest ago first; the record travels in ``get_state``).
 * Component identities: index order is stable across refits (survivors keep their index,
   births are appended, merges keep the older id); the stick order used by the DP prior is
   tracked separately and re-sorted by size only when that raises the ELBO.
 * A warm refit starts its first local step from the previous posterior; the global step then
-  uses the new data's statistics only (the old data is not carried as pseudo-counts).
+  uses the new data's statistics only (the old data is not carried as pseudo-counts). One
+  memoized pass follows before any move, so moves are judged against a state that has seen
+  the new data as often as a proposal has.
 * ``elbo_`` / ``elbo_history_`` are per datum (bnpy's convention), recorded after every batch
-  step and every accepted move.
+  step and every accepted move, with the count in ``k_history_``; ``objective_history_``
+  (ELBO - margin x (K - 1)) never decreases within a fit.
 """
 
 from __future__ import annotations
@@ -113,6 +130,8 @@ class DirichletProcessMixture:
     :param n_batches: number of memoized batches; ``None`` -> ``ceil(n / batch_size)``.
     :param batch_size: batch size used when ``n_batches`` is ``None``.
     :param max_components: hard cap on the truncation level K.
+    :param component_margin: nats per datum that every extra component must add to the ELBO
+        (births must earn it, merges / deletes may lose less than it); 0 = plain ELBO.
     :param birth: enable birth moves (at the start of each lap).
     :param birth_max_per_lap: birth proposals per lap (the move budget).
     :param birth_n_new: size K' of the fresh mixture fitted to a birth target's points.
@@ -140,8 +159,9 @@ class DirichletProcessMixture:
         n_batches: int | None = None,
         batch_size: int = 25_000,
         max_components: int = 50,
+        component_margin: float = 0.3,
         birth: bool = True,
-        birth_max_per_lap: int = 4,
+        birth_max_per_lap: int = 8,
         birth_n_new: int = 4,
         min_birth_atoms: int = 800,
         birth_max_atoms: int = 10_000,
@@ -149,7 +169,7 @@ class DirichletProcessMixture:
         merge: bool = True,
         merge_max_pairs: int = 10,
         delete: bool = True,
-        delete_max_per_lap: int = 2,
+        delete_max_per_lap: int = 1,
         delete_max_frac: float = 0.05,
         shuffle: bool = True,
         warm_start: bool = False,
@@ -163,6 +183,7 @@ class DirichletProcessMixture:
         self.n_batches = n_batches
         self.batch_size = batch_size
         self.max_components = max_components
+        self.component_margin = component_margin
         self.birth = birth
         self.birth_max_per_lap = birth_max_per_lap
         self.birth_n_new = birth_n_new
@@ -181,12 +202,14 @@ class DirichletProcessMixture:
         self._fitted = False
         self.n_refits_ = 0
         self._next_id = 0
+        self._delete_tried: dict[int, int] = {}  # id -> value of _delete_clock at its last try
+        self._delete_clock = 0
 
     # ------------------------------------------------------------------ parameters
     _PARAM_NAMES = (
         "gamma0", "sF", "kappa", "nu", "n_laps", "n_batches", "batch_size", "max_components",
-        "birth", "birth_max_per_lap", "birth_n_new", "min_birth_atoms", "birth_max_atoms",
-        "birth_refine_passes", "merge", "merge_max_pairs", "delete", "delete_max_per_lap",
+        "component_margin", "birth", "birth_max_per_lap", "birth_n_new", "min_birth_atoms",
+        "birth_max_atoms", "birth_refine_passes", "merge", "merge_max_pairs", "delete", "delete_max_per_lap",
         "delete_max_frac", "shuffle", "warm_start", "random_state",
     )  # fmt: skip
 
@@ -214,6 +237,10 @@ class DirichletProcessMixture:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
                     or not math.isfinite(v) or v <= 0:
                 raise bad(name, "a finite number > 0")
+        v = self.component_margin
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(v) or v < 0:
+            raise bad("component_margin", "a finite number >= 0 (nats per datum)")
         for name, low in (("n_laps", 1), ("batch_size", 1), ("max_components", 1),
                           ("birth_max_per_lap", 0), ("birth_n_new", 2), ("min_birth_atoms", 2),
                           ("birth_max_atoms", 2), ("birth_refine_passes", 1),
@@ -347,8 +374,12 @@ class DirichletProcessMixture:
         """Local step on one batch: statistics, entropies (and merge-pair entropies), labels."""
         D = XX.shape[1] // 2
         L = self._log_joint(XX, post, elogpi)
-        lse, logR = self._normalise(L)
-        R = np.exp(logR)
+        mx = L.max(0)
+        R = np.exp(L - mx)  # one exp of the (K, n) matrix serves R and log R
+        tot = R.sum(0)
+        R /= tot
+        lse = mx + np.log(tot)
+        logR = L - lse
         N = R.sum(1)
         S = R @ XX
         H = -np.einsum("kn,kn->k", R, logR)
@@ -397,22 +428,17 @@ class DirichletProcessMixture:
                 Hp_tot[b] = Hp
             fit.elbo = self._elbo(*fit.totals(), fit.order)
             if history is not None:
-                history.append(fit.elbo / self._n)
+                self._record(fit, history)
         return Hp_tot
 
     def _sorted_order(self, N: np.ndarray) -> np.ndarray:
         return np.argsort(-N, kind="stable")
 
     # ------------------------------------------------------------------ moves
-    def _fresh_mixture(self, Xs: np.ndarray, k: int, rng: np.random.Generator):
-        """Fit a small fresh DP mixture (k-means++ / Lloyd, then VB) to a birth subsample.
-
-        Returns its statistics sorted by size, or None when it does not beat one Gaussian on
-        the subsample (a cheap pre-check that saves full passes for hopeless births).
-        """
+    def _fresh_fit(self, Xs: np.ndarray, X2s: np.ndarray, XXs: np.ndarray, k: int,
+                   rng: np.random.Generator):
+        """k-means++ / Lloyd, then VB: statistics of a fresh k-component mixture, or None."""
         n = Xs.shape[0]
-        X2s = Xs * Xs
-        XXs = np.concatenate([Xs, X2s], 1)
         centres = _kmeans_pp(Xs, k, rng)
         for _ in range(5):
             d2 = (X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres ** 2).sum(1))
@@ -427,26 +453,66 @@ class DirichletProcessMixture:
         d2 = (X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres ** 2).sum(1))
         R[np.arange(n), d2.argmin(1)] = 1.0
         N, S1, S2, H = R.sum(0), R.T @ Xs, R.T @ X2s, np.zeros(R.shape[1])
-        for it in range(25):
+        for _ in range(25):
             order = self._sorted_order(N)
             post = self._posterior(N, S1, S2)
+            N_old = N
             N, S1, S2, H, _, _ = self._local(XXs, post, self._elogpi(N, order))
             keep = N > max(1.0, 0.01 * n)
             if not keep.all():
                 N, S1, S2, H = N[keep], S1[keep], S2[keep], H[keep]
+            elif np.abs(N - N_old).max() < 1e-3 * n:  # converged to 0.1 % of the points
+                break
         if len(N) < 2:
             return None
-        order = self._sorted_order(N)
-        one = self._elbo(np.array([float(n)]), Xs.sum(0, keepdims=True),
-                         X2s.sum(0, keepdims=True), np.zeros(1), np.zeros(1, dtype=np.int64))
-        if self._elbo(N, S1, S2, H, order) <= one:
-            return None
-        return N[order], S1[order], S2[order]
+        return N, S1, S2, H
 
-    def _births(self, fit: _Fit, rng: np.random.Generator, history: list[float]) -> _Fit:
-        """Birth proposals: split a big component with a fresh mixture; keep if ELBO rises."""
-        tried: set[int] = set()
-        for _ in range(self.birth_max_per_lap):
+    def _fresh_mixture(self, Xs: np.ndarray, k: int, rng: np.random.Generator, scale: float):
+        """Fit small fresh DP mixtures (2..k components) to a birth subsample.
+
+        ``scale`` is (target's points) / (subsample size). The size is chosen by the same rule
+        that judges the birth: every extra component must raise the (scaled) ELBO by
+        ``component_margin`` nats per datum of the whole sample; sizes are tried upwards until
+        one more part does not pay. Returns the statistics of the best size, sorted by size,
+        or None when no size beats one Gaussian by the margin (a cheap pre-check that saves
+        full passes for hopeless births).
+        """
+        n = Xs.shape[0]
+        X2s = Xs * Xs
+        XXs = np.concatenate([Xs, X2s], 1)
+        cost = self.component_margin * self._n / scale  # per extra component, subsample units
+        best_val = self._elbo(np.array([float(n)]), Xs.sum(0, keepdims=True),
+                              X2s.sum(0, keepdims=True), np.zeros(1), np.zeros(1, dtype=np.int64))
+        best = None
+        for kk in range(2, k + 1):
+            stats = self._fresh_fit(Xs, X2s, XXs, kk, rng)
+            if stats is None:
+                continue
+            N, S1, S2, H = stats
+            order = self._sorted_order(N)
+            val = self._elbo(N, S1, S2, H, order) - cost * (len(N) - 1)
+            if val <= best_val:
+                break  # one more part did not pay: larger sizes are not tried
+            best_val, best = val, (N[order], S1[order], S2[order])
+        return best
+
+    def _margin(self) -> float:
+        """ELBO (total, in nats) every extra component must earn: margin x sample size."""
+        return self.component_margin * self._n
+
+    def _record(self, fit: _Fit, history: list) -> None:
+        history.append((fit.elbo / self._n, fit.K))
+
+    def _births(self, fit: _Fit, rng: np.random.Generator, history: list,
+                tried: set[int]) -> _Fit:
+        """Birth proposals: split a big component with a fresh mixture; keep if it pays.
+
+        A proposal that adds m components is kept only if the exact ELBO rises by more than
+        m x ``component_margin`` x n. ``tried`` (ids whose split failed in this fit) is shared
+        by the laps of one fit so that the budget goes to untried targets.
+        """
+        proposals = 0
+        while proposals < self.birth_max_per_lap:
             if fit.K >= self.max_components:
                 break
             counts = np.bincount(fit.labels, minlength=fit.K)
@@ -460,13 +526,20 @@ class DirichletProcessMixture:
             if len(members) > self.birth_max_atoms:
                 members = np.sort(rng.choice(members, self.birth_max_atoms, replace=False))
             k_new = min(self.birth_n_new, self.max_components - fit.K + 1)
-            fresh = self._fresh_mixture(self._XX[members, : self._D], k_new, rng)
+            scale = counts[k] / len(members)
+            fresh = self._fresh_mixture(self._XX[members, : self._D], k_new, rng, scale)
             if fresh is None:
                 continue
+            proposals += 1
             Nf, S1f, S2f = fresh
-            scale = counts[k] / len(members)
             N, S1, S2, _ = fit.totals()
-            # The target keeps its id as the largest fresh part; the others are appended.
+            # The target keeps its id as the fresh part nearest to its mean before this refit
+            # (the largest part in a cold fit or for a new id); the others are appended.
+            prev = self._prev_means.get(int(fit.ids[k]))
+            if prev is not None:
+                keep_part = int(np.argmin((((S1f / Nf[:, None]) - prev) ** 2).sum(1)))
+                first = [keep_part] + [j for j in range(len(Nf)) if j != keep_part]
+                Nf, S1f, S2f = Nf[first], S1f[first], S2f[first]
             N = np.concatenate([N, scale * Nf[1:]])
             S1 = np.concatenate([S1, scale * S1f[1:]])
             S2 = np.concatenate([S2, scale * S2f[1:]])
@@ -476,10 +549,11 @@ class DirichletProcessMixture:
             prop = self._full_pass(self._posterior(N, S1, S2), self._elogpi(N, order), ids, order)
             for _ in range(self.birth_refine_passes - 1):
                 self._sweep(prop)
-            if prop.elbo > fit.elbo:
+            if prop.elbo > fit.elbo + self._margin() * (prop.K - fit.K):
                 self._next_id += len(Nf) - 1
+                tried.discard(int(fit.ids[k]))  # its points changed: it may split again
                 fit = prop
-                history.append(fit.elbo / self._n)
+                self._record(fit, history)
         return fit
 
     def _merge_pairs(self, fit: _Fit) -> np.ndarray:
@@ -494,6 +568,7 @@ class DirichletProcessMixture:
             return np.zeros((0, 2), dtype=np.int64)
         N, S1, S2, H = fit.totals()
         base = self._elbo(N, S1, S2, H, fit.order)
+        margin = self._margin()
         scores = []
         for j in range(K):
             for k in range(j + 1, K):
@@ -506,7 +581,7 @@ class DirichletProcessMixture:
                 Hm[j] += H[k]
                 Nm, S1m, S2m, Hm = Nm[keep], S1m[keep], S2m[keep], Hm[keep]
                 gain = self._elbo(Nm, S1m, S2m, Hm, self._sorted_order(Nm)) - base
-                if gain > 0:
+                if gain > -margin:
                     scores.append((gain, j, k))
         scores.sort(key=lambda t: -t[0])
         return np.array([(j, k) for _, j, k in scores[: self.merge_max_pairs]],
@@ -532,7 +607,8 @@ class DirichletProcessMixture:
             am = alive.copy()
             am[k] = False
             val = self._elbo(Nm[am], S1m[am], S2m[am], Hm[am], self._sorted_order(Nm[am]))
-            if val > cur:
+            # one component fewer: the merge may lose up to the margin a birth must earn
+            if val > cur - self._margin():
                 cur, N, S1, S2, H, alive = val, Nm, S1m, S2m, Hm, am
                 used.update((int(j), int(k)))
                 accepted.append((p, int(j), int(k)))
@@ -551,7 +627,7 @@ class DirichletProcessMixture:
         fit = self._compact(fit, alive)
         fit.order = self._sorted_order(fit.N.sum(0))
         fit.elbo = self._elbo(*fit.totals(), fit.order)
-        history.append(fit.elbo / self._n)
+        self._record(fit, history)
         return fit
 
     @staticmethod
@@ -562,14 +638,19 @@ class DirichletProcessMixture:
                     ids=fit.ids[alive], elbo=fit.elbo)
 
     def _deletes(self, fit: _Fit, history: list[float]) -> _Fit:
-        """Delete small components: reassign their mass with a full pass; keep if ELBO rises.
+        """Delete small components: reassign their mass with a full pass; keep if it pays.
 
-        Candidates are the smallest components with less than ``delete_max_frac`` of the mass.
+        Candidates are components with less than ``delete_max_frac`` of the mass, those tried
+        longest ago first (never tried before tried ones), then the smallest: on a settled
+        mixture the budget rotates over all small components across refits.
         """
         N = fit.N.sum(0)
-        cand_ids = [int(fit.ids[k]) for k in np.argsort(N, kind="stable")
-                    if N[k] < self.delete_max_frac * self._n][: self.delete_max_per_lap]
+        cand = [k for k in range(fit.K) if N[k] < self.delete_max_frac * self._n]
+        cand.sort(key=lambda k: (self._delete_tried.get(int(fit.ids[k]), -1), N[k]))
+        cand_ids = [int(fit.ids[k]) for k in cand[: self.delete_max_per_lap]]
         for cid in cand_ids:
+            self._delete_clock += 1
+            self._delete_tried[cid] = self._delete_clock
             if fit.K < 2:
                 break
             where = np.flatnonzero(fit.ids == cid)
@@ -586,9 +667,9 @@ class DirichletProcessMixture:
             # An empty component at the end of the sticks adds exactly 0 to the ELBO, so its
             # deletion is a tie up to rounding: break ties towards the smaller model.
             tie = mass < 1.0 and prop.elbo >= fit.elbo - 1e-10 * abs(fit.elbo)
-            if prop.elbo > fit.elbo or tie:
+            if prop.elbo > fit.elbo - self._margin() or tie:
                 fit = prop
-                history.append(fit.elbo / self._n)
+                self._record(fit, history)
         return fit
 
     def _shuffle(self, fit: _Fit, history: list[float]) -> None:
@@ -597,7 +678,7 @@ class DirichletProcessMixture:
         val = self._elbo(N, S1, S2, H, order)
         if val > fit.elbo:
             fit.order, fit.elbo = order, val
-            history.append(val / self._n)
+            self._record(fit, history)
 
     # ------------------------------------------------------------------ public API
     def fit(self, X: Any, y: Any = None) -> DirichletProcessMixture:
@@ -635,13 +716,20 @@ class DirichletProcessMixture:
         self._D = D
         self._bounds = np.linspace(0, n, B + 1).round().astype(np.int64)
         self._n = n
-        history: list[float] = []
+        history: list[tuple[float, int]] = []
         try:
             if warm:
+                self._prev_means = dict(zip(self.component_ids_.tolist(), self._m))
                 post = _Posterior(kappa=self._kappa, m=self._m, a=self._a, b=self._b)
                 fit = self._full_pass(post, self._elogpi(self._Nk, self._order),
                                       self.component_ids_, self._order)
+                self._record(fit, history)
+                # Moves are judged against a state whose statistics have seen the new data
+                # as often as a proposal's (a proposal gets full passes before it is judged).
+                self._sweep(fit)
             else:
+                self._prev_means = {}
+                self._delete_tried, self._delete_clock = {}, 0
                 self._next_id = 1
                 fit = _Fit(N=np.zeros((B, 1)), S1=np.zeros((B, 1, D)), S2=np.zeros((B, 1, D)),
                            H=np.zeros((B, 1)), labels=np.zeros(n, dtype=np.int64),
@@ -651,10 +739,11 @@ class DirichletProcessMixture:
                     fit.N[b, 0] = len(XXb)
                     fit.S1[b, 0], fit.S2[b, 0] = XXb[:, :D].sum(0), XXb[:, D:].sum(0)
                 fit.elbo = self._elbo(*fit.totals(), fit.order)
-            history.append(fit.elbo / n)
+            self._record(fit, history)
+            tried: set[int] = set()
             for _ in range(self.n_laps):
                 if self.birth and self.birth_max_per_lap > 0 and n >= self.min_birth_atoms:
-                    fit = self._births(fit, rng, history)
+                    fit = self._births(fit, rng, history, tried)
                 pairs = self._merge_pairs(fit) if self.merge else np.zeros((0, 2), np.int64)
                 Hp = self._sweep(fit, pairs, history)
                 if self.merge and len(pairs):
@@ -664,21 +753,34 @@ class DirichletProcessMixture:
                 if self.shuffle:
                     self._shuffle(fit, history)
         finally:
-            del self._XX, self._bounds
+            del self._XX, self._bounds, self._prev_means
         N, S1, S2, _ = fit.totals()
         post = self._posterior(N, S1, S2)
         self._kappa, self._m, self._a, self._b = post.kappa, post.m, post.a, post.b
         self._Nk, self._order = N, fit.order.copy()
         self.component_ids_ = fit.ids.copy()
+        alive = set(self.component_ids_.tolist())
+        self._delete_tried = {c: t for c, t in self._delete_tried.items() if c in alive}
         self.n_features_in_ = D
         self.elbo_ = fit.elbo / n
-        self.elbo_history_ = np.array(history)
+        self.elbo_history_ = np.array([e for e, _ in history])
+        self.k_history_ = np.array([k for _, k in history], dtype=np.int64)
         self.n_iter_ = self.n_laps
         self.n_refits_ += 1
         self._fitted = True
         return self
 
     # ------------------------------------------------------------------ fitted attributes
+    @property
+    def objective_history_(self) -> np.ndarray:
+        """Per-datum objective the moves maximise: ELBO - ``component_margin`` x (K - 1).
+
+        Recorded with ``elbo_history_`` (after every batch step and accepted move) and
+        non-decreasing within one fit.
+        """
+        self._check_fitted("objective_history_")
+        return self.elbo_history_ - self.component_margin * (self.k_history_ - 1)
+
     @property
     def n_components_(self) -> int:
         """Number of components K (the current truncation level)."""
@@ -774,6 +876,10 @@ class DirichletProcessMixture:
                 counts=self._Nk.copy(), order=self._order.copy(),
                 component_ids=self.component_ids_.copy(), n_features_in=int(self.n_features_in_),
                 elbo=float(self.elbo_), elbo_history=self.elbo_history_.copy(),
+                k_history=self.k_history_.copy(),
+                delete_tried=np.array(sorted(self._delete_tried.items()),
+                                      dtype=np.int64).reshape(-1, 2),
+                delete_clock=int(self._delete_clock),
                 n_iter=int(self.n_iter_),
             )
         return state
@@ -799,7 +905,15 @@ class DirichletProcessMixture:
                 model.n_features_in_ = int(state["n_features_in"])
                 model.elbo_ = float(state["elbo"])
                 model.elbo_history_ = np.array(state["elbo_history"], dtype=np.float64)
+                # states saved before k_history existed: the count is only known at the end
+                model.k_history_ = np.array(state.get(
+                    "k_history", np.full(len(model.elbo_history_), len(model._Nk))),
+                    dtype=np.int64)
                 model.n_iter_ = int(state["n_iter"])
+                # (absent in states saved before issue 16: no delete tried yet)
+                tried = np.asarray(state.get("delete_tried", np.zeros((0, 2))), dtype=np.int64)
+                model._delete_tried = {int(c): int(t) for c, t in tried.reshape(-1, 2)}
+                model._delete_clock = int(state.get("delete_clock", 0))
                 model._p = model._prior(model.n_features_in_)
                 model._fitted = True
         except KeyError as exc:
