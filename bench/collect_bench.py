@@ -6,10 +6,11 @@
 2. Optionally a full default-size collection (``--run-full``) or the summary of one already
    made (``--summary DIR_OR_JSON``), reduced to per-task success rates, steps and wall time.
 
-Results go to ``bench/results/collect_bench.{json,md}`` and ``collect_full.{json,md}``.
+Results go to ``bench/results/collect_bench.{json,md}`` and ``<--name>.{json,md}`` (default
+``collect_full``; the v1 dataset's summary is ``collect_full``, the v2 one's ``collect_full_v2``).
 
     python bench/collect_bench.py --steps 3000
-    python bench/collect_bench.py --summary ~/.minari/datasets/helios/kitchen-scripted-v1
+    python bench/collect_bench.py --summary helios/kitchen-scripted-v2 --name collect_full_v2
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ warnings.filterwarnings("ignore")
 
 from sb3_helios.common.io import atomic_write_text  # noqa: E402
 from sb3_helios.data.collect import (  # noqa: E402
+    DEFAULT_DATASET_ID,
     SUMMARY_FILENAME,
     PlayConfig,
     check_config,
@@ -108,7 +110,7 @@ def _md_rates(r: dict) -> str:
 
 def full_summary(summary: dict) -> dict:
     """The parts of a collection summary worth committing."""
-    keep = ("dataset_id", "episodes", "steps", "mean_episode_steps", "failures", "wall_time_s", "steps_per_s", "workers", "seed", "config", "episodes_by_tasks_completed")
+    keep = ("dataset_id", "profile", "episodes", "steps", "mean_episode_steps", "failures", "wall_time_s", "steps_per_s", "workers", "seed", "config", "episodes_by_tasks_completed")
     out = {k: summary[k] for k in keep if k in summary}
     out["per_task"] = summary["per_task"]
     return out
@@ -128,6 +130,14 @@ def _md_full(s: dict) -> str:
         steps = "-" if row["mean_steps"] is None else f"{row['mean_steps']:.0f}"
         lines.append(f"| {task} | {row['attempts']} | {row['successes']} | {rate} | {steps} |")
     lines.append(f"\nEpisodes by number of tasks completed (0..n): {s['episodes_by_tasks_completed']}; failed attempts: {s['failures']}.\n")
+    cfg = s.get("config", {})
+    if cfg:
+        lines.append(
+            f"Profile: pace {cfg.get('pace', 'v1')}, {cfg.get('episode_steps')}-step episodes, action noise <= "
+            f"{cfg.get('action_noise')}, explore prob {cfg.get('explore_prob')}, speed range {cfg.get('speed_range')}.\n"
+        )
+    if s.get("command"):
+        lines.append(f"Command: `{s['command']}`\n")
     return "\n".join(lines)
 
 
@@ -144,9 +154,11 @@ def main() -> None:
     parser.add_argument("--skip-rates", action="store_true")
     parser.add_argument("--summary", help="dataset directory (or its collect_summary.json) to report")
     parser.add_argument("--run-full", action="store_true", help="run a full default collection too")
-    parser.add_argument("--out", default="helios/kitchen-scripted-v1")
+    parser.add_argument("--out", default=DEFAULT_DATASET_ID)
     parser.add_argument("--episodes", type=int, default=600)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--name", default="collect_full", help="results file stem for the full-run summary")
+    parser.add_argument("--command", default=None, help="the collection command, recorded in the summary")
     args = parser.parse_args()
 
     if not args.skip_rates:
@@ -164,7 +176,9 @@ def main() -> None:
         summary = json.loads(path.read_text())
     if summary is not None:
         s = full_summary(summary)
-        _save("collect_full", s, _md_full(s))
+        if args.command:
+            s["command"] = args.command
+        _save(args.name, s, _md_full(s))
 
 
 if __name__ == "__main__":

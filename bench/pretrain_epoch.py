@@ -1,6 +1,6 @@
 """Time one Phase I pretraining epoch: the gradient steps, the posterior samples, the DPM refit.
 
-Uses the scripted kitchen dataset (``helios/kitchen-scripted-v1`` under MINARI_DATASETS_PATH)
+Uses the scripted kitchen dataset (``helios/kitchen-scripted-v2`` under MINARI_DATASETS_PATH)
 when it exists, else an in-memory synthetic dataset of the same size (600 episodes x 250
 steps, 59-D states, 9-D actions). Runs ``--epochs`` epochs of the real loop pieces with the
 reference config (batch 128, steps = train steps // 128; the DPM refits on the
@@ -29,7 +29,7 @@ from sb3_helios.skills.pretrain import _fit_dpm, _seed_everything, _Trainer, loa
 from sb3_helios.skills.skill_model import SkillModel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "pretrain_epoch.md"
-SCRIPTED_ID = "helios/kitchen-scripted-v1"
+SCRIPTED_ID = "helios/kitchen-scripted-v2"
 
 
 def synthetic_kitchen_like(n_episodes: int = 600, steps: int = 250, seed: int = 0) -> Episodes:

@@ -10,6 +10,10 @@ import pytest
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.data.collect import (
+    DATASET_PROFILES,
+    DEFAULT_DATASET_ID,
+    DEFAULT_EPISODE_STEPS,
+    PLAY_PROFILES,
     PlayConfig,
     collect_dataset,
     ensure_default_dataset,
@@ -17,12 +21,14 @@ from sb3_helios.data.collect import (
     is_dataset_id,
     load_collected,
     make_play_env,
+    play_config,
     play_episode,
+    profile_for,
     resolve_output,
 )
 from sb3_helios.data.kitchen_controller import CartesianController
-from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, make_skill
-from sb3_helios.envs.kitchen import KITCHEN_TASKS
+from sb3_helios.data.kitchen_skills import DEFAULT_PACE, PACES, SKILL_STEP_BUDGET, get_pace, make_skill
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
@@ -49,6 +55,61 @@ def test_skill_completes_task(task):
         assert task in completed, f"{task} not completed for seed {seed}"
         assert steps <= SKILL_STEP_BUDGET[task]
     env.close()
+
+
+def test_nominal_benchmark_chain_fits_the_env_episode():
+    """The default (v2) scripts do the 4 benchmark tasks, noise-free, inside FrankaKitchen-v1's 280 steps."""
+    order = ("light switch", "kettle", "microwave", "bottom burner")  # one of the slower orders
+    env = make_kitchen_env(tasks=DEFAULT_TASKS, max_episode_steps=280)
+    env.reset(seed=0)
+    controller = CartesianController(env)
+    rng = np.random.default_rng(0)
+    done, steps, ended = 0, 0, False
+    for task in order:
+        for action in make_skill(task, controller, rng=rng, randomize=False).run():
+            _, reward, term, trunc, _ = env.step(action)
+            done, steps = done + int(round(reward)), steps + 1
+            if term or trunc:
+                ended = True
+                break
+        if ended:
+            break
+    env.close()
+    assert done == 4 and steps <= 280, (done, steps)
+
+
+def test_dataset_versions_map_to_profiles():
+    assert DEFAULT_DATASET_ID == "helios/kitchen-scripted-v2" and DEFAULT_PACE == "v2"
+    assert profile_for("helios/kitchen-scripted-v1") == "v1" and profile_for(DEFAULT_DATASET_ID) == "v2"
+    assert profile_for("helios/other-v0") == "v2" and profile_for("/tmp/some/dir") == "v2"
+    assert set(DATASET_PROFILES.values()) <= set(PLAY_PROFILES) and set(PLAY_PROFILES) <= set(PACES)
+    v1, v2 = play_config("v1"), play_config("v2")
+    # v1: the original scripts and 450-step episodes, exactly as helios/kitchen-scripted-v1 was made.
+    assert (v1.pace, v1.episode_steps, v1.explore_prob, v1.speed_range, v1.explore_steps) == ("v1", 450, 0.5, (0.85, 1.2), (6, 20))
+    assert get_pace("v1").typical_steps["kettle"] == 140 and get_pace("v1").knob_stop == (0.12, 0.2)
+    assert v2.pace == "v2" and v2.episode_steps == DEFAULT_EPISODE_STEPS == 280
+    assert play_config("v1", tasks=["kettle"], episode_steps=300).episode_steps == 300
+    with pytest.raises(HeliosError, match="valid profiles"):
+        play_config("v9")
+    with pytest.raises(HeliosError, match="valid paces"):
+        get_pace("v9")
+
+
+def test_v1_profile_regenerates_v1_episode():
+    """Episode 1 of seed 0 under the v1 profile is the v1 dataset's (201 steps, light switch then microwave)."""
+    config = play_config("v1")
+    env = make_play_env(config.tasks, config.episode_steps)
+    ep = play_episode(env, 1, episode_seed(0, 1), config)
+    env.close()
+    assert ep.steps == 201 and ep.attempted == ep.completed == ["light switch", "microwave"]
+
+
+def test_play_episode_fixed_chain():
+    config = play_config("v2", episode_steps=280)
+    env = make_play_env(config.tasks, config.episode_steps)
+    ep = play_episode(env, 0, 11, config, chain=["bottom burner", "light switch"])
+    env.close()
+    assert ep.attempted == ["bottom burner", "light switch"] and ep.steps <= 280
 
 
 def _episode_seeds(dataset):
@@ -155,4 +216,5 @@ def test_bad_input(tmp_path, minari_root):
         collect_dataset(tmp_path / "busy", episodes=1, progress=False)
     assert main(["collect", "--out", str(tmp_path / "d"), "--episodes", "-1"]) == 2
     assert main(["collect", "--out", str(tmp_path / "d"), "--tasks", "oven"]) == 2
+    assert main(["collect", "--out", str(tmp_path / "d"), "--profile", "v9"]) == 2
     assert not (tmp_path / "d").exists()

@@ -7,7 +7,7 @@ observations (``observation``, ``achieved_goal``, ``desired_goal``), actions Box
 
 Output layout. ``out`` is either
 
-* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v1``): the dataset goes
+* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v2``): the dataset goes
   to ``$MINARI_DATASETS_PATH/<id>/data`` and loads with ``minari.load_dataset(id)``; or
 * a filesystem path (anything that is not such an id: absolute, ``./x``, or without the
   ``-vN`` suffix): a directory holding ``data/`` that loads with
@@ -19,6 +19,13 @@ exactly; per-episode metadata (``tasks_attempted``, ``tasks_completed``, JSON li
 episode attributes (``dataset.storage.get_episode_metadata``), and per-step infos hold the
 running skill (``skill``: index into ``KITCHEN_TASKS``, -1 = explore) and the cumulative
 completion mask over the env's tasks (``tasks_completed``).
+
+Dataset versions. :data:`DATASET_PROFILES` maps each published dataset id to its play
+profile in :data:`PLAY_PROFILES` (script pace, episode length, noise, exploration), so that an
+id always regenerates the same data: ``helios/kitchen-scripted-v1`` is the original pace
+(~85 steps a task, 450-step episodes), ``helios/kitchen-scripted-v2`` (the default) is paced to
+the env's own 280-step episodes. Any other id or path gets :data:`DEFAULT_PROFILE` unless a
+profile is named (``--profile``).
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ import shutil
 import time
 import uuid
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,13 +49,11 @@ import numpy as np
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import die_with_parent, temporary_env
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
-from sb3_helios.data.kitchen_skills import SKILL_STEP_BUDGET, SKILL_TYPICAL_STEPS, make_skill
+from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
-DEFAULT_DATASET_ID = "helios/kitchen-scripted-v1"
+DEFAULT_DATASET_ID = "helios/kitchen-scripted-v2"
 DEFAULT_EPISODES = 600
-#: Episode length of the official mixed data.
-DEFAULT_EPISODE_STEPS = 450
 SUMMARY_FILENAME = "collect_summary.json"
 #: ``namespace/name-vN``; relative paths that look like this need a ``./`` prefix.
 _ID_RE = re.compile(r"^[A-Za-z0-9_][-_\w]*(/[-_\w]+)*-v\d+$")
@@ -63,13 +68,60 @@ class PlayConfig:
     :param action_noise: largest std of the Gaussian noise on the arm actions (drawn per episode).
     :param explore_prob: chance of a free explore motion before each task and at the end.
     :param speed_range: range of the per-skill speed factor.
+    :param pace: the scripts' timing, a name in ``kitchen_skills.PACES``.
+    :param explore_steps: range of the length of an explore motion (``[low, high)`` steps).
+    :param fit_slack: steps beyond a task's typical length that must be left to start it.
+
+    The defaults are the ``v2`` profile (:data:`PLAY_PROFILES`).
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
-    episode_steps: int = DEFAULT_EPISODE_STEPS
+    episode_steps: int = 280
     action_noise: float = 0.1
-    explore_prob: float = 0.5
-    speed_range: tuple[float, float] = (0.85, 1.2)
+    speed_range: tuple[float, float] = (0.9, 1.2)
+    pace: str = "v2"
+    explore_steps: tuple[int, int] = (4, 12)
+    explore_prob: float = 0.2
+    fit_slack: int = 0
+
+
+#: The play profile of each dataset version: one place for "which scripts made which data".
+PLAY_PROFILES: dict[str, PlayConfig] = {
+    # The original scripts: ~85 steps a task, 450-step episodes like the official mixed data.
+    "v1": PlayConfig(
+        episode_steps=450, pace="v1", explore_prob=0.5, speed_range=(0.85, 1.2), explore_steps=(6, 20), fit_slack=10
+    ),
+    # Paced to the env's own 280-step episodes (4 tasks in ~240 steps without noise).
+    "v2": PlayConfig(),
+}
+#: Published dataset ids and the profile that (re)generates each one.
+DATASET_PROFILES: dict[str, str] = {
+    "helios/kitchen-scripted-v1": "v1",
+    "helios/kitchen-scripted-v2": "v2",
+}
+DEFAULT_PROFILE = DATASET_PROFILES[DEFAULT_DATASET_ID]
+#: Episode length of the default profile (the env's own ``max_episode_steps``).
+DEFAULT_EPISODE_STEPS = PLAY_PROFILES[DEFAULT_PROFILE].episode_steps
+
+
+def profile_for(out: str | os.PathLike) -> str:
+    """The play profile of the dataset ``out``: its version's for a published id, else the default."""
+    return DATASET_PROFILES.get(str(out), DEFAULT_PROFILE)
+
+
+def play_config(
+    profile: str | None = None, tasks: Sequence[str] | None = None, episode_steps: int | None = None
+) -> PlayConfig:
+    """The :class:`PlayConfig` of ``profile`` (default :data:`DEFAULT_PROFILE`), tasks / length overridden."""
+    name = DEFAULT_PROFILE if profile is None else str(profile)
+    if name not in PLAY_PROFILES:
+        raise HeliosError(f"unknown play profile {name!r}; valid profiles are: {', '.join(PLAY_PROFILES)}")
+    config = PLAY_PROFILES[name]
+    if tasks is not None:
+        config = replace(config, tasks=tuple(tasks))
+    if episode_steps is not None:
+        config = replace(config, episode_steps=int(episode_steps))
+    return config
 
 
 @dataclass
@@ -111,36 +163,47 @@ def make_play_env(tasks: Sequence[str] = DEFAULT_TASKS, episode_steps: int = DEF
 
 
 def check_config(config: PlayConfig) -> PlayConfig:
-    """Validate ``config``: known tasks, and every task fits an episode on its own."""
+    """Validate ``config``: known tasks and pace, and every task fits an episode on its own."""
     tasks = tuple(validate_tasks(config.tasks))
+    if config.pace not in PACES:
+        raise HeliosError(f"unknown script pace {config.pace!r}; valid paces are: {', '.join(PACES)}")
+    typical = PACES[config.pace].typical_steps
     if int(config.episode_steps) <= 0:
         raise HeliosError(f"--episode-steps must be > 0, got {config.episode_steps}")
-    too_long = [t for t in tasks if SKILL_TYPICAL_STEPS[t] + 20 > config.episode_steps]
+    too_long = [t for t in tasks if typical[t] + 20 > config.episode_steps]
     if too_long:
-        need = max(SKILL_TYPICAL_STEPS[t] for t in too_long) + 20
+        need = max(typical[t] for t in too_long) + 20
         raise HeliosError(
             f"episodes of {config.episode_steps} steps cannot fit the scripted chain for task(s) "
             f"{too_long}; use --episode-steps >= {need} or drop those tasks"
         )
     if config.action_noise < 0 or not 0 <= config.explore_prob <= 1:
         raise HeliosError("action_noise must be >= 0 and explore_prob in [0, 1]")
+    lo, hi = (int(v) for v in config.explore_steps)
+    if not 0 < lo < hi:
+        raise HeliosError(f"explore_steps must be a range 0 < low < high, got {config.explore_steps}")
     return PlayConfig(
         tasks=tasks,
         episode_steps=int(config.episode_steps),
         action_noise=float(config.action_noise),
         explore_prob=float(config.explore_prob),
         speed_range=tuple(config.speed_range),
+        pace=str(config.pace),
+        explore_steps=(lo, hi),
+        fit_slack=int(config.fit_slack),
     )
 
 
-def _explore(controller: CartesianController, rng: np.random.Generator, max_steps: int) -> Iterator[np.ndarray]:
-    """Free motion to a random pose in open space in front of the kitchen."""
+def _explore(
+    controller: CartesianController, rng: np.random.Generator, max_steps: int, steps: tuple[int, int] = (6, 20)
+) -> Iterator[np.ndarray]:
+    """Free motion to a random pose in open space in front of the kitchen (``steps``: length range)."""
     target = np.array([rng.uniform(-0.55, -0.05), rng.uniform(0.22, 0.42), rng.uniform(2.0, 2.4)])
     axis = rng.normal(size=3)
     rot = rot_axis(axis, rng.uniform(0.0, 0.35)) @ HAND_FORWARD
     finger = float(rng.uniform(0.0, 0.04))
     step = float(rng.uniform(0.03, 0.06))
-    for _ in range(min(int(rng.integers(6, 20)), max_steps)):
+    for _ in range(min(int(rng.integers(*steps)), max_steps)):
         yield controller.action(target, rot, finger, max_step=step)
 
 
@@ -148,11 +211,15 @@ def _copy_goal(goal: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.array(v, dtype=np.float64, copy=True) for k, v in goal.items()}
 
 
-def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig) -> EpisodeResult:
+def play_episode(
+    env: gym.Env, index: int, seed: int, config: PlayConfig, chain: Sequence[str] | None = None
+) -> EpisodeResult:
     """Generate one play episode in ``env`` (made by :func:`make_play_env`).
 
     :param index: the episode's index (its Minari id).
     :param seed: reset seed; it also seeds the scripts' randomisation.
+    :param chain: play exactly these tasks in this order (default: a random subset and order
+        of ``config.tasks``, as in the datasets).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
     env_tasks = list(env.unwrapped.goal.keys())
@@ -160,6 +227,8 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig) -> Epi
     controller = CartesianController(env)
     horizon = config.episode_steps
     noise = float(rng.uniform(0.0, config.action_noise))
+    pace = get_pace(config.pace)
+    typical, budget = pace.typical_steps, pace.step_budget
 
     observations = [obs["observation"].copy()]
     achieved = [_copy_goal(obs["achieved_goal"])]
@@ -194,26 +263,29 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig) -> Epi
         masks.append(np.array([t in done_tasks for t in env_tasks], dtype=bool))
         return bool(term or trunc)
 
-    order = list(rng.permutation(len(config.tasks)))
-    chain = [config.tasks[i] for i in order]
-    # Play covers every chain length, most often the full chain.
-    n_tasks = len(chain) if rng.random() < 0.6 else int(rng.integers(1, len(chain) + 1))
-    chain = chain[:n_tasks]
+    if chain is None:
+        order = list(rng.permutation(len(config.tasks)))
+        chain = [config.tasks[i] for i in order]
+        # Play covers every chain length, most often the full chain.
+        n_tasks = len(chain) if rng.random() < 0.6 else int(rng.integers(1, len(chain) + 1))
+        chain = chain[:n_tasks]
+    else:
+        chain = list(validate_tasks(chain))
     attempted: list[str] = []
     attempts: list[tuple[str, int, bool]] = []
     ended = False
     for task in chain:
         remaining = horizon - len(actions)
-        if ended or remaining < SKILL_TYPICAL_STEPS[task] + 10:
+        if ended or remaining < typical[task] + config.fit_slack:
             continue  # this one cannot fit any more; a shorter one later might
-        if rng.random() < config.explore_prob and remaining > SKILL_TYPICAL_STEPS[task] + 40:
-            for a in _explore(controller, rng, remaining - SKILL_TYPICAL_STEPS[task] - 25):
+        if rng.random() < config.explore_prob and remaining > typical[task] + 40:
+            for a in _explore(controller, rng, remaining - typical[task] - 25, config.explore_steps):
                 if step(a, -1):
                     ended = True
                     break
         if ended:
             break
-        skill = make_skill(task, controller, rng=rng, speed=float(rng.uniform(*config.speed_range)))
+        skill = make_skill(task, controller, rng=rng, speed=float(rng.uniform(*config.speed_range)), pace=pace)
         attempted.append(task)
         skill_id = KITCHEN_TASKS.index(task)
         n = 0
@@ -222,11 +294,11 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig) -> Epi
             if step(a, skill_id):
                 ended = True
                 break
-            if n >= SKILL_STEP_BUDGET[task]:
+            if n >= budget[task]:
                 break
         attempts.append((task, n, task in completed))
     if not ended and rng.random() < config.explore_prob:
-        for a in _explore(controller, rng, horizon - len(actions)):
+        for a in _explore(controller, rng, horizon - len(actions), config.explore_steps):
             if step(a, -1):
                 break
     if not truncs[-1] and not terms[-1]:
@@ -401,10 +473,11 @@ def collect_dataset(
     tasks: Sequence[str] = DEFAULT_TASKS,
     seed: int = 0,
     workers: int = 1,
-    episode_steps: int = DEFAULT_EPISODE_STEPS,
+    episode_steps: int | None = None,
     force: bool = False,
     progress: bool = True,
     config: PlayConfig | None = None,
+    profile: str | None = None,
 ) -> dict[str, Any]:
     """Generate ``episodes`` scripted play episodes and write them as a Minari dataset.
 
@@ -412,14 +485,20 @@ def collect_dataset(
     :param workers: processes generating episodes (the data is identical for any count).
     :param force: replace an existing dataset at ``out``.
     :param progress: show a rich progress bar and the summary table.
-    :param config: overrides ``tasks`` and ``episode_steps`` when given.
+    :param episode_steps: episode length (default: the profile's).
+    :param config: overrides ``profile``, ``tasks`` and ``episode_steps`` when given.
+    :param profile: play profile in :data:`PLAY_PROFILES` (default: ``out``'s version, see
+        :func:`profile_for`: ``helios/kitchen-scripted-v1`` regenerates the v1 data).
     :return: the summary (also saved as ``collect_summary.json`` beside ``data/``).
     """
     if int(episodes) <= 0:
         raise HeliosError(f"--episodes must be > 0, got {episodes}")
     if int(workers) <= 0:
         raise HeliosError(f"--workers must be > 0, got {workers}")
-    config = check_config(config or PlayConfig(tasks=tuple(tasks), episode_steps=int(episode_steps)))
+    if config is None:
+        profile = profile_for(out) if profile is None else profile
+        config = play_config(profile, tasks=tasks, episode_steps=episode_steps)
+    config = check_config(config)
     dataset_id, final, is_id = resolve_output(out)
     if final.exists():
         if dataset_exists(final):
@@ -448,7 +527,8 @@ def collect_dataset(
                 algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
                 description=(
                     f"Scripted multi-task play in FrankaKitchen-v1 (tasks: {', '.join(config.tasks)}); "
-                    "random task subsets and orders, randomised skills, action noise, explore motion."
+                    "random task subsets and orders, randomised skills, action noise, explore motion; "
+                    f"script pace {config.pace}, {config.episode_steps}-step episodes."
                 ),
                 requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
             )
@@ -475,6 +555,7 @@ def collect_dataset(
                 "loaded_by": "id" if is_id else "path",
                 "seed": int(seed),
                 "workers": int(workers),
+                "profile": config.pace,
                 "config": {**asdict(config), "tasks": list(config.tasks)},
             },
         )

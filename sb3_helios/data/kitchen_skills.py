@@ -3,13 +3,16 @@
 Each skill is a small state machine written as a generator: every ``next()`` reads the
 current state (site poses, joint angles) and yields one joint-velocity action for
 ``env.step``. Nothing here writes the simulator state. Randomised approach offsets, push
-extents, turn targets and speeds make the play data diverse.
+extents, turn targets and speeds make the play data diverse. A :class:`SkillPace` sets the
+scripts' timing (``v1``: the original ~85 steps a task; ``v2``: paced to fit the 4 benchmark
+tasks into FrankaKitchen-v1's own 280-step episodes).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
@@ -31,8 +34,8 @@ from sb3_helios.data.kitchen_controller import (
     rotation_error,
 )
 
-#: Most env steps a skill may take (its time-out); the chain planner budgets with these.
-SKILL_STEP_BUDGET: dict[str, int] = {
+#: Most env steps a skill may take (its time-out) in the v1 pace; the chain planner budgets with these.
+_STEP_BUDGET_V1: dict[str, int] = {
     "microwave": 160,
     "kettle": 200,
     "bottom burner": 110,
@@ -41,8 +44,8 @@ SKILL_STEP_BUDGET: dict[str, int] = {
     "slide cabinet": 100,
     "hinge cabinet": 300,
 }
-#: Typical steps a skill takes from a neutral pose (measured); used to plan chains.
-SKILL_TYPICAL_STEPS: dict[str, int] = {
+#: Typical steps a skill takes from a neutral pose in the v1 pace (measured); used to plan chains.
+_TYPICAL_STEPS_V1: dict[str, int] = {
     "microwave": 105,
     "kettle": 140,
     "bottom burner": 65,
@@ -51,6 +54,94 @@ SKILL_TYPICAL_STEPS: dict[str, int] = {
     "slide cabinet": 65,
     "hinge cabinet": 180,
 }
+
+
+@dataclass(frozen=True)
+class SkillPace:
+    """Timing of the scripts: step caps, tolerances, settle steps, how far past "done" to go.
+
+    The field defaults are the ``v1`` pace (the scripts of ``helios/kitchen-scripted-v1``,
+    ~85 steps a task); :data:`PACES` holds every named pace. A pair ``(lo, hi)`` is a range
+    drawn per run (its middle in the nominal script). "stop" margins are how far inside the
+    env's success threshold (``BONUS_THRESH``) a joint is pushed before letting go.
+    """
+
+    name: str = "v1"
+    #: Time-out of each skill and its typical length from a neutral pose (chain planning).
+    step_budget: Mapping[str, int] = field(default_factory=lambda: dict(_STEP_BUDGET_V1))
+    typical_steps: Mapping[str, int] = field(default_factory=lambda: dict(_TYPICAL_STEPS_V1))
+    #: Free-space move to a pre-pose: Cartesian step cap and tolerance.
+    pre_step: float = 0.07
+    pre_tol: float = 0.03
+    #: Last approach onto a handle / knob / lever: step cap and tolerance.
+    approach_step: float = 0.025
+    approach_tol: float = 0.008
+    #: Steps the fingers get to close on a handle / open off it.
+    close_steps: int = 4
+    open_steps: int = 3
+    #: Back-off after a skill: step cap, tolerance and step limit.
+    back_step: float = 0.04
+    back_tol: float = 0.03
+    back_max: int = 10
+    # --- burner knobs
+    knob_pre: tuple[float, float] = (0.08, 0.14)
+    knob_stop: tuple[float, float] = (0.12, 0.2)
+    knob_turn: tuple[float, float] = (0.12, 0.2)
+    knob_back: tuple[float, float] = (0.08, 0.12)
+    #: Tilt of the knob approach about world x (radians; 0 = level).
+    knob_pitch: float = 0.0
+    # --- light switch
+    light_pre: tuple[float, float] = (0.10, 0.16)
+    light_start_step: float = 0.03
+    light_start_tol: float = 0.01
+    light_stop: tuple[float, float] = (0.1, 0.18)
+    light_push: tuple[float, float] = (0.02, 0.03)
+    light_back: tuple[float, float, float] = (0.03, -0.12, 0.0)
+    # --- slide cabinet
+    slide_pre: tuple[float, float] = (0.10, 0.16)
+    slide_start_step: float = 0.03
+    slide_start_tol: float = 0.012
+    slide_stop: tuple[float, float] = (0.05, 0.12)
+    slide_push: tuple[float, float] = (0.025, 0.035)
+    slide_back: float = 0.12
+    # --- doors (microwave, hinge cabinet)
+    door_pre: tuple[float, float] = (0.08, 0.13)
+    door_approach_tol: float = 0.01
+    door_follow_step: float = 0.035
+    door_back: tuple[float, float] = (0.08, 0.12)
+    door_back_max: int = 12
+    #: Steps without progress before a re-grasp, and the pre-pose depth of a re-grasp (x door_pre).
+    door_stall: int = 4
+    #: How far ahead of the door angle (radians) the hand aims while following it, per task
+    #: (absent: 0.08-0.12).
+    door_lead: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    #: Weight of the hand orientation against the handle position while following the door.
+    door_rot_weight: float = 1.0
+    door_regrasp_pre: float = 1.0
+    #: Door angle to open to, per task (overrides the skill's ``open_to``; absent: the skill's).
+    open_to: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    # --- kettle
+    kettle_pre: tuple[float, float] = (0.05, 0.09)
+    kettle_entry: tuple[float, float] = (0.045, 0.06)
+    kettle_grip_steps: int = 5
+    kettle_lift: tuple[float, float] = (0.12, 0.15)
+    kettle_lift_max: int = 12
+    kettle_carry_step: tuple[float, float] = (0.025, 0.035)
+    kettle_carry_tol: float = 0.015
+    kettle_lower_step: float = 0.02
+    kettle_lower_tol: float = 0.012
+    kettle_release_steps: int = 4
+    kettle_back: tuple[float, float] = (0.16, 0.22)
+    kettle_back_y: float = 0.45
+    kettle_back_step: float = 0.05
+    kettle_clear: tuple[float, float] = (0.08, 0.15)
+    kettle_clear_step: float = 0.05
+    kettle_clear_tol: float = 0.04
+    kettle_clear_max: int = 10
+
+
+#: The original scripts (``helios/kitchen-scripted-v1``).
+PACE_V1 = SkillPace()
 
 
 def task_distance(data, task: str) -> float:
@@ -70,6 +161,7 @@ class ScriptedSkill(ABC):
     :param rng: source of the per-run randomisation.
     :param speed: scale of the Cartesian step caps (1.0 = nominal).
     :param randomize: draw approach offsets etc. at random (False: nominal script).
+    :param pace: the scripts' timing (:data:`PACES`; default the latest, :data:`DEFAULT_PACE`).
     """
 
     task: str = ""
@@ -80,7 +172,9 @@ class ScriptedSkill(ABC):
         rng: np.random.Generator | None = None,
         speed: float = 1.0,
         randomize: bool = True,
+        pace: SkillPace | str | None = None,
     ) -> None:
+        self.pace = get_pace(pace)
         self.c = controller
         self.data = controller.data
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -147,13 +241,18 @@ class KnobSkill(ScriptedSkill):
         knob = self.data.site_xpos[self.c.model.site(self.site).id].copy()
         dx, dz = self.jitter(0.006, 2)
         grasp = knob + np.array([dx, -0.008, dz])
-        pre = grasp + np.array([self.jitter(0.02), -self.pick(0.08, 0.14), self.jitter(0.02)])
+        p = self.pace
+        pre = grasp + np.array([self.jitter(0.02), -self.pick(*p.knob_pre), self.jitter(0.02)])
         rot0 = HAND_FORWARD
-        yield from self.move(pre, rot0, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
-        yield from self.move(grasp, rot0, FINGER_OPEN, tol=0.008, max_steps=20, step=0.025)
-        yield from self.grip(grasp, rot0, FINGER_CLOSED, n=4)
-        stop = self.pick(0.12, 0.2)  # finish this far inside the success threshold
-        turn_step = self.pick(0.12, 0.2)
+        if p.knob_pitch:
+            # Come in from above the bar (a turn about the finger axis): the level hand needs
+            # joint 6 past its limit at the bottom knobs and a long swing of joint 1 to get there.
+            rot0 = rot_axis(np.array([1.0, 0.0, 0.0]), p.knob_pitch) @ rot0
+        yield from self.move(pre, rot0, FINGER_OPEN, tol=p.pre_tol, max_steps=45, step=p.pre_step)
+        yield from self.move(grasp, rot0, FINGER_OPEN, tol=p.approach_tol, max_steps=20, step=p.approach_step)
+        yield from self.grip(grasp, rot0, FINGER_CLOSED, n=p.close_steps)
+        stop = self.pick(*p.knob_stop)  # finish this far inside the success threshold
+        turn_step = self.pick(*p.knob_turn)
         angle = 0.0
         for _ in range(45):
             if task_done(self.data, self.task, margin=stop):
@@ -161,9 +260,9 @@ class KnobSkill(ScriptedSkill):
             angle = min(angle + turn_step, 1.45)
             yield self.act(grasp, rot_y(angle) @ rot0, FINGER_CLOSED, step=0.02, max_rot=0.25)
         rot = self.c.hand_rotation()
-        yield from self.grip(grasp, rot, FINGER_OPEN, n=3)
-        back = grasp + np.array([0.0, -self.pick(0.08, 0.12), 0.0])
-        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=10, step=0.04)
+        yield from self.grip(grasp, rot, FINGER_OPEN, n=p.open_steps)
+        back = grasp + np.array([0.0, -self.pick(*p.knob_back), 0.0])
+        yield from self.move(back, rot, FINGER_OPEN, tol=p.back_tol, max_steps=p.back_max, step=p.back_step)
 
 
 class BottomBurnerSkill(KnobSkill):
@@ -201,15 +300,16 @@ class LightSwitchSkill(ScriptedSkill):
         z = 2.275 + self.jitter(0.007)
         rot = HAND_FORWARD
         lever0 = self._lever_x()
-        stop = self.pick(0.1, 0.18)
-        push_step = self.pick(0.02, 0.03)
+        p = self.pace
+        stop = self.pick(*p.light_stop)
+        push_step = self.pick(*p.light_push)
         for attempt in range(self.attempts):
             start = np.array([-0.32 + (self._lever_x() - lever0) + self.jitter(0.01), y, z])
-            pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.02)])
+            pre = start + np.array([self.jitter(0.02), -self.pick(*p.light_pre), self.jitter(0.02)])
             if attempt > 0:
                 pre[2] = z  # come back level: the first try rode up or stalled
-            yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=45, step=0.07)
-            yield from self.move(start, rot, FINGER_CLOSED, tol=0.01, max_steps=20, step=0.03)
+            yield from self.move(pre, rot, FINGER_CLOSED, tol=p.pre_tol, max_steps=45, step=p.pre_step)
+            yield from self.move(start, rot, FINGER_CLOSED, tol=p.light_start_tol, max_steps=20, step=p.light_start_step)
             stall = 0
             for _ in range(30):
                 if task_done(self.data, self.task, margin=stop):
@@ -225,7 +325,9 @@ class LightSwitchSkill(ScriptedSkill):
             here = self.c.pad_position()
             yield from self.move(here + np.array([0.0, -0.07, 0.0]), rot, FINGER_CLOSED, tol=0.02, max_steps=8)
         here = self.c.pad_position()
-        yield from self.move(here + np.array([0.03, -0.12, 0.0]), rot, FINGER_CLOSED, tol=0.03, max_steps=10)
+        yield from self.move(
+            here + np.array(p.light_back), rot, FINGER_CLOSED, tol=p.back_tol, max_steps=p.back_max, step=p.back_step
+        )
 
 
 class SlideCabinetSkill(ScriptedSkill):
@@ -238,17 +340,19 @@ class SlideCabinetSkill(ScriptedSkill):
         y = 0.62 + self.jitter(0.008)
         z = handle[2] + self.jitter(0.04)
         start = np.array([handle[0] - 0.072 + self.jitter(0.01), y, z])
-        pre = start + np.array([self.jitter(0.02), -self.pick(0.10, 0.16), self.jitter(0.03)])
+        p = self.pace
+        pre = start + np.array([self.jitter(0.02), -self.pick(*p.slide_pre), self.jitter(0.03)])
         rot = HAND_FORWARD
-        yield from self.move(pre, rot, FINGER_CLOSED, tol=0.03, max_steps=50, step=0.07)
-        yield from self.move(start, rot, FINGER_CLOSED, tol=0.012, max_steps=20, step=0.03)
-        stop = self.pick(0.05, 0.12)
+        yield from self.move(pre, rot, FINGER_CLOSED, tol=p.pre_tol, max_steps=50, step=p.pre_step)
+        yield from self.move(start, rot, FINGER_CLOSED, tol=p.slide_start_tol, max_steps=20, step=p.slide_start_step)
+        stop = self.pick(*p.slide_stop)
         for _ in range(35):
             if task_done(self.data, self.task, margin=stop):
                 break
-            yield self.act(np.array([0.25, y, z]), rot, FINGER_CLOSED, step=self.pick(0.025, 0.035))
+            yield self.act(np.array([0.25, y, z]), rot, FINGER_CLOSED, step=self.pick(*p.slide_push))
         here = self.c.pad_position()
-        yield from self.move(here + np.array([0.0, -0.12, 0.0]), rot, FINGER_CLOSED, tol=0.03, max_steps=10)
+        back = here + np.array([0.0, -p.slide_back, 0.0])
+        yield from self.move(back, rot, FINGER_CLOSED, tol=p.back_tol, max_steps=p.back_max, step=p.back_step)
 
 
 class DoorSkill(ScriptedSkill):
@@ -288,23 +392,26 @@ class DoorSkill(ScriptedSkill):
         return handle - depth * rot[:, 2], rot
 
     def run(self) -> Iterator[np.ndarray]:
-        lo, hi = self.open_to
+        p = self.pace
+        lo, hi = p.open_to.get(self.task, self.open_to)
         target = self.pick(lo, hi)
         self._pitch = self.pitch + self.jitter(0.1)
         self._facing = self.facing + self.jitter(0.05)
-        lead = self.pick(0.08, 0.12)
+        lead = self.pick(*p.door_lead.get(self.task, (0.08, 0.12)))
         dz = self.grasp_height + self.jitter(0.02)
-        for _attempt in range(self.attempts):
-            pos, rot = self._grasp_pose(self.pick(0.08, 0.13))
+        for attempt in range(self.attempts):
+            # A re-grasp starts where the hand let go: back off only part of the way.
+            scale = 1.0 if attempt == 0 else p.door_regrasp_pre
+            pos, rot = self._grasp_pose(self.pick(*p.door_pre) * scale)
             pos[2] += dz
-            yield from self.move(pos, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+            yield from self.move(pos, rot, FINGER_OPEN, tol=p.pre_tol, max_steps=45, step=p.pre_step)
             for _ in range(20):
                 pos, rot = self._grasp_pose(0.0)
                 pos[2] += dz
-                if np.linalg.norm(self.c.pad_position() - pos) < 0.01:
+                if np.linalg.norm(self.c.pad_position() - pos) < p.door_approach_tol:
                     break
-                yield self.act(pos, rot, FINGER_OPEN, step=0.025)
-            for _ in range(4):
+                yield self.act(pos, rot, FINGER_OPEN, step=p.approach_step)
+            for _ in range(p.close_steps):
                 pos, rot = self._grasp_pose(0.0)
                 pos[2] += dz
                 yield self.act(pos, rot, FINGER_CLOSED, step=0.02)
@@ -317,7 +424,7 @@ class DoorSkill(ScriptedSkill):
                 goal = anchor + turn @ (handle - anchor)
                 goal[2] += dz
                 rot = self._hand(angle + self.direction * lead)
-                yield self.act(goal, rot, FINGER_CLOSED, step=0.035, max_rot=0.12)
+                yield self.act(goal, rot, FINGER_CLOSED, step=p.door_follow_step, max_rot=0.12, rot_weight=p.door_rot_weight)
                 progress = self.direction * angle
                 if best is None or progress > best + 0.01:
                     best, stall = progress, 0
@@ -325,7 +432,7 @@ class DoorSkill(ScriptedSkill):
                     stall += 1
                 _, handle, _ = self._door()
                 handle[2] += dz
-                if stall > 4 or np.linalg.norm(self.c.pad_position() - handle) > 0.05:
+                if stall > p.door_stall or np.linalg.norm(self.c.pad_position() - handle) > 0.05:
                     break  # slipped: re-grasp where the door is now
             angle, _, _ = self._door()
             # A stall past the success line with some margin is good enough: the arm is
@@ -336,9 +443,9 @@ class DoorSkill(ScriptedSkill):
             pos, rot = self._grasp_pose(0.0)
             yield from self.grip(pos, rot, FINGER_OPEN, n=2)
         pos, rot = self._grasp_pose(0.0)
-        yield from self.grip(pos, rot, FINGER_OPEN, n=3)
-        back, rot = self._grasp_pose(self.pick(0.08, 0.12))
-        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=12, step=0.04)
+        yield from self.grip(pos, rot, FINGER_OPEN, n=p.open_steps)
+        back, rot = self._grasp_pose(self.pick(*p.door_back))
+        yield from self.move(back, rot, FINGER_OPEN, tol=p.back_tol, max_steps=p.door_back_max, step=p.back_step)
 
 
 class MicrowaveSkill(DoorSkill):
@@ -393,6 +500,7 @@ class KettleSkill(ScriptedSkill):
         return rot.T @ (self._handle() - self.data.site_xpos[sid])
 
     def run(self) -> Iterator[np.ndarray]:
+        p = self.pace
         rot = HAND_FORWARD_VERTICAL
         goal = OBS_ELEMENT_GOALS["kettle"][:3]
         kettle_idx = OBS_ELEMENT_INDICES["kettle"][:3]
@@ -405,10 +513,10 @@ class KettleSkill(ScriptedSkill):
         for attempt in range(self.attempts):
             handle = self._handle()
             grasp = handle + np.array([dx, depth, dz + correction])
-            entry = grasp + np.array([0.0, -self.pick(0.045, 0.06), 0.0])
+            entry = grasp + np.array([0.0, -self.pick(*p.kettle_entry), 0.0])
             if attempt == 0:
-                pre = entry + np.array([self.jitter(0.02), -self.pick(0.05, 0.09), self.jitter(0.03)])
-                yield from self.move(pre, rot, FINGER_OPEN, tol=0.03, max_steps=45, step=0.07)
+                pre = entry + np.array([self.jitter(0.02), -self.pick(*p.kettle_pre), self.jitter(0.03)])
+                yield from self.move(pre, rot, FINGER_OPEN, tol=p.pre_tol, max_steps=45, step=p.pre_step)
             yield from self.move(entry, rot, FINGER_OPEN, tol=0.008, max_steps=20, step=0.03, rot_tol=0.08)
             for _ in range(16):
                 loc = self._handle_in_hand()
@@ -420,15 +528,15 @@ class KettleSkill(ScriptedSkill):
             # Loose on purpose (action noise jitters the hand by a few mm): a bad grasp
             # still shows up in the lift check below.
             if self.depth_range[0] < loc[2] < self.depth_range[1] and abs(lateral) < 0.008:
-                yield from self.grip(grasp, rot, FINGER_CLOSED, n=5)
+                yield from self.grip(grasp, rot, FINGER_CLOSED, n=p.kettle_grip_steps)
                 body0 = self.data.qpos[kettle_idx].copy()
-                lift = self.pick(0.12, 0.15)
+                lift = self.pick(*p.kettle_lift)
                 up = grasp + np.array([0.0, 0.0, lift])
                 yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=6, step=0.02)
                 # Held: the kettle rose with the hand (a slipped one stays on the stove).
                 if self.data.qpos[kettle_idx][2] - body0[2] > 0.5 * (self.c.pad_position()[2] - grasp[2]) - 0.005:
                     grasped = True
-                    yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=12, step=0.025)
+                    yield from self.move(up, rot, FINGER_CLOSED, tol=0.015, max_steps=p.kettle_lift_max, step=0.025)
                     break
                 yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=3)
             else:
@@ -443,9 +551,11 @@ class KettleSkill(ScriptedSkill):
         # The kettle hangs back behind the hand while it is carried forward: aim a little past.
         dest = goal + offset + np.array([self.jitter(0.02), 0.04 + self.jitter(0.02), 0.0])
         carry = dest + np.array([0.0, 0.0, lift])
-        yield from self.move(carry, rot, FINGER_CLOSED, tol=0.015, max_steps=35, step=self.pick(0.025, 0.035))
-        yield from self.move(dest + np.array([0, 0, 0.01]), rot, FINGER_CLOSED, tol=0.012, max_steps=15, step=0.02)
-        yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=4)
+        carry_step = self.pick(*p.kettle_carry_step)
+        yield from self.move(carry, rot, FINGER_CLOSED, tol=p.kettle_carry_tol, max_steps=35, step=carry_step)
+        low = dest + np.array([0, 0, 0.01])
+        yield from self.move(low, rot, FINGER_CLOSED, tol=p.kettle_lower_tol, max_steps=15, step=p.kettle_lower_step)
+        yield from self.grip(self.c.pad_position(), rot, FINGER_OPEN, n=p.kettle_release_steps)
         # Slide off the bar with it centred in the open gap: the released kettle rests on
         # the lower finger, and backing straight out would drag it along by friction.
         for _ in range(12):
@@ -457,11 +567,19 @@ class KettleSkill(ScriptedSkill):
             yield self.act(target, rot, FINGER_OPEN, step=0.025)
         # Back straight out from under the knob panel before anything else (the next skill
         # starts from here, and a diagonal path would catch the panel's underside).
-        back = self.c.pad_position() + np.array([0.0, -self.pick(0.16, 0.22), 0.0])
-        back[1] = min(back[1], 0.45)
-        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=14, step=0.05)
-        clear = back + np.array([self.jitter(0.05), -0.03, self.pick(0.08, 0.15)])
-        yield from self.move(clear, HAND_FORWARD, FINGER_OPEN, tol=0.04, max_steps=10, step=0.05, rot_tol=0.3)
+        back = self.c.pad_position() + np.array([0.0, -self.pick(*p.kettle_back), 0.0])
+        back[1] = min(back[1], p.kettle_back_y)
+        yield from self.move(back, rot, FINGER_OPEN, tol=0.03, max_steps=14, step=p.kettle_back_step)
+        clear = back + np.array([self.jitter(0.05), -0.03, self.pick(*p.kettle_clear)])
+        yield from self.move(
+            clear,
+            HAND_FORWARD,
+            FINGER_OPEN,
+            tol=p.kettle_clear_tol,
+            max_steps=p.kettle_clear_max,
+            step=p.kettle_clear_step,
+            rot_tol=0.3,
+        )
 
 
 SKILLS: dict[str, type[ScriptedSkill]] = {
@@ -481,8 +599,104 @@ def make_skill(
     rng: np.random.Generator | None = None,
     speed: float = 1.0,
     randomize: bool = True,
+    pace: SkillPace | str | None = None,
 ) -> ScriptedSkill:
-    """The scripted skill for ``task`` bound to ``controller``."""
+    """The scripted skill for ``task`` bound to ``controller``, with the timing ``pace``."""
     if task not in SKILLS:
         raise HeliosError(f"no scripted skill for task {task!r}; valid tasks are: {', '.join(SKILLS)}")
-    return SKILLS[task](controller, rng=rng, speed=speed, randomize=randomize)
+    return SKILLS[task](controller, rng=rng, speed=speed, randomize=randomize, pace=pace)
+
+
+#: Scripts paced to fit the env's own 280-step episodes (``helios/kitchen-scripted-v2``):
+#: shorter approaches and back-offs, looser tolerances where the grasp allows, fewer settle
+#: steps, and joints pushed just past the env's done threshold instead of far beyond it.
+PACE_V2 = replace(
+    PACE_V1,
+    name="v2",
+    step_budget={
+        "microwave": 130,
+        "kettle": 170,
+        "bottom burner": 90,
+        "top burner": 90,
+        "light switch": 100,
+        "slide cabinet": 80,
+        "hinge cabinet": 250,
+    },
+    typical_steps={
+        "microwave": 60,
+        "kettle": 95,
+        "bottom burner": 40,
+        "top burner": 40,
+        "light switch": 40,
+        "slide cabinet": 45,
+        "hinge cabinet": 150,
+    },
+    pre_tol=0.04,
+    approach_step=0.04,
+    approach_tol=0.012,
+    close_steps=4,
+    open_steps=2,
+    back_step=0.06,
+    back_max=6,
+    knob_pre=(0.05, 0.09),
+    knob_stop=(0.03, 0.08),
+    knob_turn=(0.15, 0.22),
+    knob_back=(0.05, 0.08),
+    knob_pitch=-0.25,
+    light_pre=(0.06, 0.10),
+    light_start_step=0.04,
+    light_start_tol=0.015,
+    light_stop=(0.03, 0.08),
+    light_push=(0.03, 0.04),
+    light_back=(0.02, -0.07, 0.0),
+    slide_pre=(0.06, 0.10),
+    slide_start_step=0.04,
+    slide_start_tol=0.015,
+    slide_stop=(0.02, 0.06),
+    slide_push=(0.03, 0.045),
+    slide_back=0.07,
+    door_pre=(0.06, 0.10),
+    door_approach_tol=0.015,
+    door_follow_step=0.04,
+    door_back=(0.05, 0.08),
+    door_back_max=6,
+    door_stall=4,
+    door_regrasp_pre=1.0,
+    # Aiming further ahead pulls the microwave door open in one go (0.1 stalls at ~-0.38 and re-grasps).
+    door_lead={"microwave": (0.18, 0.24)},
+    open_to={"microwave": (-0.58, -0.5), "hinge cabinet": (1.22, 1.32)},
+    kettle_pre=(0.03, 0.06),
+    kettle_entry=(0.04, 0.05),
+    kettle_grip_steps=4,
+    kettle_lift=(0.07, 0.10),
+    kettle_lift_max=0,
+    kettle_carry_step=(0.04, 0.055),
+    kettle_carry_tol=0.03,
+    kettle_lower_step=0.04,
+    kettle_lower_tol=0.02,
+    kettle_release_steps=3,
+    kettle_back=(0.12, 0.16),
+    kettle_back_y=0.5,
+    kettle_back_step=0.07,
+    kettle_clear=(0.05, 0.10),
+    kettle_clear_step=0.07,
+    kettle_clear_tol=0.06,
+    kettle_clear_max=4,
+)
+
+#: Every named pace; the dataset versions map onto these in ``sb3_helios.data.collect``.
+PACES: dict[str, SkillPace] = {"v1": PACE_V1, "v2": PACE_V2}
+DEFAULT_PACE = "v2"
+#: Time-outs and typical lengths of the default pace (the chain planner uses the pace's own).
+SKILL_STEP_BUDGET: Mapping[str, int] = PACES[DEFAULT_PACE].step_budget
+SKILL_TYPICAL_STEPS: Mapping[str, int] = PACES[DEFAULT_PACE].typical_steps
+
+
+def get_pace(pace: SkillPace | str | None = None) -> SkillPace:
+    """The :class:`SkillPace` named ``pace`` (``None``: the default, a pace: itself)."""
+    if isinstance(pace, SkillPace):
+        return pace
+    name = DEFAULT_PACE if pace is None else str(pace)
+    if name not in PACES:
+        raise HeliosError(f"unknown script pace {name!r}; valid paces are: {', '.join(PACES)}")
+    return PACES[name]
