@@ -184,6 +184,9 @@ class HeliosSAC(SAC):
             # -log_alpha * (D - delta) once D stands where log_prob stood.
             self.target_entropy = -self.target_divergence
         super()._setup_model()
+        if self.ent_coef_optimizer is not None and self.policy.optimizer_kwargs.get("fused"):
+            # SAC builds the temperature's Adam with torch's defaults; fused like the policy's.
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1), fused=True)
         if self._skill_model is not None:
             self.policy.load_skill_model(self._skill_model)
             self._skill_model = None
@@ -233,21 +236,61 @@ class HeliosSAC(SAC):
         if self.regularization == "entropy":
             return actions, log_prob.reshape(-1, 1)
         prior_mean, prior_log_std = self.policy.prior_params(obs)
+        return actions, self._divergence(mean, log_std, prior_mean, prior_log_std)
+
+    def _divergence(self, mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor,
+                    prior_log_std: th.Tensor) -> th.Tensor:
+        """D = KL(pi || prior) per state (the configured estimator), clamped to +-100, as a column."""
         if self.kl_estimator == "analytic":
             divergence = analytic_kl(mean, log_std, prior_mean, prior_log_std)
         else:
             divergence = monte_carlo_kl(mean, log_std, prior_mean, prior_log_std, self.n_kl_samples)
-        return actions, divergence.clamp(-MAX_DIVERGENCE, MAX_DIVERGENCE).reshape(-1, 1)
+        return divergence.clamp(-MAX_DIVERGENCE, MAX_DIVERGENCE).reshape(-1, 1)
+
+    def _regularized_actions(
+        self, obs: th.Tensor, next_obs: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`_actions_and_regularizer` of ``obs`` (with gradients) and of ``next_obs`` (without).
+
+        The same values, and the same draws in the same order, as two calls; the frozen prior
+        sees both batches in one forward pass (it draws nothing, its BatchNorm is in eval mode).
+        """
+        if self.regularization == "entropy":
+            actions_pi, reg = self._actions_and_regularizer(obs)
+            with th.no_grad():
+                next_actions, next_reg = self._actions_and_regularizer(next_obs)
+            return actions_pi, reg, next_actions, next_reg
+        mean, log_std, _ = self.actor.get_action_dist_params(obs)
+        actions_pi = self.actor.action_dist.actions_from_params(mean, log_std)  # log pi is not needed
+        prior_mean, prior_log_std = self.policy.prior_params(th.cat([obs, next_obs]))
+        n = obs.shape[0]
+        reg = self._divergence(mean, log_std, prior_mean[:n], prior_log_std[:n])
+        with th.no_grad():
+            next_mean, next_log_std, _ = self.actor.get_action_dist_params(next_obs)
+            next_actions = self.actor.action_dist.actions_from_params(next_mean, next_log_std)
+            next_reg = self._divergence(next_mean, next_log_std, prior_mean[n:], prior_log_std[n:])
+        return actions_pi, reg, next_actions, next_reg
 
     # ------------------------------------------------------------------ the update
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """SAC's update with D(s) in place of log pi (see the class docstring).
+
+        Written for speed, with the numbers of the plain SB3-style update (``tests/test_speed_equivalence.py``
+        compares them): the frozen prior runs once on ``[obs; next_obs]``; the actor loss back-propagates
+        through the critic with the critic's parameters frozen (their gradients from that pass were
+        discarded by the next ``zero_grad`` anyway); the logged scalars stay tensors until one copy
+        after the loop (no host sync inside the step); the target update is two foreach calls.
+        """
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
+        critic_params = list(self.critic.parameters())
+        target_params = list(self.critic_target.parameters())
 
-        alpha_losses, alphas, actor_losses, critic_losses, regs = [], [], [], [], []
+        # Per step: alpha, actor loss, critic loss, mean reg (and the temperature loss, if learnt).
+        logged: list[th.Tensor] = []
         for gradient_step in range(gradient_steps):
             # 1. Sample. Rewards are sums over the skill's k env steps, discounts gamma**k; a buffer
             #    without discounts (flat actions, one env step each) discounts by gamma, as SAC does.
@@ -256,22 +299,21 @@ class HeliosSAC(SAC):
 
             # 2. The swap: reg(s) is D(s) = KL(pi || prior) (or SAC's log pi for "entropy"); it
             #    stands where SAC has log pi in the temperature, critic-target and actor losses.
-            actions_pi, reg = self._actions_and_regularizer(data.observations)
-            with th.no_grad():
-                next_actions, next_reg = self._actions_and_regularizer(data.next_observations)
-            regs.append(reg.mean().item())
+            actions_pi, reg, next_actions, next_reg = self._regularized_actions(
+                data.observations, data.next_observations
+            )
+            step_logs = [reg.detach().mean()]
 
             # 3. Temperature: -log_alpha * (reg + target_entropy), target_entropy = -delta for the prior.
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 alpha = th.exp(self.log_ent_coef.detach())
                 alpha_loss = -(self.log_ent_coef * (reg + self.target_entropy).detach()).mean()
-                alpha_losses.append(alpha_loss.item())
+                step_logs.append(alpha_loss.detach())
                 self.ent_coef_optimizer.zero_grad()
                 alpha_loss.backward()
                 self.ent_coef_optimizer.step()
             else:
                 alpha = self.ent_coef_tensor
-            alphas.append(alpha.item())
 
             # 4. Critic: target r + (1 - d) * gamma**k * (min Q'(s', a') - alpha * reg(s')).
             with th.no_grad():
@@ -281,27 +323,37 @@ class HeliosSAC(SAC):
             current_q = self.critic(data.observations, data.actions)
             critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
             assert isinstance(critic_loss, th.Tensor)
-            critic_losses.append(critic_loss.item())
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            # 5. Actor: mean(alpha * reg(s) - min Q(s, a)), a ~ pi.
-            q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
-            min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-            actor_loss = (alpha * reg - min_q_pi).mean()
-            actor_losses.append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
+            # 5. Actor: mean(alpha * reg(s) - min Q(s, a)), a ~ pi. The gradient flows through the
+            #    critic to the actions only: no weight gradients of the critic are formed.
+            for param in critic_params:
+                param.requires_grad_(False)
+            try:
+                q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
+                min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+                actor_loss = (alpha * reg - min_q_pi).mean()
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+            finally:
+                for param in critic_params:
+                    param.requires_grad_(True)
             self.actor.optimizer.step()
+            logged.append(th.stack([alpha.reshape(()), actor_loss.detach(), critic_loss.detach(), *step_logs]))
 
-            # 6. Target critics.
+            # 6. Target critics (SB3's polyak_update: target * (1 - tau) + tau * param, in place).
             if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                with th.no_grad():
+                    th._foreach_mul_(target_params, 1 - self.tau)
+                    th._foreach_add_(target_params, critic_params, alpha=self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
         self._n_updates += gradient_steps
-        # 7. Log.
+        # 7. Log (one device-to-host copy for the whole call).
+        values = th.stack(logged).double().cpu().numpy() if logged else np.full((0, 4), np.nan)
+        alphas, actor_losses, critic_losses, regs = (values[:, i] for i in range(4))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/alpha", np.mean(alphas))
         self.logger.record("train/ent_coef", np.mean(alphas))
@@ -311,8 +363,8 @@ class HeliosSAC(SAC):
             self.logger.record("train/kl_prior", np.mean(regs))
         else:
             self.logger.record("train/entropy", -np.mean(regs))
-        if alpha_losses:
-            self.logger.record("train/ent_coef_loss", np.mean(alpha_losses))
+        if values.shape[1] > 4:
+            self.logger.record("train/ent_coef_loss", np.mean(values[:, 4]))
 
     # ------------------------------------------------------------------ rollouts
     def _sample_action(
