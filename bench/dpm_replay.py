@@ -59,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-note", default="", help="where the data came from (for the table)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    parser.add_argument("--margins", type=float, nargs="*", default=[],
+                        help="also replay the new rules with these component_margin values")
+    parser.add_argument("--no-old", action="store_true", help="skip the old rules")
+    parser.add_argument("--name", default="dpm_replay", help="output file stem")
     args = parser.parse_args(argv)
 
     model = SkillModel.load(ROOT / args.model if not Path(args.model).is_absolute()
@@ -73,10 +77,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(episodes)} episodes, {len(mu)} windows, schedule {len(SCHEDULE)} refits",
           flush=True)
 
-    versions = {"old": load_dpm_class(args.old_rev), "new": DirichletProcessMixture}
+    versions: dict[str, tuple[type, dict]] = {} if args.no_old else {"old": (load_dpm_class(args.old_rev), {})}
+    versions["new"] = (DirichletProcessMixture, {})
+    for m in args.margins:
+        versions[f"margin {m:g}"] = (DirichletProcessMixture, {"component_margin": m})
     rows = {}
-    for name, cls in versions.items():
-        rng = np.random.default_rng(args.seed)  # the same draws for old and new
+    for name, (cls, extra) in versions.items():
+        rng = np.random.default_rng(args.seed)  # the same draws for every version
         dpm, rows[name] = None, []
         for epoch in SCHEDULE:
             ep = rng.integers(len(n_starts), size=args.samples)
@@ -85,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             t = time.perf_counter()
             if dpm is None:
                 dpm = cls(gamma0=5.0, sF=0.1, n_laps=2, min_birth_atoms=800,
-                          random_state=args.seed).fit(z)
+                          random_state=args.seed, **extra).fit(z)
             else:
                 dpm.set_params(sF=0.01).partial_fit(z)
             rows[name].append({"epoch": epoch, "components": int(dpm.n_components_),
@@ -95,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
 
     command = (f"nice python bench/dpm_replay.py --data {args.data} --samples {args.samples}"
                + (f" --model {args.model}" if args.model != parser.get_default("model") else "")
-               + (f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else ""))
+               + (f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else "")
+               + (" --margins " + " ".join(f"{m:g}" for m in args.margins) if args.margins else "")
+               + (" --no-old" if args.no_old else "") + (f" --name {args.name}" if args.name != "dpm_replay" else ""))
     margin = DirichletProcessMixture().component_margin
     lines = [
         "# DPM replay: the reference's 33 refits on a frozen encoder, old vs new rules",
@@ -108,21 +117,20 @@ def main(argv: list[str] | None = None) -> int:
         f"800. `old` = dpm.py at `{args.old_rev}`, `new` = this tree (component_margin "
         f"{margin}). `used` = components with weight > 1 %.",
         "",
-        "| refit | epoch | old: K | old: used | old: s | new: K | new: used | new: s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| refit | epoch | " + " | ".join(f"{n}: K | {n}: used | {n}: s" for n in rows) + " |",
+        "|---:|---:|" + "---:|---:|---:|" * len(rows),
     ]
-    for i, (o, w) in enumerate(zip(rows["old"], rows["new"])):
-        lines.append(f"| {i} | {o['epoch']} | {o['components']} | {o['used_w>1%']} | "
-                     f"{o['time_s']:.1f} | {w['components']} | {w['used_w>1%']} | "
-                     f"{w['time_s']:.1f} |")
+    for i, epoch in enumerate(SCHEDULE):
+        lines.append(f"| {i} | {epoch} | " + " | ".join(
+            f"{r[i]['components']} | {r[i]['used_w>1%']} | {r[i]['time_s']:.1f}" for r in rows.values()) + " |")
     lines += ["", f"Command: `{command}`", ""]
     text = "\n".join(lines)
     print("\n" + text)
-    atomic_write_text(text, args.out / "dpm_replay.md")
+    atomic_write_text(text, args.out / f"{args.name}.md")
     atomic_write_text(json.dumps({"command": command, "model": args.model, "data": args.data,
-                                  "samples": args.samples, "component_margin": margin,
+                                  "samples": args.samples, "component_margin": margin, "margins": args.margins,
                                   "schedule": SCHEDULE, "rows": rows}, indent=2),
-                      args.out / "dpm_replay.json")
+                      args.out / f"{args.name}.json")
     return 0
 
 

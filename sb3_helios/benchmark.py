@@ -49,15 +49,17 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_helios.bench_stats import gap_table, method_gaps
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import (
     atomic_path,
     atomic_write_text,
     die_with_parent,
     exit_if_orphaned,
-    Terminated,
+    ignore_repeated_signals,
     yaml_safe,
 )
+from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
 from sb3_helios.train import (
@@ -65,8 +67,10 @@ from sb3_helios.train import (
     CHECKPOINT_PREFIX,
     check_refill,
     default_env_kwargs,
+    check_hyperparam_values,
     int_like,
     latest_snapshot,
+    load_hyperparams,
     parse_value,
     read_yaml,
     valid_hyperparam_keys,
@@ -385,7 +389,10 @@ def run_state(spec: RunSpec) -> str:
     try:
         args = read_yaml(args_path, "run arguments")
         horizon = int(args.get("skill_horizon", 1))
-        steps = final_zip_steps(run_dir)
+        try:
+            steps = final_zip_steps(run_dir)
+        except HeliosError:  # a damaged final zip: resume from the newest intact checkpoint
+            steps = None
         if steps is not None and steps >= spec.n_timesteps // horizon:
             return "done"
         return "resume" if latest_snapshot(run_dir, KITCHEN_ENV_ID) is not None else "new"
@@ -606,6 +613,15 @@ class BenchResult:
         return [r for r in self.runs if r.status in ("failed", "skipped")]
 
 
+def has_results(out: Path) -> bool:
+    """Whether the bench folder holds anything made with its recorded settings: a run or a (partial) prior."""
+    runs = out / "runs"
+    if runs.is_dir() and (any(runs.glob(f"*/seed_*/{RUN_CSV}")) or any(runs.glob(f"*/seed_*/*/{KITCHEN_ENV_ID}_*/{KITCHEN_ENV_ID}/args.yml"))):
+        return True
+    priors = out / "priors"
+    return priors.is_dir() and any(any(priors.glob(f"*/{name}")) for name in ("checkpoint.pt", *set(PRIOR_FILES.values())))
+
+
 def check_settings(out: Path, settings: dict[str, Any]) -> None:
     """Refuse settings that differ from those of the results already in ``out``; then record them.
 
@@ -614,7 +630,8 @@ def check_settings(out: Path, settings: dict[str, Any]) -> None:
     """
     path = out / SETTINGS_NAME
     record = dict(settings)
-    if path.is_file():
+    # Settings of a call that made nothing (it failed before any run or prior started) bind no one.
+    if path.is_file() and has_results(out):
         old = read_yaml(path, "benchmark settings")
         old = old if isinstance(old, dict) else {}
         changed = [k for k in _FIXED_SETTINGS if k != "hyperparams" and old.get(k) != settings.get(k)]
@@ -708,7 +725,14 @@ def run_learning_benchmark(
             raise HeliosError(f"unknown prior {name!r}; priors are: {', '.join(PRIORS)}")
         if not Path(path).is_file():
             raise HeliosError(f"the given {name} prior {path!r} does not exist")
-    env_kwargs = bench_env_kwargs(env_kwargs)
+    # The shared validation path (sb3_helios.common.validate): every input, before bench.yml or any
+    # folder is written, so a refused call leaves nothing that a later call would have to repeat.
+    if not report_only:
+        check_output_dir(out, "--out")
+    device = check_device(device)
+    for name, path in given.items():
+        check_given_prior(name, path)
+    env_kwargs = bench_env_kwargs(check_env_kwargs(env_kwargs))
     train_kwargs = default_env_kwargs(tasks, env_kwargs)
     eval_kwargs = default_env_kwargs(eval_tasks or train_kwargs["tasks"], env_kwargs)
     per_method = {m: dict((hyperparams or {}).get(m) or {}) for m in methods}
@@ -716,6 +740,10 @@ def run_learning_benchmark(
         bad = sorted(set(values) - (set(valid_hyperparam_keys(method)) - {"n_timesteps"}))
         if bad:
             raise HeliosError(f"hyperparameter(s) {bad} are not valid for {method}")
+        try:
+            check_hyperparam_values({**load_hyperparams(method, KITCHEN_ENV_ID), **values})
+        except HeliosError as exc:
+            raise HeliosError(f"{method}: {exc}") from None
     dataset_text = str(Path(dataset).resolve()) if Path(str(dataset)).is_dir() else str(dataset)
     overrides = yaml_safe(dict(pretrain_overrides or {}))
     settings = {
@@ -726,6 +754,15 @@ def run_learning_benchmark(
         "n_timesteps": n_timesteps, "methods": methods, "seeds": seeds,
     }  # fmt: skip
     needed = sorted({PRIOR_OF[m] for m in methods} - {None}, key=PRIORS.index)  # type: ignore[arg-type]
+    if not report_only:
+        from sb3_helios.skills.pretrain import load_config
+
+        for name in needed:  # the pretraining settings of each prior to pretrain here: refused now, not in a worker
+            if name not in given:
+                try:
+                    load_config(PRIOR_CONFIGS[name], prior_overrides(overrides, name))
+                except HeliosError as exc:
+                    raise HeliosError(f"--pretrain-params for the {name} prior: {exc}") from None
     outcomes: list[RunOutcome] = []
     prior_paths: dict[str, str] = {}
     if not report_only:
@@ -752,6 +789,32 @@ def run_learning_benchmark(
         needed = [p for p in PRIORS if p in used]
         prior_paths = {name: given.get(name, str(out / "priors" / name / PRIOR_FILES[name])) for name in needed}
     return write_report(out, outcomes, prior_paths, n_timesteps, eval_kwargs["tasks"], set(given))
+
+
+def check_given_prior(name: str, path: str) -> None:
+    """Refuse a ``--prior-<name>`` artifact of the wrong kind (or damaged) up front, with a one-line error.
+
+    helios needs a skill model with its DPM, spirl a skill model (its DPM, if any, is not used),
+    flat_prior a flat action prior; each must fit the kitchen (59-D observations, 9-D actions).
+    """
+    flag = f"--prior-{'flat' if name == 'flat_prior' else name}"
+    try:
+        if name == "flat_prior":
+            from sb3_helios.baselines import FlatActionPrior
+
+            artifact = FlatActionPrior.load(path)
+        else:
+            from sb3_helios.skills.skill_model import SkillModel
+
+            artifact = SkillModel.load(path)
+    except HeliosError as exc:
+        raise HeliosError(f"{flag}: {exc}") from None
+    dims = (int(artifact.obs_dim), int(artifact.action_dim))
+    if dims != (59, 9):
+        raise HeliosError(f"{flag} {path!r} has obs_dim={dims[0]}, action_dim={dims[1]}; the kitchen needs 59 and 9")
+    if name == "helios" and getattr(artifact, "dpm", None) is None:
+        raise HeliosError(f"{flag} {path!r} is a skill model without a DPM (a SPIRL prior); pass it as --prior-spirl, "
+                          "or a prior pretrained with the kitchen config")  # fmt: skip
 
 
 def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int, dataset: str, workers: int,
@@ -811,10 +874,15 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
                     spec.prior = prior_paths.get(prior) if prior else None
                     futures[pool.submit(execute_run, spec)] = spec
                     waiting.remove(spec)
+                    if verbose >= 1:  # the pool may queue it behind a busy worker: "submitted", not "started"
+                        print(f"  {spec.method} seed {spec.seed}: submitted ({_stamp()}; follow it in {spec.log_path})",
+                              flush=True)  # fmt: skip
 
         try:
             for job in pretrain_jobs:
                 futures[pool.submit(execute_pretrain, job)] = job
+                if verbose >= 1:
+                    print(f"  prior {job.prior}: pretraining ({_stamp()}; follow it in {job.log_path})", flush=True)
             submit_ready()
             while futures:
                 done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
@@ -843,15 +911,38 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
                             extra = f" ({result.error}; see {result.log_path})" if result.error else f" in {result.elapsed_s:.0f} s"
                             print(f"  {result.method} seed {result.seed}: {result.status}{extra}")
                 submit_ready()
-        except KeyboardInterrupt as exc:
-            # Ctrl-C reaches the workers too; `kill <pid>` reaches this process only, so it is
-            # passed on. Either way train() saves each run's zip, which the next call resumes.
-            if isinstance(exc, Terminated):
-                for child in multiprocessing.active_children():
-                    child.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+        except KeyboardInterrupt:
+            _stop_workers(pool)
             raise
     return [outcomes[(s.method, s.seed)] for s in specs], prior_paths
+
+
+def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """On Ctrl-C or ``kill``: have every worker save its run, and wait for them.
+
+    A terminal's Ctrl-C reaches the workers too, but ``kill <pid>`` or ``kill -INT <pid>`` reaches
+    this process only, and ``timeout -s INT`` signals this process a moment before its group: so
+    the interrupt is always passed on (SIGTERM; a worker takes the first of the two signals and
+    ignores the rest while it saves, :func:`~sb3_helios.common.io.terminate_as_interrupt`). Further
+    signals to this process are ignored until the workers are done, so the wait is not cut short
+    (a cut-short wait left the workers saving into closed pipes, and lost their runs); only a Ctrl-C
+    after :data:`~sb3_helios.common.io.REPEAT_GRACE_S` stops waiting.
+    """
+    import signal
+    import threading
+
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        repeated = ignore_repeated_signals()  # a deliberate Ctrl-C after the grace period still stops the wait
+        old = {sig: signal.signal(sig, repeated) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for child in multiprocessing.active_children():
+            with contextlib.suppress(OSError):
+                child.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 # --------------------------------------------------------------------------- the report
@@ -1141,6 +1232,15 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
               f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
               "can be a lucky one.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
+    if {"helios", "spirl"} <= set(methods) and paper_tasks:
+        gaps = [g for mode in reversed(MODES) for g in method_gaps(rows, "helios", "spirl", mode)]
+        gap_lines = gap_table(gaps, "helios", "spirl")
+        if gap_lines:
+            lines += ["## helios against spirl, budget by budget (the paper's claim: helios above)", "",
+                      "Mean subtasks over seeds at each budget (stochastic first: the reference evaluates by sampling), "
+                      "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
+                      "SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where it has points.", "",
+                      *gap_lines, ""]  # fmt: skip
     lines += ["## Phase I: the priors", "",
               "| prior | used by | source | epochs | final loss | DPM clusters |", "|---|---|---|---|---|---|"]  # fmt: skip
     for f in facts:

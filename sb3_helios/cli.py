@@ -8,6 +8,7 @@ library function). Bad input surfaces as a one-line ``error: ...`` and exit code
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 from collections.abc import Sequence
@@ -16,6 +17,8 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import Terminated, terminate_as_interrupt
 
 COMMANDS = ("collect", "pretrain", "train", "evaluate", "bench")
+#: OSErrors of an output place that cannot be written: a one-line error, not a traceback.
+_WRITE_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,6 +52,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(args._run(args) or 0)
     except HeliosError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # The checks up front (sb3_helios.common.validate) test the output places; a place that
+        # stops being writable mid-run (a full disk, a read-only remount) still gets one line.
+        if exc.errno not in _WRITE_ERRNOS:
+            raise
+        where = f" {exc.filename!r}" if exc.filename else ""
+        print(f"error: cannot write{where}: {exc.strerror or exc}; free space or pass a writable output path",
+              file=sys.stderr)  # fmt: skip
         return 2
     except KeyboardInterrupt as exc:
         print("terminated" if isinstance(exc, Terminated) else "interrupted", file=sys.stderr)

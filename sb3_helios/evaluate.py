@@ -155,7 +155,9 @@ def make_eval_env(model: Any, family: str, env_kwargs: dict[str, Any], render_mo
 
     The flat families (``flat_prior``, ``sac``) act on the raw env.
     """
-    env = make_kitchen_env(render_mode=render_mode, **env_kwargs)
+    # No Gymnasium passive checker: its shared-object warnings about the kitchen's dict observations
+    # are noise behind the flat view (as in training).
+    env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
     if frames is not None:
         env = FrameCapture(env, frames)
     env = SubtaskInfo(env)

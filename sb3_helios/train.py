@@ -45,7 +45,15 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path, atomic_write_text, terminate_as_interrupt, yaml_safe
+from sb3_helios.common.io import atomic_path, atomic_write_text, clean_stale_tmp, terminate_as_interrupt, yaml_safe
+from sb3_helios.common.validate import (
+    check_device,
+    check_env_kwargs,
+    check_frequency,
+    check_hyperparam_values,
+    check_output_dir,
+    check_seed,
+)
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.envs.kitchen import (
     DEFAULT_MAX_EPISODE_STEPS,
@@ -355,9 +363,52 @@ class Snapshot:
     replay_buffer_path: Path | None
 
 
-def latest_snapshot(run_dir: Path, env_id: str) -> Snapshot | None:
-    """The saved model with the most agent steps in ``run_dir``: a checkpoint or ``<env>.zip``."""
+def zip_problem(path: str | os.PathLike) -> str | None:
+    """Why ``path`` is not a complete SB3 zip (a member fails its CRC check, no ``data`` record, ...); None if it is.
+
+    A content check: every member is read and checked against its CRC, so a zip with a few
+    bytes overwritten is caught as well as a truncated one.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+            if bad is not None:
+                return f"member {bad!r} fails its CRC check"
+            json.loads(archive.read("data"))
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError, ValueError,
+            RuntimeError, NotImplementedError) as exc:  # fmt: skip
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'unreadable'}"
+    return None
+
+
+def check_zip(path: str | os.PathLike, fix: str = "pass an intact zip (a truncated or overwritten one cannot be loaded)") -> None:
+    """Refuse a damaged SB3 zip with a one-line error (:func:`zip_problem`)."""
+    problem = zip_problem(path)
+    if problem is not None:
+        try:
+            with open(path, "rb") as handle:
+                is_zip = handle.read(4) == b"PK\x03\x04"
+        except OSError:
+            is_zip = False
+        if is_zip:
+            try:
+                with zipfile.ZipFile(path) as archive:
+                    is_zip = "data" in archive.namelist()  # a torch.save file is a zip too, without SB3's record
+            except (OSError, zipfile.BadZipFile, ValueError):
+                pass  # unreadable index: a damaged zip
+        if not is_zip:  # not a damaged SB3 zip: no SB3 zip at all
+            raise HeliosError(f"{str(path)!r} is not a Stable-Baselines3 model zip")
+        raise HeliosError(f"model zip {str(path)!r} is damaged ({problem}); {fix}")
+
+
+def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] | None = None) -> Snapshot | None:
+    """The intact saved model with the most agent steps in ``run_dir``: a checkpoint or ``<env>.zip``.
+
+    A damaged snapshot (truncated, overwritten: :func:`zip_problem`) is passed over for the next
+    newest, and ``on_skip`` gets a one-line note of it; if every snapshot is damaged, HeliosError.
+    """
     candidates: list[Snapshot] = []
+    damaged: list[str] = []
     for child in run_dir.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
         match = _CHECKPOINT_RE.match(child.name)
         if match:
@@ -366,10 +417,26 @@ def latest_snapshot(run_dir: Path, env_id: str) -> Snapshot | None:
             candidates.append(Snapshot(child, steps, buffer if buffer.is_file() else None))
     final = run_dir / f"{env_id}.zip"
     if final.is_file():
-        steps = int(zip_data(final).get("num_timesteps", 0))
-        buffer = run_dir / "replay_buffer.pkl"
-        candidates.append(Snapshot(final, steps, buffer if buffer.is_file() else None))
-    return max(candidates, key=lambda s: s.num_timesteps, default=None)
+        problem = zip_problem(final)
+        if problem is None:
+            steps = int(zip_data(final).get("num_timesteps", 0))
+            buffer = run_dir / "replay_buffer.pkl"
+            candidates.append(Snapshot(final, steps, buffer if buffer.is_file() else None))
+        else:
+            damaged.append(f"{final.name} ({problem})")
+    chosen = None
+    for snapshot in sorted(candidates, key=lambda s: s.num_timesteps, reverse=True):
+        problem = zip_problem(snapshot.model_path)
+        if problem is None:
+            chosen = snapshot
+            break
+        damaged.append(f"{snapshot.model_path.name} ({problem})")
+    if chosen is None and damaged:
+        raise HeliosError(f"every snapshot in {str(run_dir)!r} is damaged ({'; '.join(damaged)}); start a new run without --resume")
+    if damaged and on_skip is not None:
+        on_skip(f"warning: skipping damaged snapshot(s) {'; '.join(damaged)} in {str(run_dir)!r}; resuming from "
+                f"{chosen.model_path.name} ({chosen.num_timesteps} agent steps) instead")  # fmt: skip
+    return chosen
 
 
 # --------------------------------------------------------------------------- environments
@@ -435,7 +502,9 @@ def make_monitored_env(
     render_mode: str | None = None,
 ) -> gym.Env:
     """Kitchen -> SubtaskInfo -> Monitor (env-level episode stats) -> ``wrap`` (the skill wrapper, if any)."""
-    env = make_kitchen_env(render_mode=render_mode, **env_kwargs)
+    # Gymnasium's passive checker warns that FrankaKitchen's dict observations share objects between
+    # steps, on every run; the flat view copies them, so the warning is noise here.
+    env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
     env = SubtaskInfo(env)
     env = Monitor(env, filename=monitor_file, info_keywords=("subtasks",), override_existing=override_existing)
     return wrap(env) if wrap is not None else env
@@ -448,8 +517,9 @@ def make_vec_env(
     wrap: EnvWrapper | None = None,
     monitor_dir: Path | None = None,
     override_existing: bool = True,
+    vec_env_cls: Callable[[list[Callable[[], gym.Env]]], VecEnv] = DummyVecEnv,
 ) -> VecEnv:
-    """A seeded DummyVecEnv of :func:`make_monitored_env` (monitor files ``<rank>.monitor.csv``).
+    """A seeded DummyVecEnv (or ``vec_env_cls``) of :func:`make_monitored_env` (monitor files ``<rank>.monitor.csv``).
 
     SB3's ``make_vec_env`` would add a second ``Monitor`` *outside* the skill wrapper, whose
     skill-level episode stats would overwrite the env-level ones.
@@ -464,7 +534,7 @@ def make_vec_env(
 
         return _init
 
-    vec_env = DummyVecEnv([factory(i) for i in range(n_envs)])
+    vec_env = vec_env_cls([factory(i) for i in range(n_envs)])
     vec_env.seed(seed)
     return vec_env
 
@@ -533,6 +603,20 @@ def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> None:
 def atomic_save_replay_buffer(model: BaseAlgorithm, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         model.save_replay_buffer(tmp)  # type: ignore[attr-defined]
+
+
+def load_replay_buffer_checked(model: BaseAlgorithm, path: Path) -> None:
+    """``model.load_replay_buffer`` with a one-line error for a damaged (truncated, foreign) pickle."""
+    import pickle
+
+    try:
+        model.load_replay_buffer(path)  # type: ignore[attr-defined]
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError, IndexError,
+            KeyError, OSError, AssertionError) as exc:  # fmt: skip
+        raise HeliosError(
+            f"replay buffer {str(path)!r} is damaged ({type(exc).__name__}); delete it to resume without it "
+            "(the run then refills its buffer first)"
+        ) from None
 
 
 class AtomicCheckpointCallback(CheckpointCallback):
@@ -715,6 +799,7 @@ def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **k
     path = Path(path)
     if not path.is_file():
         raise HeliosError(f"model {str(path)!r} does not exist")
+    check_zip(path)
     kind = detect_algo_family(path)
     if kind != ALGO_FAMILY[algo]:
         choices = "/".join(a for a in ALGOS if ALGO_FAMILY[a] == kind)
@@ -740,6 +825,44 @@ def detect_algo_family(path: str | os.PathLike) -> str:
         return "sac"
     module = policy.get("__module__", "?") if isinstance(policy, dict) else policy
     raise HeliosError(f"{str(path)!r} is neither a HeliosSAC, FlatPriorSAC nor a SAC model (policy {module})")
+
+
+def check_resume_matches(
+    save_path: Path,
+    saved: Mapping[str, Any],
+    config: Mapping[str, Any],
+    prior: Any = None,
+    seed: int | None = None,
+    hyperparams: Mapping[str, Any] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    tasks: Sequence[str] | None = None,
+    dataset: Any = None,
+) -> None:
+    """Refuse ``--resume`` settings that differ from the run's own (``args.yml`` / ``config.yml``), as pretrain does."""
+    diffs: list[str] = []
+    if prior is not None and str(Path(prior).resolve()) != saved.get("prior"):
+        diffs.append(f"--prior {str(prior)!r} (the run's: {saved.get('prior')!r})")
+    if seed is not None and int(seed) != saved.get("seed"):
+        diffs.append(f"--seed {seed} (the run's: {saved.get('seed')})")
+    for key, value in (hyperparams or {}).items():
+        if key != "n_timesteps" and yaml_safe(value) != config.get(key):
+            diffs.append(f"-params {key}:{value!r} (the run's: {config.get(key)!r})")
+    run_env = dict(saved.get("env_kwargs") or {})
+    for key, value in (env_kwargs or {}).items():
+        given = list(value) if key == "tasks" and isinstance(value, (list, tuple)) else value
+        if key == "max_episode_steps":
+            given = int_like(value, "max_episode_steps")
+        if yaml_safe(given) != run_env.get(key):
+            diffs.append(f"--env-kwargs {key}:{value!r} (the run's: {run_env.get(key)!r})")
+    if tasks and list(tasks) != run_env.get("tasks"):
+        diffs.append(f"--tasks {list(tasks)} (the run's: {run_env.get('tasks')})")
+    if dataset is not None and dataset_record(dataset) != saved.get("dataset"):
+        diffs.append(f"--dataset {str(dataset)!r} (the run's: {saved.get('dataset')!r})")
+    if diffs:
+        raise HeliosError(
+            f"--resume continues {str(save_path)!r} with its own settings, but this call gives others: {'; '.join(diffs)}; "
+            "drop them (only -n, --device, -P and --verbose may change) or start a new run without --resume"
+        )
 
 
 @dataclass
@@ -790,6 +913,12 @@ def plan_run(
     """Check and resolve the inputs of :func:`train` (which documents them); raises HeliosError on bad input."""
     check_algo(algo)
     check_env_id(env_id)
+    # The shared validation path (sb3_helios.common.validate): before any file is read or made.
+    check_output_dir(log_folder, "-f/--log-folder")
+    device = check_device(device)
+    seed = check_seed(seed)
+    env_kwargs = check_env_kwargs(env_kwargs) if env_kwargs is not None else None
+    eval_freq, save_freq = check_frequency(eval_freq, "--eval-freq"), check_frequency(save_freq, "--save-freq")
     save_path: Path | None = None
     snapshot: Snapshot | None = None
     saved: dict[str, Any] = {}
@@ -805,10 +934,11 @@ def plan_run(
         config = read_yaml(save_path / env_id / "config.yml", "run hyperparameters")
         if not isinstance(saved, dict) or not isinstance(config, dict):
             raise HeliosError(f"{str(save_path)!r} has damaged args.yml/config.yml; start a new run instead")
-        snapshot = latest_snapshot(save_path, env_id)
+        snapshot = latest_snapshot(save_path, env_id, on_skip=lambda note: print(note, file=sys.stderr))
         if snapshot is None:
             raise HeliosError(f"{str(save_path)!r} has no checkpoint to resume from; train with --save-freq to write checkpoints")
-        # The run's own settings; only the budget may change.
+        # The run's own settings; only the budget may change (other settings given here are refused).
+        check_resume_matches(save_path, saved, config, prior, seed, hyperparams, env_kwargs, tasks, dataset)
         prior, seed, dataset = saved.get("prior"), saved.get("seed"), saved.get("dataset")
         eval_freq, eval_episodes = saved.get("eval_freq", eval_freq), saved.get("eval_episodes", eval_episodes)
         save_freq, save_replay_buffer = saved.get("save_freq", save_freq), saved.get("save_replay_buffer", False)
@@ -819,6 +949,7 @@ def plan_run(
         merged = load_hyperparams(algo, env_id, config_file, hyperparams)
     if n_timesteps is not None:
         merged["n_timesteps"] = n_timesteps
+    check_hyperparam_values(merged)
     seed = int(np.random.default_rng().integers(2**31 - 1)) if seed is None else int(seed)
     resolved_env_kwargs = default_env_kwargs(tasks, env_kwargs)
     if eval_episodes < 1 and eval_freq > 0:
@@ -849,7 +980,7 @@ def plan_run(
     elif algo == "flat_prior":
         flat_prior = load_flat_prior(prior, obs_dim, action_dim)
     elif algo == "bc" and dataset is None:
-        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v1)")
+        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)")
     if algo in ("sac", "bc") and prior is not None and start_from is None:
         raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for helios, spirl, ssp and flat_prior)")
     horizon = int(skill_model.horizon) if skill_model is not None else 1
@@ -858,6 +989,12 @@ def plan_run(
     # learn(reset_num_timesteps=False) counts on from the model's steps: --resume tops up to the
     # budget, -i trains the budget on top of the zip's steps (as RL Zoo's -i does).
     remaining = rh.total_timesteps - (snapshot.num_timesteps if snapshot is not None else 0)
+    starts = rh.algo_kwargs.get("learning_starts")
+    if start_from is None and isinstance(starts, int) and starts >= rh.total_timesteps:
+        # SB3 trains once num_timesteps > learning_starts: this run would only collect its warm-up.
+        print(f"warning: -n {merged['n_timesteps']} env steps ends within the warm-up (learning_starts: "
+              f"{starts * horizon} env steps), so the saved model is never trained; pass a larger -n or "
+              "-params learning_starts:<fewer env steps>", file=sys.stderr)  # fmt: skip
     if snapshot is not None and remaining <= 0:
         raise HeliosError(
             f"run {str(save_path)!r} is already at {snapshot.num_timesteps} of {rh.total_timesteps} agent steps "
@@ -916,6 +1053,7 @@ def train(
     callback: BaseCallback | Sequence[BaseCallback] | None = None,
     dataset: Any | None = None,
     refill: str = "policy",
+    overlap: bool = False,
 ) -> TrainResult:
     """Run one Phase II experiment in the RL Zoo layout; returns where it wrote.
 
@@ -939,6 +1077,9 @@ def train(
         methods; bc's warm-up is its policy anyway), ``"warmup"`` as a new run's warm-up does.
     :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
         used by ``-i`` / ``resume``, whose zip holds the cloned policy).
+    :param overlap: step the train env in a worker process while the gradient step runs
+        (:mod:`sb3_helios.helios_sac.overlap`: the first action of each rollout comes from the
+        policy one update earlier); False (default) is SB3's exact loop.
     """
     check_refill(refill)
     plan = plan_run(
@@ -946,6 +1087,9 @@ def train(
         log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset=dataset,
     )  # fmt: skip
     set_random_seed(plan.seed, using_cuda=torch.cuda.is_available())
+    if plan.save_path is not None:  # a resumed run: the leftovers of its interrupted atomic writes go
+        clean_stale_tmp(plan.save_path)
+        clean_stale_tmp(plan.save_path / env_id)
     save_path = plan.save_path if plan.save_path is not None else new_run_dir(log_folder, algo, env_id)
     rh, model = plan.resolved, plan.model
     started = False
@@ -958,7 +1102,11 @@ def train(
             wrap = model_wrapper(model)  # the latent map the loaded policy was trained with
         else:
             wrap = skill_wrapper(plan.skill_model, **rh.wrapper_kwargs)
-        train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume)
+        # --- overlap (issue 17): the train env in worker processes ---
+        from sb3_helios.helios_sac.overlap import enable_overlap, subproc_vec_env
+
+        train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume,
+                                 vec_env_cls=subproc_vec_env if overlap else DummyVecEnv)  # fmt: skip
         eval_env = make_vec_env(plan.env_kwargs, 1, plan.seed + 10_000, wrap)
 
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
@@ -989,7 +1137,7 @@ def train(
                 _apply_continuation_hyperparams(model, rh.algo_kwargs)
             model.set_random_seed(plan.seed)
             if plan.replay_buffer is not None:
-                model.load_replay_buffer(plan.replay_buffer)  # type: ignore[attr-defined]
+                load_replay_buffer_checked(model, plan.replay_buffer)
                 if verbose >= 1:
                     print(f"Loaded replay buffer {plan.replay_buffer}")
             else:
@@ -998,6 +1146,8 @@ def train(
                     source = "the policy's" if getattr(model, "policy_refill", False) else "warm-up"
                     print(f"No replay buffer to load: {warmup} steps of {source} actions refill it before training "
                           f"resumes (at {model.learning_starts} agent steps)")  # fmt: skip
+        if overlap:
+            enable_overlap(model)  # --- overlap (issue 17) ---
         model.set_logger(make_logger(save_path, verbose, continued=resume))
 
         # 3. The record of the run, then the callbacks.
@@ -1020,6 +1170,12 @@ def train(
                 deterministic=True, verbose=verbose, warn=False,
             ))  # fmt: skip
 
+        if resume:
+            # The run's schedule: a callback counts its calls from 0, so a run resumed at an agent step
+            # between two grid points would evaluate and checkpoint off the grid (resume + k * freq).
+            # One call = n_envs agent steps; the calls made before the interruption are counted in.
+            for periodic in callbacks[1:]:
+                periodic.n_calls = int(model.num_timesteps) // rh.n_envs
         if callback is not None:
             callbacks.extend([callback] if isinstance(callback, BaseCallback) else list(callback))
 
@@ -1039,7 +1195,8 @@ def train(
             try:
                 model.learn(plan.remaining, **learn_kwargs)
             except KeyboardInterrupt:
-                _save_final(model, save_path, env_id, keep_buffer)
+                # With its replay buffer always (README): `--resume` continues where it stopped, no refill.
+                _save_final(model, save_path, env_id, True)
                 print(f"Interrupted: saved {save_path / (env_id + '.zip')}; `--resume` continues", file=sys.stderr)
                 raise
         elapsed = time.perf_counter() - start
@@ -1052,6 +1209,8 @@ def train(
         for env in (train_env, eval_env):
             if env is not None:
                 env.close()
+        if model is not None and getattr(model, "_logger", None) is not None:
+            model.logger.close()  # progress.csv (and TensorBoard) closed: no unclosed-file warning
     if verbose >= 1:
         print(f"Saved {model_path} ({model.num_timesteps} agent steps, {progress.num_env_steps} env steps, {elapsed:.0f} s)")
     return TrainResult(save_path, model_path, int(model.num_timesteps), progress.num_env_steps, plan.horizon, elapsed)
@@ -1096,8 +1255,11 @@ def _apply_continuation_hyperparams(model: BaseAlgorithm, algo_kwargs: Mapping[s
 
 
 def _save_final(model: BaseAlgorithm, save_path: Path, env_id: str, save_replay_buffer: bool) -> Path:
+    buffer_path = save_path / "replay_buffer.pkl"
     if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
-        atomic_save_replay_buffer(model, save_path / "replay_buffer.pkl")
+        atomic_save_replay_buffer(model, buffer_path)
+    else:  # an interrupt's buffer would not match the newer zip: a later --resume must not load it
+        buffer_path.unlink(missing_ok=True)
     model_path = save_path / f"{env_id}.zip"
     atomic_save_model(model, model_path)
     return model_path

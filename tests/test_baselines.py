@@ -130,7 +130,8 @@ def test_pretrain_refuses_bad_data(synthetic_dataset, make_minari_dataset, tmp_p
 # ---------------------------------------------------------------------------- FlatPriorSAC
 def test_actor_starts_as_the_prior_and_the_divergence_is_the_kl(make_toy_env):
     prior = _tiny_prior()
-    model = FlatPriorSAC("MlpPolicy", _toy(make_toy_env), prior=prior, **SMALL)
+    # the closed form, to compare exactly (the default MC estimate is tested against it in test_helios_sac)
+    model = FlatPriorSAC("MlpPolicy", _toy(make_toy_env), prior=prior, kl_estimator="analytic", **SMALL)
     obs = th.randn(32, 4)
     model.policy.set_training_mode(True)  # the BatchNorm of the copy stays in eval mode anyway
     mean, log_std, _ = model.actor.get_action_dist_params(obs)

@@ -104,7 +104,10 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
         assert f"| {method} | 1 | 60 |" in md
     assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
     assert "| last 5 points, det. |" in md
-    assert "Kitchen settings: `max_episode_steps: 30`" in md
+    # helios against spirl at every budget, stochastic and deterministic (one seed each: no interval yet)
+    gaps = md.split("## helios against spirl, budget by budget")[1].split("## Phase I")[0]
+    assert gaps.count("| too few seeds |") == 2 * 3 and "| 30 | stochastic |" in gaps and "| 60 | deterministic |" in gaps
+    assert "Kitchen settings: `max_episode_steps: 30` (not the paper's" in md
     assert "Hyperparameters changed from the zoo configs (`-params`): helios: `batch_size: 16`" in md
     assert "bc: `batch_size: 16`, `bc_epochs: 1`," in md  # each method's own overrides
     assert "| helios | helios |" in md and "(cap 50) |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md

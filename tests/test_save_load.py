@@ -52,7 +52,7 @@ def test_zip_alone_restores_everything(tmp_path, dpm_skill_model, make_toy_env):
     assert loaded.skill_model.dpm.n_components_ == dpm_skill_model.dpm.n_components_ == 2
     latents = np.random.default_rng(2).normal(size=(20, 3)) * 2
     np.testing.assert_array_equal(loaded.skill_model.dpm.predict(latents), dpm_skill_model.dpm.predict(latents))
-    assert (loaded.target_divergence, loaded.kl_estimator, loaded.num_env_steps) == (5.0, "analytic", 90)
+    assert (loaded.target_divergence, loaded.kl_estimator, loaded.num_env_steps) == (5.0, "mc", 90)
     assert th.exp(loaded.log_ent_coef).item() == pytest.approx(th.exp(model.log_ent_coef).item())
 
     # wrap_env rebuilds the same skill wrapper (bound, latent map) without the artifact

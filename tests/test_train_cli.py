@@ -117,7 +117,8 @@ def test_variants_run(tmp_path: Path, prior: Path, algo: str) -> None:
         model = HeliosSAC.load(zip_path, device="cpu")
         assert model.num_timesteps == n // HORIZON
         assert model.action_space.shape == (4,)
-        expected = {"spirl": ("prior", "analytic"), "ssp": ("entropy", "analytic")}[algo]
+        # spirl: the reference's 10-sample MC KL, as helios; ssp has no KL (entropy), the constructor's default
+        expected = {"spirl": ("prior", "mc"), "ssp": ("entropy", "mc")}[algo]
         assert (model.regularization, model.kl_estimator) == expected
 
 
@@ -354,3 +355,13 @@ def test_sigterm_saves_the_run_like_ctrl_c_and_resume_finishes_it(tmp_path: Path
     assert (run / "replay_buffer.pkl").is_file()
     assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "--verbose", "0"]) == 0
     assert HeliosSAC.load(run / f"{ENV}.zip", device="cpu").num_timesteps == 40
+
+
+def test_overlap_flag_trains_the_same_budget_and_saves_a_plain_model(tmp_path: Path, prior: Path) -> None:
+    from sb3_helios.helios_sac import HeliosSAC
+
+    n = 120
+    assert main(train_args("helios", tmp_path, prior, n, "--overlap")) == 0
+    model = HeliosSAC.load(tmp_path / "helios" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
+    assert type(model) is HeliosSAC and model.num_timesteps == n // HORIZON and model.num_env_steps == n
+    assert model._n_updates > 0  # it trained, with the env stepped in a worker process

@@ -48,8 +48,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help=f"methods to run (default all: {' '.join(METHODS)})")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="training seeds (default 0 1 2 3 4)")
     parser.add_argument("-n", "--n-timesteps", default="1.5e6", metavar="ENV_STEPS", help="env-step budget per run (default 1.5e6)")
-    parser.add_argument("--dataset", default="helios/kitchen-scripted-v1",
-                        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v1, collected if missing)")
+    parser.add_argument("--dataset", default="helios/kitchen-scripted-v2",
+                        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v2, collected if missing)")
     parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
     parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
     parser.add_argument("--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)")

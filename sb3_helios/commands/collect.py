@@ -9,7 +9,7 @@ from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``collect`` sub-command."""
-    from sb3_helios.data.collect import DEFAULT_DATASET_ID, DEFAULT_EPISODE_STEPS, DEFAULT_EPISODES
+    from sb3_helios.data.collect import DATASET_PROFILES, DEFAULT_DATASET_ID, DEFAULT_EPISODES, PLAY_PROFILES
 
     parser = subparsers.add_parser(
         "collect",
@@ -30,7 +30,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="TASK",
         help=f"tasks the play chains use (quote names with spaces); valid: {', '.join(KITCHEN_TASKS)}",
     )
-    parser.add_argument("--episode-steps", type=int, default=DEFAULT_EPISODE_STEPS, help="step limit per episode")
+    versions = ", ".join(f"{k} -> {v}" for k, v in DATASET_PROFILES.items())
+    parser.add_argument(
+        "--profile",
+        default=None,
+        metavar="{" + ",".join(PLAY_PROFILES) + "}",
+        help=f"play profile (script pace, episode length, noise); default: the --out id's version ({versions}), "
+        "else the latest",
+    )
+    parser.add_argument(
+        "--episode-steps",
+        type=int,
+        default=None,
+        help="step limit per episode (default: the profile's: "
+        + ", ".join(f"{k} {v.episode_steps}" for k, v in PLAY_PROFILES.items())
+        + ")",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed (the data is identical for any --workers)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
     parser.add_argument("--force", action="store_true", help="overwrite an existing dataset at --out")
@@ -40,8 +55,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run the collection."""
+    from sb3_helios.common.validate import check_seed
     from sb3_helios.data.collect import collect_dataset
 
+    check_seed(args.seed)
     collect_dataset(
         out=args.out,
         episodes=args.episodes,
@@ -49,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         episode_steps=args.episode_steps,
+        profile=args.profile,
         force=args.force,
         progress=not args.no_progress,
     )

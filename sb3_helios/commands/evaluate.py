@@ -55,23 +55,43 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.num_threads)
-    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+    from pathlib import Path
+
+    from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir, check_output_file, check_seed
+    from sb3_helios.train import check_zip
+
+    env_kwargs = check_env_kwargs(parse_key_values(args.env_kwargs, "--env-kwargs"))
     if args.episodes < 0 or (args.episodes == 0 and args.video is None):
         raise HeliosError(f"--episodes must be >= 1 (or 0 together with --video); got {args.episodes}")
+    # The shared validation path, before the model loads: every input and every output place.
+    check_seed(args.seed)
+    args.device = check_device(args.device)
+    if Path(args.model).is_file():
+        check_zip(args.model)
+    if args.json is not None:
+        check_output_file(args.json, "--json")
+    elif args.episodes > 0 and not args.no_plot and Path(args.model).is_file():
+        check_output_dir(Path(args.model).parent, "the model's folder (where the skill-usage chart goes; or pass --json or --no-plot)")
+    if args.video is not None:
+        check_output_file(args.video, "--video")
     # Check the video writer and find a GL backend before the episodes: no evaluation time is
     # lost when the video cannot be made.
     backend = None
     if args.video is not None:
         check_video_path(args.video)
+        print("video: looking for a MuJoCo GL backend (egl, osmesa, ...) in a child process", flush=True)
         backend = find_gl_backend()
     common = dict(seed=args.seed, tasks=args.tasks, deterministic=args.deterministic, algo=args.algo,
                   device=args.device, env_kwargs=env_kwargs)  # fmt: skip
     if args.episodes > 0:
+        print(f"evaluating {args.model}: {args.episodes} episode(s) ...", flush=True)
         report = evaluate_model(args.model, episodes=args.episodes, json_path=args.json, plot=not args.no_plot, **common)
         print_report(report)
         if args.json:
             print(f"report: {args.json}")
     if args.video is not None:
+        print(f"video: rendering one episode with MUJOCO_GL={backend} (every env step is a frame; minutes on a CPU) ...",
+              flush=True)  # fmt: skip
         path = record_video(args.model, args.video, backend=backend, **common)
         print(f"video: {path}")
     return 0

@@ -25,7 +25,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument(
         "--dataset", default=None,
         help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory "
-        "(default: the scripted kitchen dataset, collected if missing)",
+        "(default: the scripted kitchen dataset, collected if missing; on --resume, the run's own)",
     )
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
@@ -37,7 +37,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
-    parser.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:N or mps")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     parser.add_argument("--force", action="store_true", help="overwrite a run already in --out")
@@ -57,11 +57,24 @@ def run(args: argparse.Namespace) -> int:
     kind = config_kind(args.config)
     if kind == "flat_action_prior" and args.resume:
         raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")
+    from sb3_helios.common.validate import check_output_dir, check_seed
+
+    check_output_dir(args.out, "--out")
+    check_seed(args.seed)
     dataset = args.dataset
+    if dataset is None and args.resume:
+        from sb3_helios.skills.pretrain import resume_dataset
+
+        # The run's own data, as its config and seed (pretrain() refuses a missing checkpoint).
+        dataset = resume_dataset(args.out)
     if dataset is None:
         from sb3_helios.data.collect import ensure_default_dataset
 
         dataset = ensure_default_dataset()
+    elif args.resume and dataset == _default_dataset_id():
+        from sb3_helios.data.collect import ensure_default_dataset
+
+        dataset = ensure_default_dataset()  # rebuilt (the same data) only if it was deleted since
     if kind == "flat_action_prior":
         return _run_flat_prior(args, dataset)
     model = pretrain(
@@ -73,6 +86,12 @@ def run(args: argparse.Namespace) -> int:
         f"(metrics.csv, plots/ beside it)"
     )
     return 0
+
+
+def _default_dataset_id() -> str:
+    from sb3_helios.data.collect import DEFAULT_DATASET_ID
+
+    return DEFAULT_DATASET_ID
 
 
 def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
@@ -87,9 +106,16 @@ def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
     if out.exists() and not out.is_dir():
         raise HeliosError(f"output path {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    from sb3_helios.common.validate import check_device, dataset_read_errors
+
+    from sb3_helios.data.minari_data import load_episodes
+
+    device = check_device(args.device, allow_auto=False)
+    with dataset_read_errors(dataset):  # read once up front: a truncated file is one line, not a traceback
+        load_episodes(dataset)
     prior = pretrain_flat_prior(
         dataset, out / PRIOR_NAME, config=args.config, epochs=args.epochs, seed=0 if args.seed is None else args.seed,
-        device=args.device, force=args.force, threads=args.threads,
+        device=device, force=args.force, threads=args.threads,
     )  # fmt: skip
     last = prior.metadata["metrics"][-1]
     print(f"flat action prior (NLL {last['nll']:.3f}, validation {last['val_nll']:.3f} nats per step) "

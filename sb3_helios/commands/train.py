@@ -76,11 +76,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="kitchen kwargs, e.g. max_episode_steps:280 terminate_on_tasks_completed:False",
     )  # fmt: skip
     parser.add_argument("--tasks", nargs="+", default=None, help="kitchen tasks (default: microwave kettle 'bottom burner' 'light switch')")
-    parser.add_argument("--save-replay-buffer", action="store_true", help="save the replay buffer with checkpoints and the final model")
+    parser.add_argument("--overlap", action="store_true",
+                        help="step the env in a worker process while the gradient step runs (the policy that picks "
+                             "each rollout's first action lags one update; pays only with a free core; docs/design.md)")
+    parser.add_argument("--save-replay-buffer", action="store_true", help="save the replay buffer with checkpoints and the final model "
+                        "(an interrupted run, Ctrl-C or SIGTERM, always saves it with its zip)")
     parser.add_argument(
         "--resume", action="store_true",
         help="continue the latest <env>_<N> run of --algo from its newest checkpoint (and replay buffer) to its budget; "
-        "its args.yml/config.yml apply, only -n (a new budget), --device, -P and --verbose are taken from this call",
+        "on its own evaluation and checkpoint grid; its args.yml/config.yml apply, only -n (a new budget), --device, -P "
+        "and --verbose are taken from this call (another --prior, --seed, -params, --env-kwargs, --tasks or --dataset "
+        "is refused)",
     )  # fmt: skip
     parser.add_argument(
         "--num-threads", type=int, default=1,
@@ -128,5 +134,6 @@ def run(args: argparse.Namespace) -> int:
         log_interval=args.log_interval,
         dataset=args.dataset,
         refill=args.refill,
+        overlap=args.overlap,
     )
     return 0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
-import tempfile
+import re
+import secrets
 import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -22,15 +23,68 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    # Not tempfile.mkstemp: its files are mode 0600, and the artifact would keep that mode. Opened
+    # with 0666, the file gets the umask's mode (0644), as every other file; the name carries the
+    # writer's pid, so clean_stale_tmp can tell a dead writer's leftover from a live one's file.
+    while True:
+        tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{TMP_SUFFIX}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            break
+        except FileExistsError:
+            continue
     try:
         yield tmp
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+TMP_SUFFIX = ".tmp"
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.tmp$")
+_OLD_TMP_RE = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp$")  # tempfile.mkstemp's names
+
+
+def clean_stale_tmp(folder: str | os.PathLike, min_age_s: float = 60.0) -> list[Path]:
+    """Remove the leftovers of interrupted :func:`atomic_path` writes in ``folder``; returns them.
+
+    A temporary file whose writer (the pid in its name) is no longer alive is removed; one in the
+    older ``mkstemp`` naming (no pid) only once it is ``min_age_s`` old, so a live writer keeps its file.
+    """
+    import time
+
+    folder = Path(folder)
+    removed: list[Path] = []
+    if not folder.is_dir():
+        return removed
+    now = time.time()
+    for child in folder.iterdir():
+        match = _TMP_RE.match(child.name)
+        if (not match and not _OLD_TMP_RE.match(child.name)) or not child.is_file():
+            continue
+        pid = match.group("pid") if match else None
+        try:
+            if pid is not None:
+                if int(pid) == os.getpid() or _pid_alive(int(pid)):
+                    continue
+            elif now - child.stat().st_mtime < min_age_s:
+                continue
+            child.unlink()
+            removed.append(child)
+        except OSError:
+            continue
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
@@ -127,13 +181,38 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised as a KeyboardInterrupt so that ``kill`` saves a run as Ctrl-C does."""
 
 
+#: Seconds after a first Ctrl-C / SIGTERM in which a second Ctrl-C is taken for the same stop (the
+#: echo of ``timeout -s INT``, a group kill, a double key press) and ignored; a later one forces the stop.
+REPEAT_GRACE_S = 5.0
+
+
+def ignore_repeated_signals(first: float | None = None) -> Any:
+    """The handler of SIGINT / SIGTERM once a stop has begun: SIGTERM is ignored, SIGINT within :data:`REPEAT_GRACE_S`.
+
+    A SIGINT after the grace period raises KeyboardInterrupt again: the user's deliberate second
+    Ctrl-C still stops a save or a wait that hangs (the atomic writes keep the older artifacts whole).
+    """
+    import signal
+    import time
+
+    start = time.monotonic() if first is None else first
+
+    def _handler(signum: int, frame: Any) -> None:
+        if signum == signal.SIGINT and time.monotonic() - start > REPEAT_GRACE_S:
+            raise KeyboardInterrupt("a second interrupt: stopping at once")
+
+    return _handler
+
+
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Inside the block, SIGTERM raises :class:`Terminated`; the old handler comes back after it.
+    """Inside the block, SIGTERM raises :class:`Terminated` (SIGINT its KeyboardInterrupt); the old handlers come back after it.
 
-    The first SIGTERM also ignores later ones until the block ends, so the save that follows it
-    is not cut short by a second one (``kill -- -PGID`` and the parent's forward, or the
-    parent-death signal). Only the main thread can set handlers: elsewhere a no-op.
+    Once one of the two has arrived, later ones are ignored until the block ends, so the save that
+    follows is not cut short: ``kill -- -PGID`` and the parent's forward, the parent-death signal,
+    ``timeout -s INT`` (which signals its child, then the child's group). A Ctrl-C more than
+    :data:`REPEAT_GRACE_S` after the first still stops (:func:`ignore_repeated_signals`). Only the
+    main thread can set handlers: elsewhere a no-op.
     """
     import signal
     import threading
@@ -143,14 +222,23 @@ def terminate_as_interrupt() -> Iterator[None]:
         return
 
     def _raise(signum: int, frame: Any) -> None:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise Terminated(f"signal {signum}")
+        repeated = ignore_repeated_signals()
+        signal.signal(signal.SIGTERM, repeated)
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, repeated)
+        if signum == signal.SIGTERM:
+            raise Terminated(f"signal {signum}")
+        raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, _raise)
+    old_term = signal.signal(signal.SIGTERM, _raise)
+    old_int = signal.getsignal(signal.SIGINT)
+    if old_int is not signal.SIG_IGN:  # an ignored Ctrl-C (nohup, a background job) stays ignored
+        signal.signal(signal.SIGINT, _raise)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int if old_int is not None else signal.SIG_DFL)
 
 
 #: The parent of a :func:`die_with_parent` worker, as it was when the worker started.

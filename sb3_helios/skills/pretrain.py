@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import io
 import math
+import os
 import random
 import time
 import typing
@@ -31,7 +32,8 @@ import torch
 import yaml
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_torch_save, atomic_write_text
+from sb3_helios.common.io import atomic_torch_save, atomic_write_text, clean_stale_tmp
+from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
 from sb3_helios.skills.losses import LossConfig, reconstruction_loss, skill_loss
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig, resolve_obs_features
@@ -416,7 +418,32 @@ def _seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+def dataset_source(dataset: Any) -> str:
+    """How a checkpoint records its data for ``--resume``: a directory's absolute path, else the Minari id."""
+    if isinstance(dataset, (str, os.PathLike)):
+        path = Path(dataset).expanduser()
+        return str(path.resolve()) if path.exists() else os.fspath(dataset)
+    spec = getattr(dataset, "spec", None)
+    return str(getattr(spec, "dataset_id", None) or dataset)
+
+
+def checkpoint_dataset(ckpt: dict[str, Any]) -> str:
+    """The dataset a checkpoint was trained on (its ``dataset_source``; older ones: the Minari id)."""
+    source = ckpt.get("dataset_source") or ckpt.get("dataset_id")
+    if not source:
+        raise HeliosError("the checkpoint does not record its dataset; pass --dataset to resume")
+    return str(source)
+
+
+def resume_dataset(out_dir: str | Path) -> str | None:
+    """The dataset of the run in ``out_dir`` (for ``pretrain --resume`` without ``--dataset``); None without a checkpoint."""
+    path = Path(out_dir) / CHECKPOINT_NAME
+    return checkpoint_dataset(_load_checkpoint(path)) if path.is_file() else None
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
+    if isinstance(device, str):
+        device = check_device(device, allow_auto=False)
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError):
@@ -672,8 +699,9 @@ def pretrain(
             raise HeliosError(f"threads must be >= 1, not {threads}")
         torch.set_num_threads(int(threads))
     dev = _resolve_device(device)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise HeliosError(f"output path {str(out_dir)!r} exists and is not a directory")
+    # The shared validation path (sb3_helios.common.validate), before any file is read or made.
+    check_output_dir(out_dir, "--out")
+    seed = check_seed(seed)
 
     if config_kind(config) != "skill_model":
         raise HeliosError(
@@ -696,17 +724,21 @@ def pretrain(
         if seed is not None and int(seed) != int(ckpt["seed"]):
             raise HeliosError(f"--seed {seed} differs from the checkpoint's seed {ckpt['seed']}; drop --seed to resume")
         seed = int(ckpt["seed"])
+        if dataset is None:  # like config and seed, the data defaults to the run's own
+            dataset = checkpoint_dataset(ckpt)
     else:
+        if dataset is None:
+            raise HeliosError("no dataset: pass --dataset MINARI_ID_OR_DIR (a Minari id or a dataset directory)")
         existing = _run_files(out_dir)
         if existing and not force:
             raise HeliosError(
                 f"{str(out_dir)!r} already holds a pretraining run ({existing[0].name}); pass --resume to continue it or --force to overwrite it"
             )
-        stale = existing  # removed only once the config and the data have been checked
+        # Removed only once the config and the data have been checked; the old skill_model.pt stays
+        # until the new one replaces it (atomically), so a --force run cut short loses no model.
+        stale = [path for path in existing if path.name != MODEL_NAME]
         cfg = load_config(config)
         seed = 0 if seed is None else int(seed)
-        if seed < 0:
-            raise HeliosError(f"seed must be >= 0, not {seed}")
     if epochs is not None:
         if epochs < 1:
             raise HeliosError(f"epochs must be >= 1, not {epochs}")
@@ -714,7 +746,8 @@ def pretrain(
     n_epochs = cfg.optim.epochs
 
     horizon = cfg.net.horizon
-    episodes = load_episodes(dataset, cfg.data.obs_key, horizon, cfg.data.obs_dim, cfg.data.action_dim)
+    with dataset_read_errors(dataset):
+        episodes = load_episodes(dataset, cfg.data.obs_key, horizon, cfg.data.obs_dim, cfg.data.action_dim)
     if cfg.net.squash_actions:
         peak = max(float(np.abs(a).max()) for a in episodes.actions)
         if peak > 1.0 + 1e-5:
@@ -760,9 +793,10 @@ def pretrain(
     for path in stale:
         path.unlink()
     out_dir.mkdir(parents=True, exist_ok=True)
+    clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
     atomic_write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False), out_dir / CONFIG_NAME)
     extra = {"config": cfg.to_dict(), "seed": seed, "dataset_fingerprint": fingerprint,
-             "dataset_id": episodes.dataset_id}
+             "dataset_id": episodes.dataset_id, "dataset_source": dataset_source(dataset)}
 
     with _progress(progress) as bar:
         for epoch in range(start, n_epochs):
