@@ -163,6 +163,26 @@ def test_overlapping_clusters_are_not_merged():
         assert adjusted_rand_score(y, model.predict(X)) > 0.65
 
 
+def test_merge_margin_gives_hysteresis():
+    """A split worth ~0.05 nats per datum: born under no margin, merged by a 0.3 margin on a warm
+    refit, kept when only births pay the margin (``merge_margin=0``)."""
+    rng = np.random.default_rng(0)
+    y = np.repeat([0, 1], 3000)
+    X = rng.normal(0.0, 0.5, size=(6000, 2))
+    X[:, 0] += np.where(y == 0, -0.75, 0.75)
+    fresh = X + rng.normal(0.0, 0.01, size=X.shape)
+    base = DirichletProcessMixture(n_batches=2, component_margin=0.0, random_state=0).fit(X)
+    assert base.n_components_ == 2
+    counts = {}
+    for merge_margin in (None, 0.0):
+        model = DirichletProcessMixture.from_state(base.get_state())
+        model.set_params(component_margin=0.3, merge_margin=merge_margin)
+        counts[merge_margin] = model.partial_fit(fresh).n_components_
+    assert counts == {None: 1, 0.0: 2}
+    with pytest.raises(ValueError, match="merge_margin"):
+        DirichletProcessMixture(component_margin=0.1, merge_margin=0.2).fit(X)
+
+
 def test_empty_component_is_deleted():
     X, _ = seven_clusters(0)
     model = DirichletProcessMixture(n_batches=2, random_state=0).fit(X)

@@ -132,6 +132,9 @@ class DirichletProcessMixture:
     :param max_components: hard cap on the truncation level K.
     :param component_margin: nats per datum that every extra component must add to the ELBO
         (births must earn it, merges / deletes may lose less than it); 0 = plain ELBO.
+    :param merge_margin: nats per datum a merge or delete may lose (``None``: ``component_margin``).
+        Below ``component_margin`` the rule has hysteresis: a component must earn the full margin
+        to be born but is removed only when it is worth less than ``merge_margin``.
     :param birth: enable birth moves (at the start of each lap).
     :param birth_max_per_lap: birth proposals per lap (the move budget).
     :param birth_n_new: size K' of the fresh mixture fitted to a birth target's points.
@@ -160,6 +163,7 @@ class DirichletProcessMixture:
         batch_size: int = 25_000,
         max_components: int = 50,
         component_margin: float = 0.3,
+        merge_margin: float | None = None,
         birth: bool = True,
         birth_max_per_lap: int = 8,
         birth_n_new: int = 4,
@@ -184,6 +188,7 @@ class DirichletProcessMixture:
         self.batch_size = batch_size
         self.max_components = max_components
         self.component_margin = component_margin
+        self.merge_margin = merge_margin
         self.birth = birth
         self.birth_max_per_lap = birth_max_per_lap
         self.birth_n_new = birth_n_new
@@ -208,7 +213,7 @@ class DirichletProcessMixture:
     # ------------------------------------------------------------------ parameters
     _PARAM_NAMES = (
         "gamma0", "sF", "kappa", "nu", "n_laps", "n_batches", "batch_size", "max_components",
-        "component_margin", "birth", "birth_max_per_lap", "birth_n_new", "min_birth_atoms",
+        "component_margin", "merge_margin", "birth", "birth_max_per_lap", "birth_n_new", "min_birth_atoms",
         "birth_max_atoms", "birth_refine_passes", "merge", "merge_max_pairs", "delete", "delete_max_per_lap",
         "delete_max_frac", "shuffle", "warm_start", "random_state",
     )  # fmt: skip
@@ -241,6 +246,10 @@ class DirichletProcessMixture:
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
                 or not math.isfinite(v) or v < 0:
             raise bad("component_margin", "a finite number >= 0 (nats per datum)")
+        v = self.merge_margin
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating))
+                              or not math.isfinite(v) or not 0 <= v <= self.component_margin):
+            raise bad("merge_margin", "None or a finite number between 0 and component_margin (nats per datum)")
         for name, low in (("n_laps", 1), ("batch_size", 1), ("max_components", 1),
                           ("birth_max_per_lap", 0), ("birth_n_new", 2), ("min_birth_atoms", 2),
                           ("birth_max_atoms", 2), ("birth_refine_passes", 1),
@@ -500,6 +509,11 @@ class DirichletProcessMixture:
         """ELBO (total, in nats) every extra component must earn: margin x sample size."""
         return self.component_margin * self._n
 
+    def _merge_margin(self) -> float:
+        """ELBO (total, in nats) a merge or delete may lose: merge margin x sample size."""
+        margin = self.component_margin if self.merge_margin is None else self.merge_margin
+        return margin * self._n
+
     def _record(self, fit: _Fit, history: list) -> None:
         history.append((fit.elbo / self._n, fit.K))
 
@@ -568,7 +582,7 @@ class DirichletProcessMixture:
             return np.zeros((0, 2), dtype=np.int64)
         N, S1, S2, H = fit.totals()
         base = self._elbo(N, S1, S2, H, fit.order)
-        margin = self._margin()
+        margin = self._merge_margin()
         scores = []
         for j in range(K):
             for k in range(j + 1, K):
@@ -607,8 +621,8 @@ class DirichletProcessMixture:
             am = alive.copy()
             am[k] = False
             val = self._elbo(Nm[am], S1m[am], S2m[am], Hm[am], self._sorted_order(Nm[am]))
-            # one component fewer: the merge may lose up to the margin a birth must earn
-            if val > cur - self._margin():
+            # one component fewer: the merge may lose up to the merge margin (<= a birth's)
+            if val > cur - self._merge_margin():
                 cur, N, S1, S2, H, alive = val, Nm, S1m, S2m, Hm, am
                 used.update((int(j), int(k)))
                 accepted.append((p, int(j), int(k)))
@@ -667,7 +681,7 @@ class DirichletProcessMixture:
             # An empty component at the end of the sticks adds exactly 0 to the ELBO, so its
             # deletion is a tie up to rounding: break ties towards the smaller model.
             tie = mass < 1.0 and prop.elbo >= fit.elbo - 1e-10 * abs(fit.elbo)
-            if prop.elbo > fit.elbo - self._margin() or tie:
+            if prop.elbo > fit.elbo - self._merge_margin() or tie:
                 fit = prop
                 self._record(fit, history)
         return fit
