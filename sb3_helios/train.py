@@ -401,6 +401,24 @@ def check_zip(path: str | os.PathLike, fix: str = "pass an intact zip (a truncat
         raise HeliosError(f"model zip {str(path)!r} is damaged ({problem}); {fix}")
 
 
+def _grid_point_missing(run_dir: Path | None, num_timesteps: int, eval_calls: int, save_calls: int, n_envs: int) -> bool:
+    """Whether the run's evaluation or checkpoint at ``num_timesteps`` (a grid point) is missing: a run
+    stopped during that step's callbacks (issue 20), which :class:`SubtaskEvalCallback` and
+    :class:`AtomicCheckpointCallback` then make at the start of the resumed training."""
+    if run_dir is None or num_timesteps <= 0:
+        return False
+    calls = num_timesteps // n_envs
+    if save_calls > 0 and calls % save_calls == 0 and not (run_dir / f"{CHECKPOINT_PREFIX}_{num_timesteps}_steps.zip").is_file():
+        return True
+    if eval_calls > 0 and calls % eval_calls == 0:
+        npz = run_dir / "evaluations.npz"
+        if not npz.is_file():
+            return True
+        with np.load(npz) as evals:
+            return not len(evals["timesteps"]) or int(evals["timesteps"][-1]) < num_timesteps
+    return False
+
+
 def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] | None = None) -> Snapshot | None:
     """The intact saved model with the most agent steps in ``run_dir``: a checkpoint or ``<env>.zip``.
 
@@ -425,7 +443,9 @@ def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] |
         else:
             damaged.append(f"{final.name} ({problem})")
     chosen = None
-    for snapshot in sorted(candidates, key=lambda s: s.num_timesteps, reverse=True):
+    # Of two at the same step (a checkpoint and the save of an interrupt in that step's callbacks),
+    # the one with its replay buffer: resuming from it needs no refill.
+    for snapshot in sorted(candidates, key=lambda s: (s.num_timesteps, s.replay_buffer_path is not None), reverse=True):
         problem = zip_problem(snapshot.model_path)
         if problem is None:
             chosen = snapshot
@@ -625,6 +645,11 @@ class AtomicCheckpointCallback(CheckpointCallback):
     The buffer is written before the model, so a checkpoint zip implies its buffer is complete.
     """
 
+    def _on_training_start(self) -> None:
+        # --resume from a save on the grid whose checkpoint the interruption cut short: write it now.
+        if self.n_calls > 0 and self.n_calls % self.save_freq == 0 and not Path(self._checkpoint_path(extension="zip")).exists():
+            self._on_step()
+
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
             if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
@@ -698,6 +723,22 @@ class SubtaskEvalCallback(EvalCallback):
                 self.evaluations_subtasks = [list(r) for r in old["subtasks"]]
         if self.evaluations_results:
             self.best_mean_reward = float(max(np.mean(r) for r in self.evaluations_results))
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        # --resume keeps the run's grid (issue 20, fault injection): points after the resumed
+        # snapshot (a run killed past its last checkpoint) are trained again, so they are dropped
+        # rather than doubled; a point the interruption cut short (killed during its evaluation,
+        # or between its checkpoint and its evaluation) is evaluated now rather than lost.
+        kept = sum(1 for t in self.evaluations_timesteps if t <= self.num_timesteps)
+        if kept < len(self.evaluations_timesteps):
+            for name in ("evaluations_timesteps", "evaluations_results", "evaluations_length",
+                         "evaluations_successes", "evaluations_subtasks"):  # fmt: skip
+                setattr(self, name, getattr(self, name)[:kept])
+            self.best_mean_reward = float(max((np.mean(r) for r in self.evaluations_results), default=-np.inf))
+        last = self.evaluations_timesteps[-1] if self.evaluations_timesteps else -1
+        if self.eval_freq > 0 and self.n_calls > 0 and self.n_calls % self.eval_freq == 0 and last < self.num_timesteps:
+            self._on_step()
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)
@@ -995,7 +1036,11 @@ def plan_run(
         print(f"warning: -n {merged['n_timesteps']} env steps ends within the warm-up (learning_starts: "
               f"{starts * horizon} env steps), so the saved model is never trained; pass a larger -n or "
               "-params learning_starts:<fewer env steps>", file=sys.stderr)  # fmt: skip
-    if snapshot is not None and remaining <= 0:
+    eval_calls = env_steps_to_calls(int(eval_freq), horizon, rh.n_envs)
+    save_calls = env_steps_to_calls(int(save_freq), horizon, rh.n_envs)
+    if snapshot is not None and remaining <= 0 and not (
+        resume and remaining == 0 and _grid_point_missing(save_path, snapshot.num_timesteps, eval_calls, save_calls, rh.n_envs)
+    ):  # (a run stopped in its last step's callbacks resumes with no steps left: its last point is made)
         raise HeliosError(
             f"run {str(save_path)!r} is already at {snapshot.num_timesteps} of {rh.total_timesteps} agent steps "
             f"({merged['n_timesteps']} env steps); pass a larger -n to extend it"
@@ -1020,8 +1065,7 @@ def plan_run(
     return RunPlan(
         algo=algo, env_id=env_id, save_path=save_path, hyperparams=merged, resolved=rh,
         env_kwargs=resolved_env_kwargs, seed=seed, horizon=horizon, remaining=remaining,
-        eval_calls=env_steps_to_calls(int(eval_freq), horizon, rh.n_envs),
-        save_calls=env_steps_to_calls(int(save_freq), horizon, rh.n_envs),
+        eval_calls=eval_calls, save_calls=save_calls,
         args_record=args_record, skill_model=skill_model if model is None else None, model=model,
         replay_buffer=buffer if buffer is not None and buffer.is_file() else None,
         previous_eval=None if save_path is None else save_path / "evaluations.npz",

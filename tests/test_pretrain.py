@@ -117,6 +117,13 @@ def test_config_defaults_schedule_and_packaged_files():
     # the reference's schedule: the gap after a refit at epoch e is int(exp(4 e / 100))
     assert fits == list(range(19)) + [20, 22, 24, 26, 28, 31, 34, 37, 41, 46, 52, 60, 71, 88]
     assert defaults.loss.rec_loss == "nll" and load_config("kitchen").loss.rec_loss == "nll"
+    # Phase I's DPM: a birth earns 0.1 nats per datum, merges only when the ELBO rises (issue 16)
+    from sb3_helios.skills.pretrain import _fit_dpm
+
+    dpm_cfg = load_config("kitchen").dpm
+    assert (dpm_cfg.component_margin, dpm_cfg.merge_margin) == (0.1, 0.0)
+    fitted = _fit_dpm(None, np.random.default_rng(0).normal(size=(2000, 3)), dpm_cfg, seed=0)
+    assert (fitted.component_margin, fitted.merge_margin) == (0.1, 0.0)
     former = load_config({"dpm": {"refit_schedule": "dense_then_every"}})
     assert [e for e in range(100) if former.dpm.refits_after(e)] == list(range(19)) + list(range(19, 100, 6))
     # one epoch: one pass over the steps; the reference's: 50 passes of a loader of steps / (L + 1) windows

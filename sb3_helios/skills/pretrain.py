@@ -153,6 +153,11 @@ class DPMConfig:
         drawn by the epoch's gradient steps, as the reference; free) or ``"windows"`` (a fresh
         pass of the end-of-epoch encoder over the training windows).
     :param windows_per_epoch: with ``samples: windows``, how many windows (None: every one once).
+    :param component_margin: nats per datum a new DPM component must earn (``DirichletProcessMixture``);
+        Phase I's 0.1 with ``merge_margin`` 0 keeps the kitchen skill space at the paper's 6-8
+        components (the mixture's standalone default, 0.3 with no hysteresis, collapses to one
+        here, because the DPM term pulls the posteriors into the components it has).
+    :param merge_margin: nats per datum a merge or delete may lose (0: only when the ELBO rises).
     :param extra_kwargs: further keyword arguments of ``DirichletProcessMixture``.
     """
 
@@ -162,6 +167,8 @@ class DPMConfig:
     sF_later: float = 0.01
     n_laps: int = 2
     min_birth_atoms: int = 800
+    component_margin: float = 0.1
+    merge_margin: float | None = 0.0
     refit_schedule: str = "reference"
     refit_dense_epochs: int = 19
     refit_every: int = 6
@@ -372,6 +379,7 @@ def _fit_dpm(dpm: Any, z: np.ndarray, cfg: DPMConfig, seed: int) -> Any:
     if dpm is None:
         dpm = _dpm_class()(
             gamma0=cfg.gamma0, sF=cfg.sF, n_laps=cfg.n_laps, min_birth_atoms=cfg.min_birth_atoms,
+            component_margin=cfg.component_margin, merge_margin=cfg.merge_margin,
             random_state=seed, **cfg.extra_kwargs,
         )
         return dpm.fit(z)
