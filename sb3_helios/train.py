@@ -435,6 +435,7 @@ def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] |
             candidates.append(Snapshot(child, steps, buffer if buffer.is_file() else None))
     final = run_dir / f"{env_id}.zip"
     if final.is_file():
+        # Checked before its step count can be read; the loop below does not check it again.
         problem = zip_problem(final)
         if problem is None:
             steps = int(zip_data(final).get("num_timesteps", 0))
@@ -446,7 +447,7 @@ def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] |
     # Of two at the same step (a checkpoint and the save of an interrupt in that step's callbacks),
     # the one with its replay buffer: resuming from it needs no refill.
     for snapshot in sorted(candidates, key=lambda s: (s.num_timesteps, s.replay_buffer_path is not None), reverse=True):
-        problem = zip_problem(snapshot.model_path)
+        problem = None if snapshot.model_path == final else zip_problem(snapshot.model_path)
         if problem is None:
             chosen = snapshot
             break
