@@ -5,12 +5,26 @@ the difference of the two methods' means over seeds with a 95 % Welch confidence
 (seeds are few, 3-5, so a t interval, not a bootstrap, which would be too narrow there).
 :data:`PUBLISHED_SPIRL_CL` holds the published closed-loop SPIRL curve so our spirl can be set
 beside its own paper's level.
+
+The rest follows Agarwal et al. (2021), "Deep RL at the edge of the statistical precipice", with
+their library rliable (the ``report`` extra; imported only when a report asks for it):
+:func:`iqm_intervals` gives each method's interquartile mean over its runs (one run per seed,
+scored by its final evaluation) with a 95 % stratified-bootstrap confidence interval, and
+:func:`performance_profiles` the fraction of runs scoring above each threshold tau, drawn by
+:func:`plot_performance_profiles`. The benchmark has one task, so a stratum is all of a method's
+seeds. The bootstrap seed is fixed (:data:`BOOTSTRAP_SEED`): the same CSVs give the same report.
+At the benchmark's seed counts read them with care: with fewer than 4 runs the IQM *is* the mean
+(``trim_mean`` cuts ``int(n / 4)`` = 0 runs at each end), and with 2 or 3 runs the percentile
+interval is exactly [lowest run, highest run] (the resample that repeats the lowest run n times
+has probability (1/n)^n > 2.5 % there), a description of these seeds, not a population interval.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -105,3 +119,131 @@ def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000
         lines.append(f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) | "
                      f"{'–' if published is None else f'{published:.2f}'} | {g.difference:+.2f} {ci} | {g.verdict} |")
     return lines
+
+
+# --------------------------------------------------------------------------- rliable: IQM, bootstrap CIs, profiles
+#: Seed of every bootstrap in the report (rliable's resampling), so a report regenerates to the same numbers.
+BOOTSTRAP_SEED = 0
+#: Bootstrap resamples per interval. With the benchmark's 2-5 seeds there are at most 126 distinct
+#: resamples of a method's runs, so more would only repeat them.
+BOOTSTRAP_REPS = 2000
+#: The report's profile thresholds: every 0.05 subtasks from 0 to the number of tasks.
+PROFILE_STEPS_PER_TASK = 20
+
+
+def rliable_unavailable() -> str | None:
+    """Why rliable cannot be used here (None when it can): the report then says so and skips its section."""
+    try:
+        _rliable()
+    except Exception as exc:  # ImportError, or the TypeError arch < 8 raises on import under pandas 3
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def _rliable() -> tuple[Any, Any]:
+    from rliable import library, metrics
+
+    return library, metrics
+
+
+@contextlib.contextmanager
+def _bootstrap_seed(seed: int) -> Iterator[None]:
+    """Seed numpy's global RNG for the duration, then put its state back.
+
+    rliable's ``StratifiedBootstrap`` draws its resamples from ``np.random`` directly (its
+    ``random_state`` argument does not reach them, and ``create_performance_profile`` has none),
+    so a fixed global seed is what makes its intervals reproducible.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def _score_matrices(scores: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
+    """rliable's layout: one ``(runs, tasks)`` matrix per method; the benchmark has one task. Methods without runs are left out."""
+    return {name: np.asarray(values, dtype=np.float64).reshape(-1, 1) for name, values in scores.items() if len(values)}
+
+
+@dataclass(frozen=True)
+class IQMEstimate:
+    """Interquartile mean of one method's runs and its stratified-bootstrap confidence interval."""
+
+    n_runs: int
+    iqm: float
+    low: float
+    high: float
+
+    def text(self, digits: int = 2) -> str:
+        """``IQM [low, high]``; the IQM alone for a single run (a bootstrap of one run is that run)."""
+        if self.n_runs < 2:
+            return f"{self.iqm:.{digits}f}"
+        return f"{self.iqm:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+
+
+def iqm(values: Sequence[float]) -> float:
+    """Interquartile mean (rliable's ``aggregate_iqm``: the 25 % trimmed mean over all runs)."""
+    _, metrics = _rliable()
+    return float(metrics.aggregate_iqm(np.asarray(values, dtype=np.float64).reshape(-1, 1)))
+
+
+def iqm_intervals(scores: Mapping[str, Sequence[float]], level: float = 0.95, reps: int = BOOTSTRAP_REPS,
+                  seed: int = BOOTSTRAP_SEED) -> dict[str, IQMEstimate]:  # fmt: skip
+    """:class:`IQMEstimate` of each method's run scores (``{method: [score of each run]}``).
+
+    Percentile intervals of rliable's stratified bootstrap over runs, with a fixed seed. Methods
+    without runs are left out.
+    """
+    library, metrics = _rliable()
+    matrices = _score_matrices(scores)
+    with _bootstrap_seed(seed):
+        points, intervals = library.get_interval_estimates(
+            matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=level)
+    return {name: IQMEstimate(len(m), float(points[name][0]), float(intervals[name][0, 0]), float(intervals[name][1, 0]))
+            for name, m in matrices.items()}  # fmt: skip
+
+
+def profile_thresholds(n_tasks: int, steps_per_task: int = PROFILE_STEPS_PER_TASK) -> np.ndarray:
+    """Thresholds tau from 0 to ``n_tasks`` subtasks."""
+    return np.linspace(0.0, float(n_tasks), n_tasks * steps_per_task + 1)
+
+
+def _fraction_above(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    # rliable's score distribution (library.score_distributions: mean of scores > tau over runs and
+    # tasks), with every tau at once instead of np.vectorize's loop, which made the bootstrap slow.
+    return (np.asarray(scores).reshape(-1, 1) > np.asarray(taus).reshape(1, -1)).mean(axis=0)
+
+
+def performance_profiles(scores: Mapping[str, Sequence[float]], taus: Sequence[float] | np.ndarray, level: float = 0.95,
+                         reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED,
+                         ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
+    """Performance profiles (rliable's score distributions): for each method, the fraction of its runs
+    scoring strictly above each tau, and their ``(2, len(taus))`` stratified-bootstrap intervals."""
+    library, _ = _rliable()
+    taus = np.asarray(taus, dtype=np.float64)
+    with _bootstrap_seed(seed):
+        profiles, cis = library.create_performance_profile(
+            _score_matrices(scores), taus, custom_profile_func=_fraction_above, reps=reps, confidence_interval_size=level)
+    return ({k: np.asarray(v, dtype=np.float64) for k, v in profiles.items()},
+            {k: np.asarray(v, dtype=np.float64) for k, v in cis.items()})  # fmt: skip
+
+
+def plot_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis: Mapping[str, np.ndarray],
+                              taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], title: str) -> Any:  # fmt: skip
+    """Draw :func:`performance_profiles` on ``ax`` with ``rliable.plot_utils`` (a note on an empty axis)."""
+    if not profiles:
+        ax.text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(title, fontsize=10)
+        return ax
+    from rliable import plot_utils
+
+    plot_utils.plot_performance_profiles(
+        dict(profiles), taus, performance_profile_cis=dict(cis), ax=ax, colors={k: colours.get(k, "k") for k in profiles},
+        xticks=list(range(n_tasks + 1)), xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
+        ylabel=r"fraction of runs with score $> \tau$", labelsize="medium", ticklabelsize="medium", wrect=5, hrect=5)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper right", frameon=False)
+    return ax

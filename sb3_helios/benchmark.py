@@ -24,7 +24,7 @@ with its replay buffer; a run without one starts over. Layout of the bench folde
                                   run's evaluations.csv
     logs/                         one log per pretraining and per run (appended on resume)
     phase1/                       each prior's metrics.csv, phase1.png (loss and DPM clusters)
-    evaluations.csv, learning_curves.png, results.md
+    evaluations.csv, learning_curves.png, performance_profile.png, results.md
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_helios import bench_stats
 from sb3_helios.bench_stats import gap_table, method_gaps
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import (
@@ -971,13 +972,33 @@ def run_finished(run_dir: Path) -> bool:
         return False
 
 
+def published_run_finished(folder: Path, last_step: int) -> bool:
+    """Whether a run as ``bench/publish_learning.py`` commits it reached its budget.
+
+    That copy keeps the run's curve and ``config/args.yml`` but not train()'s folder (nor, for most
+    seeds, the final zip), so :func:`run_finished` cannot tell: it is finished when its curve reaches
+    the env-step budget its args.yml records.
+    """
+    try:
+        return last_step >= int(read_yaml(folder / "config" / "args.yml", "run arguments")["n_timesteps"])
+    except (HeliosError, KeyError, TypeError, ValueError):
+        return False
+
+
 def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:
     """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress)."""
     finished, in_progress, state = [], {}, {}
+    last: dict[tuple[str, int], int] = {}
+    for row in rows:
+        key = (row["method"], int(row["seed"]))
+        last[key] = max(last.get(key, 0), int(row["env_steps"]))
     for row in rows:
         key = (row["method"], int(row["seed"]))
         if key not in state:
-            state[key] = run_finished(run_dir_of(out / "runs" / key[0] / f"seed_{key[1]}", key[0]))
+            folder = out / "runs" / key[0] / f"seed_{key[1]}"
+            run_dir = run_dir_of(folder, key[0])
+            published = not run_dir.exists() and (folder / "config" / "args.yml").is_file()
+            state[key] = published_run_finished(folder, last[key]) if published else run_finished(run_dir)
         if state[key]:
             finished.append(row)
         else:
@@ -1060,6 +1081,43 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
         axes[0, 1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, handlelength=3.5)
     fig.suptitle("Learning curves: mean ± std over seeds (solid: deterministic, dashed: stochastic)", fontsize=10)
     return _save_figure(fig, path)
+
+
+def rliable_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], n_tasks: int, path: Path) -> list[str]:
+    """The report's rliable section (IQM and stratified-bootstrap CIs of each seed's last point) and its
+    performance-profile figure at ``path``; a note instead where rliable cannot be imported."""
+    lines = ["## IQM and 95 % stratified-bootstrap CIs (rliable)", ""]
+    missing = bench_stats.rliable_unavailable()
+    if missing is not None:
+        return lines + [f"Not computed: rliable does not import here ({missing}). "
+                        "`pip install -e \".[report]\"`, then `helios-sb3 bench --report-only --out <folder>`.", ""]  # fmt: skip
+    scores = {mode: {m: [float(r["mean_subtasks"]) for r in final_rows(rows, m, mode)] for m in methods} for mode in MODES}
+    estimates = {mode: bench_stats.iqm_intervals(scores[mode]) for mode in MODES}
+    taus = bench_stats.profile_thresholds(n_tasks)
+    fig, axes = _figure(11.0, 4.0, len(MODES))
+    colours = {m: f"C{i}" for i, m in enumerate(METHODS)}
+    for ax, mode in zip(axes[0], MODES):
+        profiles, cis = bench_stats.performance_profiles(scores[mode], taus)
+        bench_stats.plot_performance_profiles(ax, profiles, cis, taus, n_tasks, colours, f"{mode} policy")
+    fig.suptitle("Performance profiles: each seed's last point, 95 % stratified-bootstrap bands (rliable)", fontsize=10)
+    _save_figure(fig, path)
+    lines += [f"Each seed's run scored by its last point (the table above), in subtasks completed of {n_tasks} "
+              f"(rliable's normalised score is this divided by {n_tasks}): interquartile mean over seeds, with the 95 % "
+              f"percentile interval of rliable's stratified bootstrap over seeds ({bench_stats.BOOTSTRAP_REPS:,} resamples, "
+              f"seed {bench_stats.BOOTSTRAP_SEED}, so the same CSVs give the same numbers). At these seed counts: with fewer "
+              "than 4 seeds the IQM is the mean, and with 2 or 3 seeds the interval is [lowest seed, highest seed], a "
+              "description of these seeds, not a population interval (the Welch interval is the test of a difference); "
+              "one seed has no interval.", "",
+              "| method | seeds | IQM det. [95 % CI] | IQM stoch. [95 % CI] |", "|---|---:|---:|---:|"]  # fmt: skip
+    for method in methods:
+        shown = [estimates[mode].get(method) for mode in MODES]
+        runs = [e.n_runs for e in shown if e is not None]
+        if runs:
+            lines.append(_table_row([method, str(max(runs)), *("–" if e is None else e.text() for e in shown)]))
+    lines += ["", f"Performance profiles (`{path.name}`): the fraction of runs whose last point exceeds tau subtasks "
+              "(rliable's score distribution; at tau = 0, the runs that completed anything), with 95 % bootstrap bands.",
+              "", f"![performance profiles]({path.name})", ""]  # fmt: skip
+    return lines
 
 
 @dataclass
@@ -1166,7 +1224,7 @@ def _table_row(cells: Sequence[str]) -> str:
 
 def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping[str, str], n_timesteps: int,
                  eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset()) -> BenchResult:  # fmt: skip
-    """``evaluations.csv``, ``learning_curves.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
+    """``evaluations.csv``, ``learning_curves.png``, ``performance_profile.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
     out.mkdir(parents=True, exist_ok=True)
     all_rows = collect_rows(out)
     csv_path = out / "evaluations.csv"
@@ -1232,6 +1290,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
               f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
               "can be a lucky one.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
+    lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png")
     if {"helios", "spirl"} <= set(methods) and paper_tasks:
         gaps = [g for mode in reversed(MODES) for g in method_gaps(rows, "helios", "spirl", mode)]
         gap_lines = gap_table(gaps, "helios", "spirl")

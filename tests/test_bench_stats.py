@@ -1,12 +1,29 @@
-"""The benchmark report's comparison statistics: Welch interval, per-budget gaps, published SPIRL."""
+"""The benchmark report's statistics: Welch interval, per-budget gaps, published SPIRL, rliable's IQM and profiles."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import yaml
 from scipy import stats
 
-from sb3_helios.bench_stats import PUBLISHED_SPIRL_CL, gap_table, method_gaps, published_spirl, welch_interval
+from sb3_helios import bench_stats
+from sb3_helios.bench_stats import (
+    PUBLISHED_SPIRL_CL,
+    gap_table,
+    iqm,
+    iqm_intervals,
+    method_gaps,
+    performance_profiles,
+    profile_thresholds,
+    published_spirl,
+    welch_interval,
+)
+from sb3_helios.benchmark import read_rows, write_rows
+from sb3_helios.cli import main
+from sb3_helios.envs.kitchen import DEFAULT_TASKS
 
 
 def test_welch_interval_matches_scipy() -> None:
@@ -39,3 +56,126 @@ def test_published_spirl_curve() -> None:
     assert published_spirl(260_000) == pytest.approx(2.55)
     assert published_spirl(100_000) is None and published_spirl(2_000_000) is None
     assert sorted(PUBLISHED_SPIRL_CL) == list(PUBLISHED_SPIRL_CL)
+
+
+# --------------------------------------------------------------------------- rliable
+def test_iqm_is_the_mean_of_the_middle_half() -> None:
+    scores = [4.0, 0.0, 2.2, 0.4, 3.5, 1.1, 3.9, 2.0]  # sorted: 0, .4 | 1.1, 2, 2.2, 3.5 | 3.9, 4
+    assert iqm(scores) == pytest.approx((1.1 + 2.0 + 2.2 + 3.5) / 4)
+    assert iqm(scores) == pytest.approx(stats.trim_mean(scores, 0.25)) and iqm(scores) != pytest.approx(np.mean(scores))
+    assert iqm_intervals({"a": scores})["a"].iqm == pytest.approx(2.2)
+    assert iqm([1.0, 2.0, 6.0]) == pytest.approx(3.0)  # under 4 runs nothing is trimmed: the mean
+
+
+def test_few_seeds_give_the_range_of_the_seeds() -> None:
+    """2 and 3 seeds: the IQM is the mean, the 95 % interval [lowest, highest] seed; 1 seed: no interval."""
+    estimates = iqm_intervals({"two": [1.0, 3.0], "three": [0.5, 3.0, 1.0], "one": [2.5], "none": []})
+    assert set(estimates) == {"two", "three", "one"}
+    two, three, one = estimates["two"], estimates["three"], estimates["one"]
+    assert (two.n_runs, two.iqm, two.low, two.high) == (2, pytest.approx(2.0), pytest.approx(1.0), pytest.approx(3.0))
+    assert (three.iqm, three.low, three.high) == (pytest.approx(1.5), pytest.approx(0.5), pytest.approx(3.0))
+    assert (one.low, one.high) == (2.5, 2.5) and one.text() == "2.50" and two.text() == "2.00 [1.00, 3.00]"
+
+
+def _quantile_seeds(n: int) -> list[float]:
+    """n seeds spread as the quantiles of N(2, 0.5): the same population at every n."""
+    return list(2.0 + 0.5 * stats.norm.ppf((np.arange(n) + 0.5) / n))
+
+
+def test_the_interval_holds_the_iqm_narrows_with_seeds_and_is_a_bootstrap_of_the_iqm() -> None:
+    estimates = iqm_intervals({n: _quantile_seeds(n) for n in (5, 10, 40)})  # type: ignore[misc]
+    widths = []
+    for n, e in estimates.items():
+        assert e.low < e.iqm < e.high
+        widths.append(e.high - e.low)
+    assert widths[0] > widths[1] > widths[2] and widths[2] < 0.5 * widths[0]
+    # A plain percentile bootstrap of the trimmed mean over the 40 seeds gives the same interval.
+    seeds = np.array(_quantile_seeds(40))
+    draws = np.random.default_rng(1).integers(0, 40, size=(4000, 40))
+    reference = np.percentile([stats.trim_mean(seeds[i], 0.25) for i in draws], [2.5, 97.5])
+    assert (estimates[40].low, estimates[40].high) == pytest.approx(tuple(reference), abs=0.04)
+    assert 0.2 < widths[2] < 0.5  # about 2 * 1.96 * 0.5 / sqrt(40) times the IQM's efficiency, not 0 or the range
+
+
+def test_the_bootstrap_is_seeded_and_leaves_numpys_rng_alone() -> None:
+    scores = {"a": _quantile_seeds(10), "b": [0.1, 0.9, 2.0, 2.2, 3.1]}
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    first = iqm_intervals(scores)
+    assert (np.random.get_state()[1] == before).all()
+    assert iqm_intervals(scores) == first
+    other = iqm_intervals(scores, seed=bench_stats.BOOTSTRAP_SEED + 1)
+    assert (other["a"].low, other["a"].high) != (first["a"].low, first["a"].high)
+    taus = profile_thresholds(4)
+    assert np.array_equal(performance_profiles(scores, taus)[1]["a"], performance_profiles(scores, taus)[1]["a"])
+
+
+def test_performance_profile_is_the_fraction_of_runs_above_tau() -> None:
+    from rliable import library
+
+    taus = profile_thresholds(4)
+    assert taus[0] == 0.0 and taus[-1] == 4.0 and len(taus) == 81
+    scores = {"a": [0.5, 1.0, 2.5, 4.0], "b": [0.0, 0.0, 1.0, 3.0]}
+    profiles, cis = performance_profiles(scores, taus)
+    at = {tau: int(np.argmin(abs(taus - tau))) for tau in (0.0, 1.0, 2.0, 3.5, 4.0)}
+    a, b = profiles["a"], profiles["b"]
+    assert a[at[0.0]] == 1.0 and b[at[0.0]] == 0.5  # strictly above: a run with 0 subtasks is not above tau = 0
+    assert (a[at[1.0]], a[at[2.0]], a[at[3.5]], a[at[4.0]]) == (0.5, 0.5, 0.25, 0.0)
+    assert (b[at[1.0]], b[at[2.0]], b[at[3.5]]) == (0.25, 0.25, 0.0)
+    assert (performance_profiles(scores, [4.5, 10.0])[0]["a"] == 0).all()  # above the best run: nobody
+    assert np.all(np.diff(a) <= 0) and np.all(np.diff(b) <= 0)
+    for name, values in scores.items():  # rliable's own score distribution
+        assert np.allclose(profiles[name], library.score_distributions(np.array(values).reshape(-1, 1), taus))
+        low, high = cis[name]
+        assert cis[name].shape == (2, len(taus)) and np.all(low <= profiles[name] + 1e-12) and np.all(profiles[name] <= high + 1e-12)
+    assert cis["a"][0, at[2.0]] < 0.5 < cis["a"][1, at[2.0]]  # 4 runs: the band is wide
+
+
+def _published_bench(out: Path, finals: dict[str, list[float]], budget: int = 200_000) -> None:
+    """A bench folder as bench/publish_learning.py commits it: bench.yml, each run's curve and config/args.yml."""
+    out.mkdir(parents=True)
+    (out / "bench.yml").write_text(yaml.safe_dump({"tasks": list(DEFAULT_TASKS), "eval_tasks": list(DEFAULT_TASKS),
+                                                   "n_timesteps": budget, "eval_freq": 100_000, "eval_episodes": 10,
+                                                   "methods": list(finals), "seeds": [0, 1, 2, 3]}))  # fmt: skip
+    for method, values in finals.items():
+        for seed, final in enumerate(values):
+            folder = out / "runs" / method / f"seed_{seed}"
+            (folder / "config").mkdir(parents=True)
+            (folder / "config" / "args.yml").write_text(yaml.safe_dump({"n_timesteps": budget, "algo": method}))
+            write_rows([{"method": method, "seed": seed, "env_steps": step, "mode": mode, "mean_subtasks": value,
+                         "std_subtasks": 0.0, "success_rate": 0.0, "episodes": 10, "wall_time_s": 1.0}
+                        for step, value in ((0, 0.0), (100_000, final / 2), (budget, final))
+                        for mode in ("deterministic", "stochastic")], folder / "evaluations.csv")  # fmt: skip
+
+
+def test_the_report_has_the_rliable_section_and_the_profile(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    _published_bench(out, {"helios": [3.0, 3.5, 4.0, 1.0], "spirl": [1.0, 2.0]})
+    # A run whose curve stops short of its budget is in progress: not in the table, nor the profile.
+    curve = out / "runs" / "spirl" / "seed_1" / "evaluations.csv"
+    write_rows([r for r in read_rows(curve) if r["env_steps"] < 200_000], curve)
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "## IQM and 95 % stratified-bootstrap CIs (rliable)" in md and "![performance profiles](performance_profile.png)" in md
+    section = md.split("## IQM")[1].split("\n## ")[0]
+    assert "| helios | 4 | 3.25 [" in section  # IQM of 1, 3, 3.5, 4: mean of 3 and 3.5; the mean would be 2.88
+    assert "| spirl | 1 | 1.00 | 1.00 |" in section  # seed 1 unfinished: one run, no interval
+    assert "| helios | 4 | 200,000 | 2.88 ± 1.14 |" in md  # beside the mean ± std table (published runs count as finished)
+    assert "spirl seed 1 (last point 100,000 env steps)" in md
+    assert (out / "performance_profile.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    first = md
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    assert (out / "results.md").read_text() == first  # the fixed bootstrap seed: the report regenerates exactly
+
+
+def test_the_report_says_so_when_rliable_does_not_import(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken() -> None:
+        raise TypeError("deprecate_kwarg() missing 1 required positional argument: 'new_arg_name'")
+
+    monkeypatch.setattr(bench_stats, "_rliable", broken)
+    out = tmp_path / "bench"
+    _published_bench(out, {"helios": [3.0, 2.0]})
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "Not computed: rliable does not import here (TypeError: deprecate_kwarg()" in md and '.[report]' in md
+    assert "| helios | 2 | 200,000 | 2.50 ± 0.50 |" in md and not (out / "performance_profile.png").exists()
