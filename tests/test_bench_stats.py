@@ -85,7 +85,7 @@ def _quantile_seeds(n: int) -> list[float]:
 def test_the_interval_holds_the_iqm_narrows_with_seeds_and_is_a_bootstrap_of_the_iqm() -> None:
     estimates = iqm_intervals({n: _quantile_seeds(n) for n in (5, 10, 40)})  # type: ignore[misc]
     widths = []
-    for n, e in estimates.items():
+    for e in estimates.values():
         assert e.low < e.iqm < e.high
         widths.append(e.high - e.low)
     assert widths[0] > widths[1] > widths[2] and widths[2] < 0.5 * widths[0]
