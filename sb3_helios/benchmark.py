@@ -1106,8 +1106,8 @@ def rliable_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], n
               f"percentile interval of rliable's stratified bootstrap over seeds ({bench_stats.BOOTSTRAP_REPS:,} resamples, "
               f"seed {bench_stats.BOOTSTRAP_SEED}, so the same CSVs give the same numbers). At these seed counts: with fewer "
               "than 4 seeds the IQM is the mean, and with 2 or 3 seeds the interval is [lowest seed, highest seed], a "
-              "description of these seeds, not a population interval (the Welch interval is the test of a difference); "
-              "one seed has no interval.", "",
+              "description of these seeds, not a population interval (for helios against spirl, the Welch interval "
+              "below is the test); one seed has no interval.", "",
               "| method | seeds | IQM det. [95 % CI] | IQM stoch. [95 % CI] |", "|---|---:|---:|---:|"]  # fmt: skip
     for method in methods:
         shown = [estimates[mode].get(method) for mode in MODES]
