@@ -14,9 +14,10 @@ the final policy is evaluated too and recorded at the budget; a finished run fro
 rule gets that point from its final zip on the next invocation. The report's table and figure
 hold finished runs only; the others are listed as in progress.
 
-Runs go to worker processes. A run whose final zip holds its budget is not redone; any other run
-with a snapshot (a checkpoint, or the zip saved on Ctrl-C) resumes through ``train(resume=True)``
-with its replay buffer; a run without one starts over. Layout of the bench folder::
+Runs go to a backend (:mod:`sb3_helios.backends`: worker processes, Ray tasks or Slurm jobs),
+which decides where each resumable :func:`execute_run` executes. A run whose final zip holds its
+budget is not redone; any other run with a snapshot (a checkpoint, or the zip saved on Ctrl-C)
+resumes through ``train(resume=True)`` with its replay buffer; a run without one starts over. Layout of the bench folder::
 
     bench.yml                     the settings results depend on (checked on every invocation)
     priors/<prior>/               pretraining runs (skill_model.pt or flat_prior.pt, metrics.csv)
@@ -29,13 +30,11 @@ with its replay buffer; a run without one starts over. Layout of the bench folde
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import contextlib
 import csv
 import datetime
 import io
 import math
-import multiprocessing
 import os
 import shutil
 import time
@@ -54,9 +53,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import (
     atomic_path,
     atomic_write_text,
-    die_with_parent,
     exit_if_orphaned,
-    ignore_repeated_signals,
     yaml_safe,
 )
 from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir
@@ -676,6 +673,8 @@ def run_learning_benchmark(
     report_only: bool = False,
     refill: str = "policy",
     verbose: int = 1,
+    backend: str = "local",
+    backend_options: Mapping[str, Any] | None = None,
 ) -> BenchResult:
     """Run (or continue) the learning benchmark in ``out_dir`` and write its report; see the module docstring.
 
@@ -686,7 +685,7 @@ def run_learning_benchmark(
         ``keep_replay_buffers``, which a warm-up of ``learning_starts`` env steps refills before
         training resumes, with ``refill``'s actions; see :func:`sb3_helios.train.defer_training_to_refill`).
     :param dataset: Minari id or dataset directory for the pretraining and BC.
-    :param workers: parallel worker processes.
+    :param workers: parallel worker processes (``local``), or runs at a time on a local Ray instance.
     :param pretrain_epochs: epochs of every pretraining (None: the configs' 100).
     :param pretrain_overrides: pretraining config sections for every prior (``{"optim": {...}}``)
         and/or for one (``{"helios": {"dpm": {...}}}``).
@@ -702,6 +701,10 @@ def run_learning_benchmark(
     :param save_replay_buffer: save the replay buffer with each checkpoint (a faithful resume).
     :param keep_checkpoints: keep a finished run's intermediate checkpoints.
     :param report_only: write the report from the runs on disk; train nothing.
+    :param backend: where the runs execute, a name of :data:`sb3_helios.backends.BACKENDS`:
+        ``local`` (worker processes), ``ray`` (Ray tasks), ``slurm`` (Slurm jobs via submitit).
+    :param backend_options: the backend's own options (``{"address": "auto", "num_cpus": 2}`` for
+        ``ray``; ``{"partition": "gpu", "time": 600}`` for ``slurm``; see each backend class).
     """
     out = Path(out_dir)
     methods = list(dict.fromkeys(methods))
@@ -727,8 +730,15 @@ def run_learning_benchmark(
             raise HeliosError(f"the given {name} prior {path!r} does not exist")
     # The shared validation path (sb3_helios.common.validate): every input, before bench.yml or any
     # folder is written, so a refused call leaves nothing that a later call would have to repeat.
+    runner = None
     if not report_only:
         check_output_dir(out, "--out")
+        from sb3_helios.backends import make_backend
+
+        options = dict(backend_options or {})
+        if backend in ("local", "ray"):
+            options.setdefault("workers", int(workers))
+        runner = make_backend(backend, **options)
     device = check_device(device)
     for name, path in given.items():
         check_given_prior(name, path)
@@ -774,7 +784,7 @@ def run_learning_benchmark(
 
             ensure_default_dataset(progress=verbose >= 1)  # collected once if missing (a few minutes)
         outcomes, prior_paths = _schedule(
-            out, methods, seeds, n_timesteps, dataset_text, int(workers), pretrain_epochs, overrides, given, needed,
+            out, methods, seeds, n_timesteps, dataset_text, runner, pretrain_epochs, overrides, given, needed,
             per_method, train_kwargs, eval_kwargs, int(eval_freq), int(eval_episodes), int(checkpoint_freq),
             save_replay_buffer, keep_replay_buffers, keep_checkpoints, device, int(num_threads), verbose, refill,
         )  # fmt: skip
@@ -817,13 +827,14 @@ def check_given_prior(name: str, path: str) -> None:
                           "or a prior pretrained with the kitchen config")  # fmt: skip
 
 
-def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int, dataset: str, workers: int,
+def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int, dataset: str, backend: Any,
               pretrain_epochs: int | None, overrides: dict[str, Any], given: dict[str, str], needed: list[str],
               per_method: dict[str, dict[str, Any]], train_kwargs: dict[str, Any], eval_kwargs: dict[str, Any],
               eval_freq: int, eval_episodes: int, checkpoint_freq: int, save_replay_buffer: bool,
               keep_replay_buffers: bool, keep_checkpoints: bool, device: str, num_threads: int,
               verbose: int, refill: str) -> tuple[list[RunOutcome], dict[str, str]]:  # fmt: skip
-    """Pretrain what is missing, then train every unfinished run, ``workers`` jobs at a time."""
+    """What to run: the priors to pretrain and every unfinished run, handed to ``backend``, which decides where."""
+    out = out.resolve()  # the jobs may run in another working directory, or on another machine
     logs = out / "logs"
     prior_paths = {name: path for name, path in given.items() if name in needed}
     pretrain_jobs = []
@@ -857,92 +868,10 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
         finals = f", {final_points} to evaluate at their budget" if final_points else ""
         print(f"bench {out}: {len(specs) - len(todo)} of {len(specs)} runs finished earlier{finals}; "
               f"{len(pretrain_jobs)} prior(s) to pretrain, {len(todo) - final_points} run(s) to train "
-              f"with {workers} worker(s)")  # fmt: skip
-    if not todo:
-        return [outcomes[(s.method, s.seed)] for s in specs], prior_paths
-
-    waiting = list(todo)
-    futures: dict[cf.Future, Any] = {}
-    context = multiprocessing.get_context("spawn")  # torch and MuJoCo do not survive fork
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo) + len(pretrain_jobs)), mp_context=context,
-                                initializer=die_with_parent) as pool:
-
-        def submit_ready() -> None:
-            for spec in list(waiting):
-                prior = PRIOR_OF[spec.method]
-                if prior is None or prior in prior_paths:
-                    spec.prior = prior_paths.get(prior) if prior else None
-                    futures[pool.submit(execute_run, spec)] = spec
-                    waiting.remove(spec)
-                    if verbose >= 1:  # the pool may queue it behind a busy worker: "submitted", not "started"
-                        print(f"  {spec.method} seed {spec.seed}: submitted ({_stamp()}; follow it in {spec.log_path})",
-                              flush=True)  # fmt: skip
-
-        try:
-            for job in pretrain_jobs:
-                futures[pool.submit(execute_pretrain, job)] = job
-                if verbose >= 1:
-                    print(f"  prior {job.prior}: pretraining ({_stamp()}; follow it in {job.log_path})", flush=True)
-            submit_ready()
-            while futures:
-                done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-                for future in done:
-                    job = futures.pop(future)
-                    if isinstance(job, PretrainSpec):
-                        try:
-                            prior_paths[job.prior] = future.result()
-                            if verbose >= 1:
-                                print(f"  prior {job.prior}: {prior_paths[job.prior]}")
-                        except Exception as exc:  # the runs that need it are skipped, the others go on
-                            reason = f"pretraining the {job.prior} prior failed ({type(exc).__name__}: {exc}); see {job.log_path}"
-                            if verbose >= 1:
-                                print(f"  {reason}")
-                            for spec in [s for s in waiting if PRIOR_OF[s.method] == job.prior]:
-                                outcomes[(spec.method, spec.seed)] = RunOutcome(spec.method, spec.seed, "skipped",
-                                                                                spec.log_path, reason)  # fmt: skip
-                                waiting.remove(spec)
-                    else:
-                        try:
-                            result = future.result()
-                        except Exception as exc:  # a dead worker
-                            result = RunOutcome(job.method, job.seed, "failed", job.log_path, f"{type(exc).__name__}: {exc}")
-                        outcomes[(job.method, job.seed)] = result
-                        if verbose >= 1:
-                            extra = f" ({result.error}; see {result.log_path})" if result.error else f" in {result.elapsed_s:.0f} s"
-                            print(f"  {result.method} seed {result.seed}: {result.status}{extra}")
-                submit_ready()
-        except KeyboardInterrupt:
-            _stop_workers(pool)
-            raise
+              f"on {backend.describe()}")  # fmt: skip
+    if todo:
+        outcomes.update(backend.run(out, pretrain_jobs, todo, prior_paths, verbose))
     return [outcomes[(s.method, s.seed)] for s in specs], prior_paths
-
-
-def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
-    """On Ctrl-C or ``kill``: have every worker save its run, and wait for them.
-
-    A terminal's Ctrl-C reaches the workers too, but ``kill <pid>`` or ``kill -INT <pid>`` reaches
-    this process only, and ``timeout -s INT`` signals this process a moment before its group: so
-    the interrupt is always passed on (SIGTERM; a worker takes the first of the two signals and
-    ignores the rest while it saves, :func:`~sb3_helios.common.io.terminate_as_interrupt`). Further
-    signals to this process are ignored until the workers are done, so the wait is not cut short
-    (a cut-short wait left the workers saving into closed pipes, and lost their runs); only a Ctrl-C
-    after :data:`~sb3_helios.common.io.REPEAT_GRACE_S` stops waiting.
-    """
-    import signal
-    import threading
-
-    old: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        repeated = ignore_repeated_signals()  # a deliberate Ctrl-C after the grace period still stops the wait
-        old = {sig: signal.signal(sig, repeated) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        for child in multiprocessing.active_children():
-            with contextlib.suppress(OSError):
-                child.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 # --------------------------------------------------------------------------- the report

@@ -18,6 +18,11 @@ interrupted ones from their newest checkpoint (every --checkpoint-freq env steps
 saved on Ctrl-C) and rebuilds the report. The settings results depend on (dataset, tasks,
 evaluation, hyperparameters, pretraining) are kept in OUT/bench.yml and must be repeated.
 
+Backends (--backend; docs/scale_out.md): local runs --workers processes here; ray runs each
+run as a Ray task (pip install -e ".[ray]"); slurm submits each run as a Slurm job through
+submitit (pip install -e ".[slurm]"), requeued and resumed from its snapshot on timeout or
+preemption. On ray and slurm the bench folder must be on storage every node sees.
+
 Output in OUT: evaluations.csv (every evaluation point), learning_curves.png, results.md (final
 numbers beside the paper's), phase1/ (each prior's metrics and the loss / DPM-cluster curves),
 logs/ (one log per pretraining and run), runs/<method>/seed_<k>/ (RL Zoo run folders).
@@ -28,6 +33,8 @@ examples:
   helios-sb3 bench --prior-helios runs/skills/skill_model.pt --methods helios
   helios-sb3 bench --out bench/results/zero_shot --tasks microwave kettle "bottom burner" "light switch" \\
       --eval-tasks "slide cabinet" "hinge cabinet" "top burner" --methods helios spirl
+  helios-sb3 bench --backend ray --ray-address auto --ray-num-cpus 2 --out /shared/bench   # a Ray cluster
+  helios-sb3 bench --backend slurm --slurm-partition cpu --slurm-time 720 --out /shared/bench   # one Slurm job per run
   helios-sb3 bench -n 2000 --eval-freq 500 --eval-episodes 2 --pretrain-epochs 1 \\
       --pretrain-params optim.steps_per_epoch:5 -params learning_starts:200 bc.bc_epochs:1   # a smoke test
 """
@@ -51,7 +58,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--dataset", default="helios/kitchen-scripted-v2",
                         help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v2, collected if missing)")
     parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
-    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="parallel worker processes (default 2); with --backend ray, runs at a time on a local Ray instance")
+    parser.add_argument("--backend", default="local", metavar="{local,ray,slurm}",  # checked by the library
+                        help="where the runs execute: local worker processes (default), Ray tasks, Slurm jobs")
+    ray = parser.add_argument_group("--backend ray")
+    ray.add_argument("--ray-address", default=None, help="a running Ray cluster (auto, ray://HOST:10001); default: a local instance")
+    ray.add_argument("--ray-num-cpus", type=float, default=None, help="CPUs per run (default 1)")
+    ray.add_argument("--ray-num-gpus", type=float, default=None, help="GPUs per run (default 0)")
+    slurm = parser.add_argument_group("--backend slurm")
+    slurm.add_argument("--slurm-partition", default=None, help="Slurm partition (default: the cluster's)")
+    slurm.add_argument("--slurm-time", type=int, default=None, metavar="MINUTES",
+                       help="time limit per job (default 1440); a run that reaches it is saved and requeued")
+    slurm.add_argument("--slurm-cpus-per-task", type=int, default=None, help="CPUs per job (default 1)")
+    slurm.add_argument("--slurm-gpus-per-node", type=int, default=None, help="GPUs per job (default 0)")
+    slurm.add_argument("--slurm-mem-gb", type=float, default=None, help="memory per job in GB (default: the cluster's)")
+    slurm.add_argument("--slurm-cluster", default=None, metavar="{slurm,local}",
+                       help="slurm (default) or local: submitit's local executor, the same jobs on this machine")
+    slurm.add_argument("--slurm-params", nargs="+", default=None, metavar="KEY:VALUE",
+                       help="other Slurm parameters of submitit (qos:high account:rl constraint:avx2 ...)")
     parser.add_argument("--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)")
     parser.add_argument(
         "--pretrain-params", nargs="+", default=None, metavar="[PRIOR.]SECTION.KEY:VALUE",
@@ -90,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from sb3_helios.benchmark import parse_method_params, parse_pretrain_params, run_learning_benchmark
     from sb3_helios.train import int_like, parse_key_values
 
+    options = backend_options(args)
     priors = {"helios": args.prior_helios, "spirl": args.prior_spirl, "flat_prior": args.prior_flat}
     result = run_learning_benchmark(
         out_dir=args.out,
@@ -116,8 +142,26 @@ def run(args: argparse.Namespace) -> int:
         report_only=args.report_only,
         verbose=args.verbose,
         refill=args.refill,
+        backend=args.backend,
+        backend_options=options,
     )
     print(f"results: {result.results_md}\ncurves: {result.learning_curves}\nevaluations: {result.evaluations_csv}")
     for outcome in result.failed:
         print(f"{outcome.status}: {outcome.method} seed {outcome.seed}: {outcome.error} (log {outcome.log_path})")
     return 1 if result.failed else 0
+
+
+def backend_options(args: argparse.Namespace) -> dict[str, object]:
+    """The ``--ray-*`` / ``--slurm-*`` options given, as the chosen backend's keyword arguments (others refused)."""
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.train import parse_key_values
+
+    given = {k: v for k, v in vars(args).items() if k.startswith(("ray_", "slurm_")) and v is not None}
+    foreign = sorted(k for k in given if not k.startswith(f"{args.backend}_"))
+    if foreign:
+        flags = ", ".join("--" + k.replace("_", "-") for k in foreign)
+        raise HeliosError(f"{flags}: an option of --backend {foreign[0].split('_')[0]}, but this call runs --backend {args.backend}")
+    options = {k.split("_", 1)[1]: v for k, v in given.items()}
+    if "params" in options:
+        options["params"] = parse_key_values(options["params"], "--slurm-params")
+    return options

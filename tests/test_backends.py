@@ -1,0 +1,159 @@
+"""The benchmark's backends: one tiny grid (sac and flat_prior x 2 seeds, real kitchen) on each gives the same results.
+
+``local`` is the reference; ``ray`` runs on a local Ray instance, ``slurm`` through submitit's
+local executor. flat_prior needs its prior pretrained first, so each backend also runs a job
+that others wait for. The evaluation columns that depend on the computation only (everything
+but ``wall_time_s``) must be equal, and so must the final policies' weights.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from sb3_helios.benchmark import CSV_COLUMNS, read_rows, run_learning_benchmark
+from sb3_helios.train import zip_data
+
+ENV = "FrankaKitchen-v1"
+METHODS = ["sac", "flat_prior"]
+SEEDS = [0, 1]
+BUDGET, EVAL_FREQ = 200, 100
+#: Every column of evaluations.csv but the wall time: what the same seeds must reproduce anywhere.
+DETERMINISTIC = [c for c in CSV_COLUMNS if c != "wall_time_s"]
+TINY = {"learning_starts": 20, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+PRETRAIN = {"optim": {"steps_per_epoch": 3, "batch_size": 16}, "plots": {"enabled": False}}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def grid(out: Path, dataset: Path, **changes: Any) -> dict[str, Any]:
+    kwargs = dict(out_dir=out, methods=METHODS, seeds=SEEDS, n_timesteps=BUDGET, dataset=dataset, workers=2,
+                  pretrain_epochs=1, pretrain_overrides=PRETRAIN, eval_freq=EVAL_FREQ, eval_episodes=1,
+                  env_kwargs={"max_episode_steps": 30}, hyperparams={m: dict(TINY) for m in METHODS},
+                  checkpoint_freq=EVAL_FREQ, verbose=0)  # fmt: skip
+    kwargs.update(changes)
+    return kwargs
+
+
+def final_zip(out: Path, method: str, seed: int) -> Path:
+    return out / "runs" / method / f"seed_{seed}" / method / f"{ENV}_1" / f"{ENV}.zip"
+
+
+def deterministic_rows(out: Path) -> list[dict[str, Any]]:
+    return [{k: r[k] for k in DETERMINISTIC} for r in read_rows(out / "evaluations.csv")]
+
+
+def policy_weights(path: Path) -> dict[str, torch.Tensor]:
+    with zipfile.ZipFile(path) as archive:
+        return torch.load(io.BytesIO(archive.read("policy.pth")), map_location="cpu", weights_only=True)
+
+
+@pytest.fixture(scope="module")
+def local_grid(tmp_path_factory: pytest.TempPathFactory, kitchen_dataset) -> Path:
+    """The grid on the default backend: two worker processes."""
+    out = tmp_path_factory.mktemp("backend_local") / "bench"
+    result = run_learning_benchmark(**grid(out, kitchen_dataset.path))
+    assert [(o.method, o.seed, o.status) for o in result.runs] == [(m, s, "trained") for m in METHODS for s in SEEDS]
+    return out
+
+
+def assert_same_grid(out: Path, reference: Path) -> None:
+    rows = deterministic_rows(out)
+    assert rows == deterministic_rows(reference)
+    assert sorted({(r["method"], r["seed"], r["env_steps"]) for r in rows}) == sorted(
+        (m, s, k) for m in METHODS for s in SEEDS for k in (0, EVAL_FREQ, BUDGET))
+    assert all(r["wall_time_s"] >= 0 for r in read_rows(out / "evaluations.csv"))
+    for method in METHODS:
+        for seed in SEEDS:  # the same training, not only the same (often zero) subtask counts
+            mine, theirs = policy_weights(final_zip(out, method, seed)), policy_weights(final_zip(reference, method, seed))
+            assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine), (method, seed)
+    assert (out / "priors" / "flat_prior" / "flat_prior.pt").is_file() and (out / "results.md").is_file()
+
+
+def test_ray_backend_gives_the_local_backends_evaluations(local_grid: Path, tmp_path: Path, kitchen_dataset) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "bench"
+    result = run_learning_benchmark(**grid(out, kitchen_dataset.path, backend="ray", backend_options={"num_cpus": 1}))
+    assert [(o.method, o.seed, o.status) for o in result.runs] == [(m, s, "trained") for m in METHODS for s in SEEDS]
+    assert_same_grid(out, local_grid)
+    assert "Started a local Ray instance" not in (out / "logs" / "sac_seed0.log").read_text()  # the run's own output only
+
+
+def test_slurm_backend_through_submitits_local_executor(local_grid: Path, tmp_path: Path, kitchen_dataset) -> None:
+    pytest.importorskip("submitit")
+    out = tmp_path / "bench"
+    result = run_learning_benchmark(**grid(out, kitchen_dataset.path, backend="slurm",
+                                           backend_options={"cluster": "local", "time": 10, "poll_s": 0.5}))  # fmt: skip
+    assert [(o.method, o.seed, o.status) for o in result.runs] == [(m, s, "trained") for m in METHODS for s in SEEDS]
+    assert_same_grid(out, local_grid)
+    assert len(list((out / "slurm").glob("*_result.pkl"))) == len(METHODS) * len(SEEDS) + 1  # one job per run and prior
+
+
+def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tmp_path: Path, kitchen_dataset) -> None:
+    """SIGINT to the bench once one run has finished and others have evaluated: the running runs are saved
+    (``ray.cancel``), the next call skips the finished run, resumes the saved ones and trains the rest."""
+    pytest.importorskip("ray")
+    out, budget, freq = tmp_path / "bench", 1500, 300
+    params = [f"{k}:{v}" for k, v in TINY.items()]
+    command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--backend", "ray", "--workers", "2", "--out", str(out),
+               "--methods", *METHODS, "--seeds", *map(str, SEEDS), "-n", str(budget), "--dataset", str(kitchen_dataset.path),
+               "--eval-freq", str(freq), "--eval-episodes", "1", "--checkpoint-freq", str(freq), "--env-kwargs",
+               "max_episode_steps:30", "--pretrain-epochs", "1", "--pretrain-params", "optim.steps_per_epoch:3",
+               "optim.batch_size:16", "plots.enabled:False", "--verbose", "0", "-params", *params]  # fmt: skip
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    runs = [(m, s) for m in METHODS for s in SEEDS]
+
+    def points(method: str, seed: int) -> list[int]:
+        return sorted({r["env_steps"] for r in read_rows(out / "runs" / method / f"seed_{seed}" / "evaluations.csv")})
+
+    def finished() -> list[tuple[str, int]]:
+        return [r for r in runs if points(*r) and points(*r)[-1] == budget and final_zip(out, *r).is_file()]
+
+    try:
+        deadline = time.monotonic() + 240
+        # One run finished, another past its first evaluation point and still training.
+        while not (finished() and any(0 < points(*r)[-1] < budget for r in runs if points(*r) and r not in finished())):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+            time.sleep(0.1)
+        done_before = finished()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr[-3000:]
+    saved = {r: zip_data(final_zip(out, *r))["num_timesteps"] for r in runs if r not in done_before and final_zip(out, *r).is_file()}
+    assert saved and all(0 < steps < budget for steps in saved.values()), saved  # interrupted, saved with its steps
+    for method, seed in saved:
+        run_dir = final_zip(out, method, seed).parent
+        assert (run_dir / "replay_buffer.pkl").is_file()
+        assert "Interrupted: saved" in (out / "logs" / f"{method}_seed{seed}.log").read_text()
+    stamps = {r: final_zip(out, *r).stat().st_mtime_ns for r in done_before}
+    rows_before = {r: read_rows(out / "runs" / r[0] / f"seed_{r[1]}" / "evaluations.csv") for r in runs}
+
+    result = run_learning_benchmark(**grid(out, kitchen_dataset.path, n_timesteps=budget, eval_freq=freq,
+                                           checkpoint_freq=freq, backend="ray"))  # the same settings as the command's
+    statuses = {(o.method, o.seed): o.status for o in result.runs}
+    assert statuses == {r: "done" if r in done_before else "resumed" if r in saved else "trained" for r in runs}
+    for r in runs:
+        assert points(*r) == list(range(0, budget + 1, freq))
+        rows = read_rows(out / "runs" / r[0] / f"seed_{r[1]}" / "evaluations.csv")
+        kept = [row for row in rows_before[r] if r in done_before or row["env_steps"] <= saved.get(r, -1)]
+        assert kept and rows[: len(kept)] == kept or r not in saved and r not in done_before, r  # kept as written
+        assert zip_data(final_zip(out, *r))["num_timesteps"] == budget
+    for r, stamp in stamps.items():
+        assert final_zip(out, *r).stat().st_mtime_ns == stamp  # the finished run was not touched
