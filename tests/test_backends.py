@@ -23,6 +23,7 @@ import pytest
 import torch
 
 from sb3_helios.benchmark import CSV_COLUMNS, read_rows, run_learning_benchmark
+from sb3_helios.cli import main
 from sb3_helios.train import zip_data
 
 ENV = "FrankaKitchen-v1"
@@ -31,7 +32,8 @@ SEEDS = [0, 1]
 BUDGET, EVAL_FREQ = 200, 100
 #: Every column of evaluations.csv but the wall time: what the same seeds must reproduce anywhere.
 DETERMINISTIC = [c for c in CSV_COLUMNS if c != "wall_time_s"]
-TINY = {"learning_starts": 20, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+TINY = {"learning_starts": 20, "batch_size": 16, "buffer_size": 2000, "train_freq": 10,
+        "policy_kwargs": "dict(net_arch=[32, 32])"}  # fmt: skip
 PRETRAIN = {"optim": {"steps_per_epoch": 3, "batch_size": 16}, "plots": {"enabled": False}}
 
 
@@ -107,7 +109,7 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
     """SIGINT to the bench once one run has finished and others have evaluated: the running runs are saved
     (``ray.cancel``), the next call skips the finished run, resumes the saved ones and trains the rest."""
     pytest.importorskip("ray")
-    out, budget, freq = tmp_path / "bench", 1500, 300
+    out, budget, freq = tmp_path / "bench", 600, 200
     params = [f"{k}:{v}" for k, v in TINY.items()]
     command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--backend", "ray", "--workers", "2", "--out", str(out),
                "--methods", *METHODS, "--seeds", *map(str, SEEDS), "-n", str(budget), "--dataset", str(kitchen_dataset.path),
@@ -125,7 +127,7 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
 
     try:
         deadline = time.monotonic() + 240
-        # One run finished, another past its first evaluation point and still training.
+        # One run finished, another past its first evaluation point after the one before training, and still training.
         while not (finished() and any(0 < points(*r)[-1] < budget for r in runs if points(*r) and r not in finished())):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
             time.sleep(0.1)
@@ -157,3 +159,79 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
         assert zip_data(final_zip(out, *r))["num_timesteps"] == budget
     for r, stamp in stamps.items():
         assert final_zip(out, *r).stat().st_mtime_ns == stamp  # the finished run was not touched
+
+
+def test_a_slurm_job_signalled_before_its_time_limit_saves_its_run_and_is_requeued(tmp_path: Path, kitchen_dataset) -> None:
+    """USR2 (Slurm's timeout / preemption signal) mid-run: the job saves, submitit requeues it, the new job resumes."""
+    pytest.importorskip("submitit")
+    import threading
+
+    out, budget, freq = tmp_path / "bench", 600, 200
+    results: dict[str, Any] = {}
+    kwargs = grid(out, kitchen_dataset.path, methods=["sac"], seeds=[0], n_timesteps=budget, eval_freq=freq,
+                  checkpoint_freq=freq, backend="slurm", backend_options={"cluster": "local", "time": 10, "poll_s": 0.5})  # fmt: skip
+    driver = threading.Thread(target=lambda: results.update(result=run_learning_benchmark(**kwargs)), daemon=True)
+    driver.start()
+    curve = out / "runs" / "sac" / "seed_0" / "evaluations.csv"
+    deadline = time.monotonic() + 240
+    while not any(0 < r["env_steps"] < budget for r in read_rows(curve)):
+        assert driver.is_alive() and time.monotonic() < deadline, results
+        time.sleep(0.1)
+    rows_before = read_rows(curve)
+    tasks = [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and _is_job_of(p, out)]
+    assert len(tasks) == 1, tasks
+    os.kill(tasks[0], signal.SIGUSR2)
+    driver.join(timeout=300)
+    assert [(o.method, o.status) for o in results["result"].runs] == [("sac", "resumed")]
+    log = (out / "logs" / "sac_seed0.log").read_text()
+    assert "Interrupted: saved" in log and f"sac seed 0: resuming to {budget} env steps" in log
+    assert any("Requeued job" in f.read_text() for f in (out / "slurm").glob("*_log.*"))  # submitit's own requeue
+    rows = read_rows(curve)
+    assert sorted({r["env_steps"] for r in rows}) == list(range(0, budget + 1, freq))
+    assert rows[: len(rows_before)] == rows_before  # nothing written before the signal is lost or recomputed
+    assert zip_data(final_zip(out, "sac", 0))["num_timesteps"] == budget
+
+
+def _is_job_of(proc: Path, out: Path) -> bool:
+    """Whether ``proc`` is a submitit job process (not its controller) of the bench folder ``out``."""
+    try:
+        command = (proc / "cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"submitit.core._submit" in command and any(str(out.resolve()).encode() in part for part in command)
+
+
+@pytest.mark.parametrize(("options", "expected"), [
+    (["--backend", "dask"], "unknown --backend 'dask'; choose one of: local, ray, slurm"),
+    (["--ray-address", "auto"], "--ray-address: an option of --backend ray, but this call runs --backend local"),
+    (["--backend", "ray", "--slurm-time", "60"], "--slurm-time: an option of --backend slurm, but this call runs --backend ray"),
+    (["--backend", "ray", "--ray-num-cpus", "0"], "--ray-num-cpus must be > 0"),
+    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"], "Unknown argument 'qos_level'"),
+    (["--backend", "slurm", "--slurm-cluster", "pbs"], "unknown --slurm-cluster 'pbs'; use slurm or local"),
+    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-time", "0"], "--slurm-time must be a whole number >= 1"),
+])  # fmt: skip
+def test_bad_backend_input_is_one_line_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                       options: list[str], expected: str) -> None:  # fmt: skip
+    if "slurm" in options:
+        pytest.importorskip("submitit")
+    if "ray" in options:
+        pytest.importorskip("ray")
+    out = tmp_path / "bench"
+    capsys.readouterr()
+    assert main(["bench", "--out", str(out), "--methods", "sac", "-n", "100", *options]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0], err
+    assert not out.exists()  # refused before any folder or bench.yml is made
+
+
+@pytest.mark.parametrize(("backend", "package", "extra"), [("ray", "ray", "ray"), ("slurm", "submitit", "slurm")])
+def test_a_backend_without_its_package_names_the_extra(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                       monkeypatch: pytest.MonkeyPatch, backend: str, package: str,
+                                                       extra: str) -> None:  # fmt: skip
+    monkeypatch.setitem(sys.modules, package, None)  # `import ray` / `import submitit` now fails as if not installed
+    monkeypatch.delitem(sys.modules, f"sb3_helios.backends.{backend}", raising=False)
+    capsys.readouterr()
+    assert main(["bench", "--out", str(tmp_path / "bench"), "--methods", "sac", "-n", "100", "--backend", backend]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f'error: --backend {backend} needs {package}, which is not installed: pip install -e ".[{extra}]" '
+                   f"(or pip install {package})"]  # fmt: skip

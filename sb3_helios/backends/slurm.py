@@ -71,6 +71,7 @@ class SlurmBackend(Backend):
     :param cpus_per_task: CPUs per job; ``gpus_per_node``, ``mem_gb``: GPUs and memory per job.
     :param cluster: ``slurm``, or ``local`` (submitit's local executor, on this machine).
     :param params: other submitit / Slurm parameters, ``{"qos": "high", "account": "rl"}`` (``slurm_<key>``).
+    :param max_timeouts: how often a job that reaches its time limit is requeued (preemptions are not counted).
     :param poll_s: seconds between job-state polls.
     """
 
@@ -78,17 +79,17 @@ class SlurmBackend(Backend):
 
     def __init__(self, partition: str | None = None, time: int = 1440, cpus_per_task: int = 1, gpus_per_node: int = 0,
                  mem_gb: float | None = None, cluster: str = "slurm", params: dict[str, Any] | None = None,
-                 poll_s: float = 10.0) -> None:  # fmt: skip
+                 max_timeouts: int = 3, poll_s: float = 10.0) -> None:  # fmt: skip
         if cluster not in CLUSTERS:
             raise HeliosError(f"unknown --slurm-cluster {cluster!r}; use {' or '.join(CLUSTERS)}")
         if cluster == "slurm" and shutil.which("sbatch") is None:
             raise HeliosError("--backend slurm: no Slurm here (sbatch not found); submit from a Slurm login node, "
                               "or pass --slurm-cluster local to run the jobs on this machine")  # fmt: skip
         for flag, value, low in (("--slurm-time", time, 1), ("--slurm-cpus-per-task", cpus_per_task, 1),
-                                 ("--slurm-gpus-per-node", gpus_per_node, 0)):  # fmt: skip
+                                 ("--slurm-gpus-per-node", gpus_per_node, 0), ("--slurm-max-timeouts", max_timeouts, 0)):  # fmt: skip
             if not (float(value) == int(value) and int(value) >= low):
                 raise HeliosError(f"{flag} must be a whole number >= {low}; got {value}")
-        self.cluster, self.poll_s = cluster, float(poll_s)
+        self.cluster, self.poll_s, self.max_timeouts = cluster, float(poll_s), int(max_timeouts)
         self.parameters: dict[str, Any] = {
             "name": "helios-bench", "timeout_min": int(time),
             "cpus_per_task": int(cpus_per_task), "gpus_per_node": int(gpus_per_node),
@@ -100,7 +101,8 @@ class SlurmBackend(Backend):
         self._executor: Any = None
 
     def _make_executor(self, folder: Path) -> Any:
-        executor = submitit.AutoExecutor(folder=folder, cluster=self.cluster)
+        executor = submitit.AutoExecutor(folder=folder, cluster=self.cluster, slurm_max_num_timeout=self.max_timeouts,
+                                         local_max_num_timeout=self.max_timeouts)  # fmt: skip
         try:
             executor.update_parameters(**self.parameters)
         except (NameError, AssertionError, TypeError, ValueError) as exc:

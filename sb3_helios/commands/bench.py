@@ -75,6 +75,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     slurm.add_argument("--slurm-mem-gb", type=float, default=None, help="memory per job in GB (default: the cluster's)")
     slurm.add_argument("--slurm-cluster", default=None, metavar="{slurm,local}",
                        help="slurm (default) or local: submitit's local executor, the same jobs on this machine")
+    slurm.add_argument("--slurm-max-timeouts", type=int, default=None,
+                       help="requeues of a job that reaches --slurm-time (default 3; preemptions are not counted)")
     slurm.add_argument("--slurm-params", nargs="+", default=None, metavar="KEY:VALUE",
                        help="other Slurm parameters of submitit (qos:high account:rl constraint:avx2 ...)")
     parser.add_argument("--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)")
