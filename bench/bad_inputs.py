@@ -198,6 +198,12 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
                                                     "100", "--prior-flat", str(f["prior"])]),  # fmt: skip
         ("bench", "unknown --pretrain-params key", ["bench", "--out", str(work / "b6"), "--methods", "spirl", "-n", "100",
                                                     "--pretrain-params", "optim.batchsize:8"]),  # fmt: skip
+        ("bench", "unknown --backend", bench + ["--backend", "dask"]),
+        ("bench", "a --ray-* option with --backend local", bench + ["--ray-address", "auto"]),
+        ("bench", "--ray-num-cpus 0", bench + ["--backend", "ray", "--ray-num-cpus", "0"]),
+        ("bench", "--backend slurm without Slurm", bench + ["--backend", "slurm"]),
+        ("bench", "an unknown --slurm-params key", bench + ["--backend", "slurm", "--slurm-cluster", "local",
+                                                            "--slurm-params", "qos_level:high"]),  # fmt: skip
         ("collect", "negative seed", ["collect", "--out", str(work / "c1"), "--seed", "-1"]),
     ]
 

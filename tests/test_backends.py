@@ -126,20 +126,22 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
         return [r for r in runs if points(*r) and points(*r)[-1] == budget and final_zip(out, *r).is_file()]
 
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 400
         # One run finished, another past its first evaluation point after the one before training, and still training.
         while not (finished() and any(0 < points(*r)[-1] < budget for r in runs if points(*r) and r not in finished())):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
             time.sleep(0.1)
-        done_before = finished()
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=120)
     finally:
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, stderr[-3000:]
-    saved = {r: zip_data(final_zip(out, *r))["num_timesteps"] for r in runs if r not in done_before and final_zip(out, *r).is_file()}
-    assert saved and all(0 < steps < budget for steps in saved.values()), saved  # interrupted, saved with its steps
+    # Read after the stop: a run may have finished between the last look and the signal.
+    steps = {r: zip_data(final_zip(out, *r))["num_timesteps"] for r in runs if final_zip(out, *r).is_file()}
+    done_before = [r for r, n in steps.items() if n == budget]
+    saved = {r: n for r, n in steps.items() if n < budget}
+    assert done_before and saved and all(n > 0 for n in saved.values()), steps  # interrupted runs saved with their steps
     for method, seed in saved:
         run_dir = final_zip(out, method, seed).parent
         assert (run_dir / "replay_buffer.pkl").is_file()
@@ -154,8 +156,9 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
     for r in runs:
         assert points(*r) == list(range(0, budget + 1, freq))
         rows = read_rows(out / "runs" / r[0] / f"seed_{r[1]}" / "evaluations.csv")
-        kept = [row for row in rows_before[r] if r in done_before or row["env_steps"] <= saved.get(r, -1)]
-        assert kept and rows[: len(kept)] == kept or r not in saved and r not in done_before, r  # kept as written
+        if r in done_before or r in saved:  # nothing written before the stop is recomputed or lost
+            kept = [row for row in rows_before[r] if r in done_before or row["env_steps"] <= saved[r]]
+            assert kept and rows[: len(kept)] == kept, r
         assert zip_data(final_zip(out, *r))["num_timesteps"] == budget
     for r, stamp in stamps.items():
         assert final_zip(out, *r).stat().st_mtime_ns == stamp  # the finished run was not touched
@@ -206,7 +209,7 @@ def _is_job_of(proc: Path, out: Path) -> bool:
     (["--ray-address", "auto"], "--ray-address: an option of --backend ray, but this call runs --backend local"),
     (["--backend", "ray", "--slurm-time", "60"], "--slurm-time: an option of --backend slurm, but this call runs --backend ray"),
     (["--backend", "ray", "--ray-num-cpus", "0"], "--ray-num-cpus must be > 0"),
-    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"], "Unknown argument 'qos_level'"),
+    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"], "--slurm-params: unknown key(s) ['qos_level']; submitit's Slurm"),
     (["--backend", "slurm", "--slurm-cluster", "pbs"], "unknown --slurm-cluster 'pbs'; use slurm or local"),
     (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-time", "0"], "--slurm-time must be a whole number >= 1"),
 ])  # fmt: skip

@@ -89,6 +89,10 @@ class SlurmBackend(Backend):
                                  ("--slurm-gpus-per-node", gpus_per_node, 0), ("--slurm-max-timeouts", max_timeouts, 0)):  # fmt: skip
             if not (float(value) == int(value) and int(value) >= low):
                 raise HeliosError(f"{flag} must be a whole number >= {low}; got {value}")
+        valid = sorted(submitit.SlurmExecutor._valid_parameters())  # submitit's own list of Slurm parameters
+        unknown = sorted(set(params or {}) - set(valid))
+        if unknown:
+            raise HeliosError(f"--slurm-params: unknown key(s) {unknown}; submitit's Slurm parameters: {', '.join(valid)}")
         self.cluster, self.poll_s, self.max_timeouts = cluster, float(poll_s), int(max_timeouts)
         self.parameters: dict[str, Any] = {
             "name": "helios-bench", "timeout_min": int(time),
