@@ -17,7 +17,8 @@ hold finished runs only; the others are listed as in progress.
 Runs go to a backend (:mod:`sb3_helios.backends`: worker processes, Ray tasks or Slurm jobs),
 which decides where each resumable :func:`execute_run` executes. A run whose final zip holds its
 budget is not redone; any other run with a snapshot (a checkpoint, or the zip saved on Ctrl-C)
-resumes through ``train(resume=True)`` with its replay buffer; a run without one starts over. Layout of the bench folder::
+resumes through ``train(resume=True)`` with its replay buffer; a run without one starts over.
+Layout of the bench folder::
 
     bench.yml                     the settings results depend on (checked on every invocation)
     priors/<prior>/               pretraining runs (skill_model.pt or flat_prior.pt, metrics.csv)

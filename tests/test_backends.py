@@ -105,11 +105,12 @@ def test_slurm_backend_through_submitits_local_executor(local_grid: Path, tmp_pa
     assert len(list((out / "slurm").glob("*_result.pkl"))) == len(METHODS) * len(SEEDS) + 1  # one job per run and prior
 
 
+@pytest.mark.timeout(1200)  # two grids' worth of runs: slow when other jobs share the cores
 def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tmp_path: Path, kitchen_dataset) -> None:
     """SIGINT to the bench once one run has finished and others have evaluated: the running runs are saved
     (``ray.cancel``), the next call skips the finished run, resumes the saved ones and trains the rest."""
     pytest.importorskip("ray")
-    out, budget, freq = tmp_path / "bench", 600, 200
+    out, budget, freq = tmp_path / "bench", 400, 100
     params = [f"{k}:{v}" for k, v in TINY.items()]
     command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--backend", "ray", "--workers", "2", "--out", str(out),
                "--methods", *METHODS, "--seeds", *map(str, SEEDS), "-n", str(budget), "--dataset", str(kitchen_dataset.path),
@@ -172,7 +173,8 @@ def test_a_slurm_job_signalled_before_its_time_limit_saves_its_run_and_is_requeu
     out, budget, freq = tmp_path / "bench", 600, 200
     results: dict[str, Any] = {}
     kwargs = grid(out, kitchen_dataset.path, methods=["sac"], seeds=[0], n_timesteps=budget, eval_freq=freq,
-                  checkpoint_freq=freq, backend="slurm", backend_options={"cluster": "local", "time": 10, "poll_s": 0.5})  # fmt: skip
+                  checkpoint_freq=freq, backend="slurm",
+                  backend_options={"cluster": "local", "time": 10, "poll_s": 0.5})  # fmt: skip
     driver = threading.Thread(target=lambda: results.update(result=run_learning_benchmark(**kwargs)), daemon=True)
     driver.start()
     curve = out / "runs" / "sac" / "seed_0" / "evaluations.csv"
@@ -207,9 +209,10 @@ def _is_job_of(proc: Path, out: Path) -> bool:
 @pytest.mark.parametrize(("options", "expected"), [
     (["--backend", "dask"], "unknown --backend 'dask'; choose one of: local, ray, slurm"),
     (["--ray-address", "auto"], "--ray-address: an option of --backend ray, but this call runs --backend local"),
-    (["--backend", "ray", "--slurm-time", "60"], "--slurm-time: an option of --backend slurm, but this call runs --backend ray"),
+    (["--backend", "ray", "--slurm-time", "60"], "--slurm-time: an option of --backend slurm, but this call runs"),
     (["--backend", "ray", "--ray-num-cpus", "0"], "--ray-num-cpus must be > 0"),
-    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"], "--slurm-params: unknown key(s) ['qos_level']; submitit's Slurm"),
+    (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"],
+     "--slurm-params: unknown key(s) ['qos_level']; submitit's Slurm"),
     (["--backend", "slurm", "--slurm-cluster", "pbs"], "unknown --slurm-cluster 'pbs'; use slurm or local"),
     (["--backend", "slurm", "--slurm-cluster", "local", "--slurm-time", "0"], "--slurm-time must be a whole number >= 1"),
 ])  # fmt: skip

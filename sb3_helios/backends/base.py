@@ -110,7 +110,8 @@ class Backend(abc.ABC):
         def submit(job: Job) -> None:
             jobs[self.submit(job)] = job
             if verbose >= 1:  # a scheduler may queue it: "submitted", not "started"
-                what = f"prior {job.prior}: pretraining" if isinstance(job, PretrainSpec) else f"{job.method} seed {job.seed}: submitted"
+                is_prior = isinstance(job, PretrainSpec)
+                what = f"prior {job.prior}: pretraining" if is_prior else f"{job.method} seed {job.seed}: submitted"
                 print(f"  {what} ({_stamp()}; follow it in {job.log_path})", flush=True)
 
         def submit_ready() -> None:

@@ -32,8 +32,8 @@ class LocalBackend(Backend):
         return f"{self.workers} worker process(es)"
 
     def open(self, out: Path, n_jobs: int) -> None:
-        self._pool = cf.ProcessPoolExecutor(max_workers=max(1, min(self.workers, n_jobs)),
-                                            mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent)  # fmt: skip
+        context = multiprocessing.get_context("spawn")
+        self._pool = cf.ProcessPoolExecutor(max(1, min(self.workers, n_jobs)), mp_context=context, initializer=die_with_parent)
 
     def submit(self, job: Job) -> cf.Future:
         assert self._pool is not None, "open() first"

@@ -48,7 +48,8 @@ class RayBackend(Backend):
         self._task: Any = None
 
     def describe(self) -> str:
-        where = f"the Ray cluster at {self.address}" if self.address else f"a local Ray instance of {self.workers * self.num_cpus:g} CPU(s)"
+        local = f"a local Ray instance of {self.workers * self.num_cpus:g} CPU(s)"
+        where = f"the Ray cluster at {self.address}" if self.address else local
         return f"{where}, {self.num_cpus:g} CPU(s)" + (f" and {self.num_gpus:g} GPU(s)" if self.num_gpus else "") + " per run"
 
     def open(self, out: Path, n_jobs: int) -> None:

@@ -86,7 +86,8 @@ class SlurmBackend(Backend):
             raise HeliosError("--backend slurm: no Slurm here (sbatch not found); submit from a Slurm login node, "
                               "or pass --slurm-cluster local to run the jobs on this machine")  # fmt: skip
         for flag, value, low in (("--slurm-time", time, 1), ("--slurm-cpus-per-task", cpus_per_task, 1),
-                                 ("--slurm-gpus-per-node", gpus_per_node, 0), ("--slurm-max-timeouts", max_timeouts, 0)):  # fmt: skip
+                                 ("--slurm-gpus-per-node", gpus_per_node, 0),
+                                 ("--slurm-max-timeouts", max_timeouts, 0)):  # fmt: skip
             if not (float(value) == int(value) and int(value) >= low):
                 raise HeliosError(f"{flag} must be a whole number >= {low}; got {value}")
         valid = sorted(submitit.SlurmExecutor._valid_parameters())  # submitit's own list of Slurm parameters
@@ -115,7 +116,8 @@ class SlurmBackend(Backend):
         return executor
 
     def describe(self) -> str:
-        where = "submitit's local executor" if self.cluster == "local" else f"Slurm ({self.parameters.get('slurm_partition', 'default partition')})"
+        partition = self.parameters.get("slurm_partition", "default partition")
+        where = "submitit's local executor" if self.cluster == "local" else f"Slurm ({partition})"
         return f"{where}, one job per run, {self.parameters['timeout_min']} min each"
 
     def open(self, out: Path, n_jobs: int) -> None:

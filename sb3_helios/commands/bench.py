@@ -162,7 +162,8 @@ def backend_options(args: argparse.Namespace) -> dict[str, object]:
     foreign = sorted(k for k in given if not k.startswith(f"{args.backend}_"))
     if foreign:
         flags = ", ".join("--" + k.replace("_", "-") for k in foreign)
-        raise HeliosError(f"{flags}: an option of --backend {foreign[0].split('_')[0]}, but this call runs --backend {args.backend}")
+        owner = foreign[0].split("_")[0]
+        raise HeliosError(f"{flags}: an option of --backend {owner}, but this call runs --backend {args.backend}")
     options = {k.split("_", 1)[1]: v for k, v in given.items()}
     if "params" in options:
         options["params"] = parse_key_values(options["params"], "--slurm-params")
