@@ -35,7 +35,6 @@ import json
 import time
 import warnings
 from pathlib import Path
-
 from typing import Any
 
 import gymnasium as gym

@@ -88,7 +88,7 @@ class Backend(abc.ABC):
     def stop(self, handles: Sequence[Any]) -> None:
         """On Ctrl-C or ``kill``: drop the jobs not started, have each running one save its run, and wait for them."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook: most backends hold nothing to release)
         """Release what :meth:`open` took (also after :meth:`stop`)."""
 
     def describe(self) -> str:
