@@ -62,8 +62,10 @@ from sb3_helios.common.io import (
 from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
+from sb3_helios.methods import METHODS as METHOD_SPECS
+from sb3_helios.methods import PRIORS as PRIOR_SPECS
+from sb3_helios.methods import method_names
 from sb3_helios.train import (
-    ALGO_FAMILY,
     CHECKPOINT_PREFIX,
     check_refill,
     default_env_kwargs,
@@ -77,20 +79,19 @@ from sb3_helios.train import (
     zip_data,
 )
 
-METHODS: tuple[str, ...] = ("helios", "spirl", "ssp", "flat_prior", "bc", "sac")
-#: The prior each method trains with (None: none). SSP runs in the skill space of the SPIRL
-#: model (single-Gaussian prior, no DPM) without using its prior network.
-PRIOR_OF: dict[str, str | None] = {"helios": "helios", "spirl": "spirl", "ssp": "spirl", "flat_prior": "flat_prior",
-                                   "bc": None, "sac": None}  # fmt: skip
-PRIORS: tuple[str, ...] = ("helios", "spirl", "flat_prior")
+# The methods and priors, from the registry (:mod:`sb3_helios.methods`). SSP runs in the skill
+# space of the SPIRL model (single-Gaussian prior, no DPM) without using its prior network.
+METHODS: tuple[str, ...] = method_names()
+#: The prior each method trains with (None: none).
+PRIOR_OF: dict[str, str | None] = {name: spec.prior for name, spec in METHOD_SPECS.items()}
+PRIORS: tuple[str, ...] = tuple(PRIOR_SPECS)
 #: The packaged pretraining config of each prior and the artifact it writes.
-PRIOR_CONFIGS: dict[str, str] = {"helios": "kitchen", "spirl": "spirl", "flat_prior": "flat_prior"}
-PRIOR_FILES: dict[str, str] = {"helios": "skill_model.pt", "spirl": "skill_model.pt", "flat_prior": "flat_prior.pt"}
+PRIOR_CONFIGS: dict[str, str] = {name: spec.config for name, spec in PRIOR_SPECS.items()}
+PRIOR_FILES: dict[str, str] = {name: spec.artifact for name, spec in PRIOR_SPECS.items()}
 #: Pretraining config sections (``--pretrain-params`` keys start with one, or with a prior name).
 PRETRAIN_SECTIONS: tuple[str, ...] = ("data", "net", "optim", "loss", "dpm", "plots")
 #: The paper's Franka Kitchen figures (average subtasks of 4 at 1.5 M env steps, 5 seeds).
-PAPER_RESULTS: dict[str, str] = {"helios": "> 3.7", "spirl": "below HELIOS", "ssp": "< 0.5", "flat_prior": "not reported",
-                                 "bc": "< 0.5", "sac": "< 0.5"}  # fmt: skip
+PAPER_RESULTS: dict[str, str] = {name: spec.paper_result for name, spec in METHOD_SPECS.items()}
 PAPER_BUDGET = 1_500_000
 #: Episode length of the paper, SPIRL and FrankaKitchen-v1.
 PAPER_EPISODE_STEPS = 280
@@ -229,7 +230,7 @@ class LearningCurveCallback(BaseCallback):
     (:data:`WALL_TIME_ATTR`, kept up to date every step, so a checkpoint or a save on Ctrl-C/SIGTERM
     carries the training time since the last point); a zip without it continues from the last row.
 
-    :param family: the model's family (:data:`sb3_helios.train.ALGO_FAMILY`): how to build its env.
+    :param family: the model's family (:attr:`sb3_helios.methods.MethodSpec.load_family`): how to build its env.
     :param env_kwargs: the evaluation env (tasks, episode length).
     :param eval_freq: env steps between evaluation points.
     :param episodes: episodes per mode and point.
@@ -402,7 +403,7 @@ def run_state(spec: RunSpec) -> str:
 
 def curve_callback(spec: RunSpec) -> LearningCurveCallback:
     """The run's evaluation callback (its curve goes to ``spec.csv_path``)."""
-    return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, ALGO_FAMILY[spec.method], spec.eval_env_kwargs,
+    return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, METHOD_SPECS[spec.method].load_family, spec.eval_env_kwargs,
                                  spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1)  # fmt: skip
 
 
@@ -566,7 +567,7 @@ def _execute_pretrain(spec: PretrainSpec) -> str:
     folder = Path(spec.folder)
     with _logging_to(spec.log_path):
         print(f"=== {_stamp()} pretraining the {spec.prior} prior (config {PRIOR_CONFIGS[spec.prior]})", flush=True)
-        if spec.prior == "flat_prior":
+        if PRIOR_SPECS[spec.prior].kind == "flat":
             from sb3_helios.baselines import pretrain_flat_prior
 
             folder.mkdir(parents=True, exist_ok=True)
@@ -768,7 +769,7 @@ def run_learning_benchmark(
     if not report_only:
         out.mkdir(parents=True, exist_ok=True)
         check_settings(out, settings)
-        needs_data = "bc" in methods or any(p not in given for p in needed)
+        needs_data = any(METHOD_SPECS[m].needs_dataset for m in methods) or any(p not in given for p in needed)
         if needs_data and dataset_text == DEFAULT_DATASET:
             from sb3_helios.data.collect import ensure_default_dataset
 
@@ -799,7 +800,7 @@ def check_given_prior(name: str, path: str) -> None:
     """
     flag = f"--prior-{'flat' if name == 'flat_prior' else name}"
     try:
-        if name == "flat_prior":
+        if PRIOR_SPECS[name].kind == "flat":
             from sb3_helios.baselines import FlatActionPrior
 
             artifact = FlatActionPrior.load(path)
@@ -839,7 +840,7 @@ def _schedule(out: Path, methods: list[str], seeds: list[int], n_timesteps: int,
             pretrain_jobs.append(spec)
     specs = [
         RunSpec(method, seed, n_timesteps, str(out / "runs" / method / f"seed_{seed}"), str(logs / f"{method}_seed{seed}.log"),
-                None, dataset if method == "bc" else None, per_method[method], train_kwargs, eval_kwargs, eval_freq,
+                None, dataset if METHOD_SPECS[method].needs_dataset else None, per_method[method], train_kwargs, eval_kwargs, eval_freq,
                 eval_episodes, checkpoint_freq, save_replay_buffer, keep_replay_buffers, keep_checkpoints, device,
                 num_threads, 1, refill)  # fmt: skip
         for method in methods for seed in seeds

@@ -26,18 +26,19 @@ import numpy as np
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text
 from sb3_helios.envs.kitchen import make_kitchen_env
+from sb3_helios.methods import METHODS
 from sb3_helios.train import (
-    ALGO_FAMILY,
-    ALGOS,
     SubtaskInfo,
     default_env_kwargs,
     detect_algo_family,
     load_algorithm,
+    method_of_zip,
     read_yaml,
 )
 
-#: ``--algo`` choices: ``auto`` reads the zip; the others insist on its kind.
-EVAL_ALGOS: tuple[str, ...] = ("auto", *ALGOS)
+#: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
+#: registered later are accepted too.
+EVAL_ALGOS: tuple[str, ...] = ("auto", *METHODS)
 #: GL backends tried for ``--video`` when MUJOCO_GL is not set, in order.
 GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
 
@@ -127,14 +128,15 @@ def run_args(model_path: Path) -> dict[str, Any]:
 
 def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", device: str = "cpu") -> tuple[Any, str]:
     """Load a HeliosSAC, FlatPriorSAC or SAC zip; returns (model, family), family ``'helios'``, ``'flat_prior'`` or ``'sac'``."""
-    if algo not in EVAL_ALGOS:
-        raise HeliosError(f"unknown --algo {algo!r}; choose one of: {', '.join(EVAL_ALGOS)}")
+    if algo != "auto" and algo not in METHODS:
+        raise HeliosError(f"unknown --algo {algo!r}; choose one of: auto, {', '.join(METHODS)}")
     path = Path(model_path)
     if not path.is_file():
         raise HeliosError(f"model {str(path)!r} does not exist; pass a zip written by `helios-sb3 train`")
     family = detect_algo_family(path)
     if algo == "auto":
-        algo = family  # each family's name is also a method that loads it
+        # The method saved in the zip; an older zip's family name is also a method that loads it.
+        algo = method_of_zip(path) or family
     return load_algorithm(algo, path, device=device), family
 
 
@@ -228,8 +230,9 @@ def evaluate_model(
     base_kwargs = dict(saved.get("env_kwargs") or {})
     base_kwargs.update(env_kwargs or {})
     kwargs = default_env_kwargs(tasks, base_kwargs)
-    run_algo = saved.get("algo") if saved.get("algo") in ALGOS else family
-    if ALGO_FAMILY[run_algo] != family:
+    # The method saved in the zip, else (an older zip) the run's args.yml, else the family.
+    run_algo = method_of_zip(model_path) or (saved.get("algo") if saved.get("algo") in METHODS else family)
+    if run_algo not in METHODS or METHODS[run_algo].load_family != family:
         run_algo = family  # a zip moved next to another run's args.yml
     env = make_eval_env(model, family, kwargs)
     skills: list[np.ndarray] | None = [] if family == "helios" else None

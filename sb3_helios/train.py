@@ -55,6 +55,7 @@ from sb3_helios.common.validate import (
     check_seed,
 )
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
+from sb3_helios.methods import METHOD_ATTR, METHODS, get_method, method_names, method_of_data, prior_kind
 from sb3_helios.envs.kitchen import (
     DEFAULT_MAX_EPISODE_STEPS,
     DEFAULT_TASKS,
@@ -63,17 +64,14 @@ from sb3_helios.envs.kitchen import (
     validate_tasks,
 )
 
-#: Phase II methods: three in skill space (HeliosSAC), three flat baselines on raw actions.
-ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp", "flat_prior", "bc", "sac")
-SKILL_ALGOS: tuple[str, ...] = ("helios", "spirl", "ssp")
-FLAT_ALGOS: tuple[str, ...] = ("flat_prior", "bc", "sac")
-#: The kind of zip each method writes, as :func:`detect_algo_family` reads it back: ``helios``
-#: (HeliosSAC, skill space), ``flat_prior`` (FlatPriorSAC, raw env) or ``sac`` (an SB3 SAC zip;
-#: a BCSAC zip is one).
-ALGO_FAMILY: dict[str, str] = {"helios": "helios", "spirl": "helios", "ssp": "helios",
-                               "flat_prior": "flat_prior", "bc": "sac", "sac": "sac"}  # fmt: skip
-#: The regulariser each skill method is defined by (not a config key: it *is* the method).
-REGULARIZATION = {"helios": "prior", "spirl": "prior", "ssp": "entropy"}
+#: Phase II methods, from the registry (:mod:`sb3_helios.methods`) at import: three in skill space
+#: (HeliosSAC), three flat baselines on raw actions. Code that must see methods registered later
+#: reads the registry itself.
+ALGOS: tuple[str, ...] = method_names()
+SKILL_ALGOS: tuple[str, ...] = method_names("skill")
+FLAT_ALGOS: tuple[str, ...] = method_names("flat")
+#: The kind of zip each method writes (:attr:`MethodSpec.load_family`), as :func:`detect_algo_family` reads it back.
+ALGO_FAMILY: dict[str, str] = {name: spec.load_family for name, spec in METHODS.items()}
 #: Env ids the factory can build.
 ENV_IDS: tuple[str, ...] = (KITCHEN_ENV_ID,)
 #: Config keys that count environment steps (divided by the skill horizon L).
@@ -131,26 +129,13 @@ def config_dir() -> Path:
 
 
 def algo_class(algo: str) -> type[BaseAlgorithm]:
-    """HeliosSAC for the skill methods, FlatPriorSAC / BCSAC / SB3's SAC for the flat baselines."""
-    check_algo(algo)
-    if algo == "sac":
-        return SAC
-    if algo == "flat_prior":
-        from sb3_helios.baselines import FlatPriorSAC
-
-        return FlatPriorSAC
-    if algo == "bc":
-        from sb3_helios.baselines import BCSAC
-
-        return BCSAC
-    from sb3_helios.helios_sac import HeliosSAC
-
-    return HeliosSAC
+    """The algorithm class of a registered method (HeliosSAC, FlatPriorSAC, BCSAC, SB3's SAC, ...)."""
+    return get_method(algo).algo_class()
 
 
 def check_algo(algo: str) -> None:
-    if algo not in ALGOS:
-        raise HeliosError(f"unknown algo {algo!r}; choose one of: {', '.join(ALGOS)}")
+    """Refuse a method that is not registered."""
+    get_method(algo)
 
 
 #: How a continued run without its replay buffer refills it (:func:`defer_training_to_refill`).
@@ -169,18 +154,19 @@ def check_env_id(env_id: str) -> None:
 
 def valid_hyperparam_keys(algo: str) -> list[str]:
     """Every key a ``zoo_configs/<algo>.yml`` entry (or ``-params``) may set."""
-    cls = algo_class(algo)
+    spec = get_method(algo)
     names: set[str] = set()
-    # HeliosSAC may forward **kwargs to SAC: its own and SAC's arguments are both valid.
-    for klass in {cls, SAC}:
-        names.update(inspect.signature(klass.__init__).parameters)
-    names = (names - _NOT_CONFIG) | set(ZOO_KEYS)
-    if algo in SKILL_ALGOS:
+    # A class that forwards **kwargs (HeliosSAC to SAC) also takes its parent's arguments.
+    for klass in spec.algo_class().__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = inspect.signature(klass.__init__).parameters
+        names.update(params)
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            break
+    names = (names - _NOT_CONFIG) | set(ZOO_KEYS) | set(spec.extra_keys)
+    if spec.is_skill:
         names.update(WRAPPER_KEYS)
-    if algo == "bc":
-        from sb3_helios.baselines import BC_KEYS
-
-        names.update(BC_KEYS)
     return sorted(names)
 
 
@@ -833,29 +819,41 @@ _FAMILY_NAMES = {"helios": "a HeliosSAC (skill-space)", "flat_prior": "a FlatPri
 
 
 def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **kwargs: Any) -> BaseAlgorithm:
-    """Load a zip of ``algo``'s class; a zip of another family is refused with a one-line error.
+    """Load a zip of ``algo``'s class; a zip of another load family is refused with a one-line error.
 
     ``bc`` and ``sac`` share a family: a BCSAC zip is an SB3 SAC zip and loads as either.
     """
-    check_algo(algo)
+    spec = get_method(algo)
     path = Path(path)
     if not path.is_file():
         raise HeliosError(f"model {str(path)!r} does not exist")
     check_zip(path)
     kind = detect_algo_family(path)
-    if kind != ALGO_FAMILY[algo]:
-        choices = "/".join(a for a in ALGOS if ALGO_FAMILY[a] == kind)
-        raise HeliosError(f"{str(path)!r} is {_FAMILY_NAMES[kind]} model; it cannot be used as --algo {algo} (use --algo {choices})")
-    return algo_class(algo).load(path, device=device, **kwargs)
+    if kind != spec.load_family:
+        choices = "/".join(name for name, other in METHODS.items() if other.load_family == kind)
+        what = _FAMILY_NAMES.get(kind, f"a {kind}")
+        raise HeliosError(f"{str(path)!r} is {what} model; it cannot be used as --algo {algo} (use --algo {choices})")
+    model = spec.algo_class().load(path, device=device, **kwargs)
+    setattr(model, METHOD_ATTR, algo)  # the method it is used as (an older zip had none): saved with it from now on
+    return model
+
+
+def method_of_zip(path: str | os.PathLike) -> str | None:
+    """The method a zip was trained as, as saved in it (:data:`~sb3_helios.methods.METHOD_ATTR`); None for older zips."""
+    return method_of_data(zip_data(path))
 
 
 def detect_algo_family(path: str | os.PathLike) -> str:
-    """The family of a zip, from its stored policy class (see :data:`ALGO_FAMILY`).
+    """The load family of a zip (see :data:`ALGO_FAMILY`): its saved method's, else guessed from its policy class.
 
-    ``'flat_prior'`` for FlatPriorSAC (raw env, no skill wrapper, no DPM), ``'helios'`` for a
-    HeliosSAC, ``'sac'`` for an SB3 SAC zip (flat SAC and BCSAC, whose policy is SAC's own).
+    The guess (zips saved before the method name was): ``'flat_prior'`` for FlatPriorSAC (raw env,
+    no skill wrapper, no DPM), ``'helios'`` for a HeliosSAC, ``'sac'`` for an SB3 SAC zip (flat
+    SAC and BCSAC, whose policy is SAC's own).
     """
     data = zip_data(path)
+    method = method_of_data(data)
+    if method is not None:
+        return METHODS[method].load_family
     policy = data.get("policy_class", {})
     text = json.dumps(policy) if isinstance(policy, dict) else str(policy)
     # FlatPriorSAC's policy lives in sb3_helios too: test it before the skill-space family.
@@ -1003,28 +1001,31 @@ def plan_run(
     start_from = snapshot.model_path if snapshot is not None else trained_agent
     model: BaseAlgorithm | None = None
     skill_model = flat_prior = None
+    spec = get_method(algo)
+    kind = prior_kind(algo)
     if start_from is not None:
-        if prior is not None and trained_agent is not None and verbose >= 1 and algo in (*SKILL_ALGOS, "flat_prior"):
+        if prior is not None and trained_agent is not None and verbose >= 1 and kind is not None:
             print(f"note: -i {trained_agent} brings its own prior; --prior is not used")
-        if dataset is not None and trained_agent is not None and verbose >= 1 and algo == "bc":
+        if dataset is not None and trained_agent is not None and verbose >= 1 and spec.needs_dataset:
             print(f"note: -i {trained_agent} continues a cloned policy; --dataset is not used")
         model = load_algorithm(algo, start_from, device=device)
-        if algo in SKILL_ALGOS:
+        if kind == "skill":
             skill_model = _skill_model_of(model)
             check_skill_model_dims(skill_model, obs_dim, action_dim, str(start_from))
-        elif algo == "flat_prior":
-            spec = model.policy.flat_prior_spec  # type: ignore[attr-defined]
-            if (int(spec["obs_dim"]), int(spec["action_dim"])) != (obs_dim, action_dim):
-                raise HeliosError(f"{str(start_from)!r} acts on {spec['obs_dim']}-D observations and {spec['action_dim']}-D "
-                                  f"actions but the env has {obs_dim} and {action_dim}")
-    elif algo in SKILL_ALGOS:
+        elif kind == "flat":
+            spec_dims = model.policy.flat_prior_spec  # type: ignore[attr-defined]
+            if (int(spec_dims["obs_dim"]), int(spec_dims["action_dim"])) != (obs_dim, action_dim):
+                raise HeliosError(f"{str(start_from)!r} acts on {spec_dims['obs_dim']}-D observations and "
+                                  f"{spec_dims['action_dim']}-D actions but the env has {obs_dim} and {action_dim}")
+    elif kind == "skill":
         skill_model = load_prior(prior, algo, obs_dim, action_dim)
-    elif algo == "flat_prior":
+    elif kind == "flat":
         flat_prior = load_flat_prior(prior, obs_dim, action_dim)
-    elif algo == "bc" and dataset is None:
-        raise HeliosError("--algo bc needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)")
-    if algo in ("sac", "bc") and prior is not None and start_from is None:
-        raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for helios, spirl, ssp and flat_prior)")
+    elif spec.needs_dataset and dataset is None:
+        raise HeliosError(f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)")
+    if kind is None and prior is not None and start_from is None:
+        with_prior = ", ".join(name for name in METHODS if METHODS[name].prior is not None)
+        raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for {with_prior})")
     horizon = int(skill_model.horizon) if skill_model is not None else 1
     rh = resolve_hyperparams(merged, horizon)
     merged["n_timesteps"] = int_like(merged["n_timesteps"], "n_timesteps (-n)")
@@ -1057,7 +1058,7 @@ def plan_run(
             "log_folder": str(log_folder), "config_file": None if config_file is None else str(config_file),
             "trained_agent": None if trained_agent is None else str(trained_agent), "device": device,
             "env_kwargs": resolved_env_kwargs,
-            "dataset": dataset_record(dataset) if algo == "bc" and dataset is not None and start_from is None else None,
+            "dataset": dataset_record(dataset) if spec.needs_dataset and dataset is not None and start_from is None else None,
         }  # fmt: skip
     if snapshot is not None:
         buffer = snapshot.replay_buffer_path
@@ -1141,7 +1142,8 @@ def train(
     train_env = eval_env = None
     try:
         # 1. Envs: Monitor inside the skill wrapper, so episode stats are env-level.
-        if algo not in SKILL_ALGOS:
+        spec = get_method(algo)
+        if not spec.is_skill:
             wrap = None
         elif model is not None:
             wrap = model_wrapper(model)  # the latent map the loaded policy was trained with
@@ -1156,26 +1158,9 @@ def train(
 
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
         if model is None:
-            kwargs = dict(rh.algo_kwargs)
-            common = dict(seed=plan.seed, device=device, verbose=verbose)
-            if algo == "flat_prior":
-                from sb3_helios.baselines import make_flat_prior_model
-
-                model = make_flat_prior_model(train_env, plan.flat_prior, policy=rh.policy, **common, **kwargs)
-            elif algo == "bc":
-                from sb3_helios.baselines import make_bc_model
-
-                if verbose >= 1:
-                    print(f"Cloning the actor from {plan.dataset} ...")
-                model = make_bc_model(train_env, plan.dataset, policy=rh.policy, **common, **kwargs)
-                if verbose >= 1:
-                    info = model.bc_info  # type: ignore[attr-defined]
-                    print(f"Cloned {info['n_steps']} (s, a) pairs, {info['epochs']} epochs: "
-                          f"loss {info['loss_history'][0]:.3f} -> {info['loss_history'][-1]:.3f}")
-            else:
-                if algo in SKILL_ALGOS:
-                    kwargs.update(skill_model=plan.skill_model, regularization=REGULARIZATION[algo])
-                model = algo_class(algo)(rh.policy, train_env, **common, **kwargs)
+            prior_artifact = plan.skill_model if spec.is_skill else plan.flat_prior
+            model = spec.make_model(train_env, rh.policy, prior=prior_artifact, dataset=plan.dataset, verbose=verbose,
+                                    seed=plan.seed, device=device, **rh.algo_kwargs)  # fmt: skip
         else:
             model.set_env(train_env, force_reset=True)
             if not resume:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-METHODS = ("helios", "spirl", "ssp", "flat_prior", "bc", "sac")
+from sb3_helios.methods import method_names
+
+METHODS = method_names()
 
 EPILOG = """\
 Pretraining is part of the run: the helios prior (config kitchen), the spirl prior (config
