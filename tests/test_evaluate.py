@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import sb3_helios.evaluate as evaluate_module
-import sb3_helios.train as train_module
+import sb3_helios.training.envs as training_envs_module
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
@@ -166,7 +166,7 @@ def test_completed_tasks_are_counted_in_reports_and_training_evals(
     assert report.success_rate == 1.0 and report.episodes[0].env_steps == 1  # terminates when all are done
 
     # The same accounting in training: monitor CSV and the evaluations of EvalCallback.
-    monkeypatch.setattr(train_module, "make_kitchen_env", kitchen)
+    monkeypatch.setattr(training_envs_module, "make_kitchen_env", kitchen)
     logs = tmp_path / "logs"
     argv = ["train", "--algo", "sac", "-n", "20", "-f", str(logs), "--seed", "0", "--verbose", "0", "--tasks", "microwave",
             "kettle", "--eval-freq", "10", "--eval-episodes", "2", "--env-kwargs", "max_episode_steps:5", "-params", *TINY]  # fmt: skip

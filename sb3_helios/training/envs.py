@@ -1,0 +1,142 @@
+"""Training and evaluation envs: kitchen -> SubtaskInfo -> Monitor -> the skill wrapper (skill methods), and the priors they need."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, make_kitchen_env, validate_tasks
+from sb3_helios.training.hyperparams import int_like
+
+def tasks_completed(info: Mapping[str, Any]) -> int:
+    """Subtasks completed so far in the episode, from a step's ``info``."""
+    # SkillActionWrapper reports the task names, SubtaskInfo (flat envs) their number.
+    value = info.get("tasks_completed", info.get("episode_task_completions", ()))
+    return len(value) if isinstance(value, (list, tuple)) else int(value)
+
+
+class SubtaskInfo(gym.Wrapper):
+    """Add ``info['tasks_completed']`` (task names, as SkillActionWrapper reports them) and ``info['subtasks']`` (their number).
+
+    FrankaKitchen-v1 hands out its ``episode_task_completions`` list by reference and clears it
+    on reset, so an auto-resetting vec env would report none at the end of every episode; the
+    copies survive. Sits inside ``Monitor``, whose CSV gets a ``subtasks`` column.
+    """
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        done = list(info.get("episode_task_completions", ()))
+        info["episode_task_completions"] = done
+        info["tasks_completed"] = list(done)
+        info["subtasks"] = len(done)
+        return obs, reward, terminated, truncated, info
+
+
+def default_env_kwargs(tasks: Sequence[str] | None = None, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Kitchen kwargs: DEFAULT_TASKS and 280 steps, then ``env_kwargs``, then ``tasks`` (``--tasks`` wins)."""
+    kwargs: dict[str, Any] = {"tasks": list(DEFAULT_TASKS), "max_episode_steps": DEFAULT_MAX_EPISODE_STEPS}
+    kwargs.update(env_kwargs or {})
+    if tasks:
+        kwargs["tasks"] = list(tasks)
+    if isinstance(kwargs["tasks"], str):
+        kwargs["tasks"] = [kwargs["tasks"]]
+    kwargs["tasks"] = validate_tasks(kwargs["tasks"])
+    kwargs["max_episode_steps"] = int_like(kwargs["max_episode_steps"], "max_episode_steps")
+    return kwargs
+
+
+EnvWrapper = Callable[[gym.Env], gym.Env]
+
+
+def skill_wrapper(skill_model: Any, **wrapper_kwargs: Any) -> EnvWrapper:
+    """A function putting an env into a SkillActionWrapper around ``skill_model`` (a CPU copy is the caller's job)."""
+    from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+
+    # The decoded low-level actions are needed by neither training nor evaluation.
+    kwargs = {"return_actions": False, **wrapper_kwargs}
+    return lambda env: SkillActionWrapper(env, skill_model, **kwargs)
+
+
+def model_wrapper(model: BaseAlgorithm) -> EnvWrapper:
+    """The skill wrapper a loaded HeliosSAC was trained with (``model.wrap_env``), without decoded-action infos."""
+    return lambda env: model.wrap_env(env, return_actions=False)  # type: ignore[attr-defined]
+
+
+def make_vec_env(
+    env_kwargs: Mapping[str, Any],
+    n_envs: int,
+    seed: int,
+    wrap: EnvWrapper | None = None,
+    monitor_dir: Path | None = None,
+    override_existing: bool = True,
+    vec_env_cls: Callable[[list[Callable[[], gym.Env]]], VecEnv] = DummyVecEnv,
+) -> VecEnv:
+    """SB3's ``make_vec_env`` of kitchen -> SubtaskInfo -> Monitor -> ``wrap`` (monitor files ``<rank>.monitor.csv``).
+
+    SB3 applies ``wrapper_class`` after its one Monitor, so the skill wrapper sits outside it and the
+    Monitor records env-level episodes (env steps, subtasks); no second Monitor is added outside.
+    """
+    # Gymnasium's passive checker warns that FrankaKitchen's dict observations share objects between
+    # steps, on every run; the flat view copies them, so the warning is noise here.
+    kwargs = {"disable_env_checker": True, **env_kwargs}
+    return sb3_make_vec_env(
+        lambda: SubtaskInfo(make_kitchen_env(**kwargs)), n_envs=n_envs, seed=seed,
+        monitor_dir=None if monitor_dir is None else str(monitor_dir), wrapper_class=wrap, vec_env_cls=vec_env_cls,
+        monitor_kwargs={"info_keywords": ("subtasks",), "override_existing": override_existing},
+    )  # fmt: skip
+
+
+def load_prior(prior: str | os.PathLike | None, algo: str, obs_dim: int, action_dim: int) -> Any:
+    """Load and check the skill model of a skill algo: it must exist and match the env's dims."""
+    from sb3_helios.skills.skill_model import SkillModel
+
+    if prior is None:
+        raise HeliosError(
+            f"--algo {algo} needs --prior SKILL_MODEL.pt (written by `helios-sb3 pretrain`, e.g. runs/prior/skill_model.pt)"
+        )
+    model = SkillModel.load(prior)
+    check_skill_model_dims(model, obs_dim, action_dim, str(prior))
+    return model
+
+
+def load_flat_prior(prior: str | os.PathLike | None, obs_dim: int, action_dim: int) -> Any:
+    """Load and check the action prior of ``--algo flat_prior``: it must exist and match the env's dims."""
+    from sb3_helios.baselines import FlatActionPrior
+
+    if prior is None:
+        raise HeliosError(
+            "--algo flat_prior needs --prior FLAT_PRIOR.pt (written by `helios-sb3 pretrain --config flat_prior`, "
+            "e.g. runs/flat/flat_prior.pt)"
+        )
+    model = FlatActionPrior.load(prior)
+    if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):
+        raise HeliosError(
+            f"flat prior {str(prior)!r} has obs_dim={model.obs_dim}, action_dim={model.action_dim} but the env has "
+            f"obs_dim={obs_dim}, action_dim={action_dim}; pretrain it on data of this env"
+        )
+    return model
+
+
+def check_skill_model_dims(model: Any, obs_dim: int, action_dim: int, source: str) -> None:
+    if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):
+        raise HeliosError(
+            f"skill model {source!r} has obs_dim={model.obs_dim}, action_dim={model.action_dim} but the env has "
+            f"obs_dim={obs_dim}, action_dim={action_dim}; pretrain a skill model on data of this env"
+        )
+
+
+def kitchen_dims(env_kwargs: Mapping[str, Any]) -> tuple[int, int]:
+    """(obs_dim, action_dim) of the flat kitchen env."""
+    env = make_kitchen_env(**env_kwargs)
+    try:
+        return int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    finally:
+        env.close()
