@@ -62,3 +62,18 @@ def test_run_ids_count_up(tmp_path: Path) -> None:
     second = new_run_dir(tmp_path, "helios", "FrankaKitchen-v1")
     assert (first.name, second.name) == ("FrankaKitchen-v1_1", "FrankaKitchen-v1_2")
     assert latest_run_id(tmp_path / "helios", "FrankaKitchen-v1") == 2
+
+
+def test_plan_run_takes_one_frozen_config(tmp_path: Path) -> None:
+    import dataclasses
+
+    from sb3_helios.training.experiment import RunConfig, plan_run
+
+    config = RunConfig("sac", n_timesteps=100, seed=3, log_folder=tmp_path / "logs", hyperparams={"learning_starts": 10},
+                       env_kwargs={"max_episode_steps": 20}, verbose=0)  # fmt: skip
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.seed = 4  # type: ignore[misc]
+    plan = plan_run(config)
+    assert (plan.seed, plan.remaining, plan.horizon, plan.save_path) == (3, 100, 1, None)
+    assert plan.hyperparams["learning_starts"] == 10 and plan.env_kwargs["max_episode_steps"] == 20
+    assert plan.args_record["algo"] == "sac" and not (tmp_path / "logs").exists()  # planning writes nothing

@@ -5,9 +5,9 @@
 - :mod:`~sb3_helios.training.zips`: atomic saves, zip checks, loading a zip as its method.
 - :mod:`~sb3_helios.training.envs`: the vec envs (SB3's ``make_vec_env``) and the priors they need.
 - :mod:`~sb3_helios.training.callbacks`: checkpoints, the subtask evaluation, the logger.
-- :mod:`~sb3_helios.training.experiment`: :func:`plan_run` and :func:`train`.
+- :mod:`~sb3_helios.training.experiment`: :class:`RunConfig` (one frozen object of settings), :func:`plan_run`, :func:`train`.
 """
 
-from sb3_helios.training.experiment import RunPlan, TrainResult, plan_run, train
+from sb3_helios.training.experiment import RunConfig, RunPlan, TrainResult, plan_run, run_training, train
 
-__all__ = ["RunPlan", "TrainResult", "plan_run", "train"]
+__all__ = ["RunConfig", "RunPlan", "TrainResult", "plan_run", "run_training", "train"]

@@ -11,6 +11,9 @@ Budgets (``n_timesteps``, ``learning_starts``, ``eval_freq``, ``save_freq``) are
 *environment* steps, the unit of the paper's 1.5 M budget; a skill agent acts once per skill
 of L env steps, so they are divided by L (and, for the callbacks, by ``n_envs``, because SB3
 counts callback calls, one per vectorised step).
+
+~520 lines: the run's one flow (plan, build, learn, save) with its resume and refill rules, kept
+together so each rule sits beside the step it changes.
 """
 
 from __future__ import annotations
@@ -131,28 +134,44 @@ class RunPlan:
     dataset: Any | None = None  # the Minari id / directory a fresh bc model is cloned from
 
 
-def plan_run(
-    algo: str,
-    env_id: str = KITCHEN_ENV_ID,
-    prior: str | os.PathLike | None = None,
-    n_timesteps: int | None = None,
-    seed: int | None = None,
-    config_file: str | os.PathLike | None = None,
-    hyperparams: Mapping[str, Any] | None = None,
-    eval_freq: int = DEFAULT_EVAL_FREQ,
-    eval_episodes: int = DEFAULT_EVAL_EPISODES,
-    save_freq: int = -1,
-    log_folder: str | os.PathLike = "logs",
-    trained_agent: str | os.PathLike | None = None,
-    device: str = "auto",
-    env_kwargs: Mapping[str, Any] | None = None,
-    tasks: Sequence[str] | None = None,
-    save_replay_buffer: bool = False,
-    resume: bool = False,
-    verbose: int = 1,
-    dataset: Any | None = None,
-) -> RunPlan:
-    """Check and resolve the inputs of :func:`train` (which documents them); raises HeliosError on bad input."""
+@dataclass(frozen=True)
+class RunConfig:
+    """The settings of one training run, as :func:`train` takes them (it documents each); :func:`plan_run` resolves them."""
+
+    algo: str
+    env_id: str = KITCHEN_ENV_ID
+    prior: str | os.PathLike | None = None
+    n_timesteps: int | None = None
+    seed: int | None = None
+    config_file: str | os.PathLike | None = None
+    hyperparams: Mapping[str, Any] | None = None
+    eval_freq: int = DEFAULT_EVAL_FREQ
+    eval_episodes: int = DEFAULT_EVAL_EPISODES
+    save_freq: int = -1
+    log_folder: str | os.PathLike = "logs"
+    trained_agent: str | os.PathLike | None = None
+    device: str = "auto"
+    env_kwargs: Mapping[str, Any] | None = None
+    tasks: Sequence[str] | None = None
+    save_replay_buffer: bool = False
+    resume: bool = False
+    verbose: int = 1
+    dataset: Any | None = None
+    # How the run goes, not what it is (not part of the plan):
+    progress_bar: bool = False
+    log_interval: int = -1
+    refill: str = "policy"
+    overlap: bool = False
+
+
+def plan_run(config: RunConfig) -> RunPlan:
+    """Check and resolve the settings of a run (:func:`train` documents them); raises HeliosError on bad input."""
+    # Locals, because resuming replaces several with the run's own (args.yml).
+    algo, env_id, prior, n_timesteps, seed = config.algo, config.env_id, config.prior, config.n_timesteps, config.seed
+    config_file, hyperparams, log_folder = config.config_file, config.hyperparams, config.log_folder
+    eval_freq, eval_episodes, save_freq = config.eval_freq, config.eval_episodes, config.save_freq
+    trained_agent, device, env_kwargs, tasks = config.trained_agent, config.device, config.env_kwargs, config.tasks
+    save_replay_buffer, resume, verbose, dataset = config.save_replay_buffer, config.resume, config.verbose, config.dataset
     check_algo(algo)
     check_env_id(env_id)
     # The shared validation path (sb3_helios.common.validate): before any file is read or made.
@@ -329,16 +348,24 @@ def train(
         (:mod:`sb3_helios.helios_sac.overlap`: the first action of each rollout comes from the
         policy one update earlier); False (default) is SB3's exact loop.
     """
-    check_refill(refill)
-    plan = plan_run(
-        algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq,
-        log_folder, trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset=dataset,
+    config = RunConfig(
+        algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq, log_folder,
+        trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset, progress_bar,
+        log_interval, refill, overlap,
     )  # fmt: skip
+    return run_training(config, callback)
+
+
+def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallback] | None = None) -> TrainResult:
+    """Run one Phase II experiment of ``config`` (:func:`train` with its settings in one object)."""
+    check_refill(config.refill)
+    plan = plan_run(config)
+    algo, env_id, device, verbose, resume = config.algo, config.env_id, config.device, config.verbose, config.resume
     set_random_seed(plan.seed, using_cuda=torch.cuda.is_available())
     if plan.save_path is not None:  # a resumed run: the leftovers of its interrupted atomic writes go
         clean_stale_tmp(plan.save_path)
         clean_stale_tmp(plan.save_path / env_id)
-    save_path = plan.save_path if plan.save_path is not None else new_run_dir(log_folder, algo, env_id)
+    save_path = plan.save_path if plan.save_path is not None else new_run_dir(config.log_folder, algo, env_id)
     rh, model = plan.resolved, plan.model
     started = False
     train_env = eval_env = None
@@ -355,7 +382,7 @@ def train(
         from sb3_helios.helios_sac.overlap import enable_overlap, subproc_vec_env
 
         train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume,
-                                 vec_env_cls=subproc_vec_env if overlap else DummyVecEnv)  # fmt: skip
+                                 vec_env_cls=subproc_vec_env if config.overlap else DummyVecEnv)  # fmt: skip
         eval_env = make_vec_env(plan.env_kwargs, 1, plan.seed + 10_000, wrap)
 
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
@@ -373,12 +400,12 @@ def train(
                 if verbose >= 1:
                     print(f"Loaded replay buffer {plan.replay_buffer}")
             else:
-                warmup = defer_training_to_refill(model, rh.algo_kwargs, refill)
+                warmup = defer_training_to_refill(model, rh.algo_kwargs, config.refill)
                 if verbose >= 1 and warmup > 0:
                     source = "the policy's" if getattr(model, "policy_refill", False) else "warm-up"
                     print(f"No replay buffer to load: {warmup} steps of {source} actions refill it before training "
                           f"resumes (at {model.learning_starts} agent steps)")  # fmt: skip
-        if overlap:
+        if config.overlap:
             enable_overlap(model)  # --- overlap (issue 17) ---
         model.set_logger(make_logger(save_path, verbose, continued=resume))
 
@@ -415,9 +442,9 @@ def train(
         if verbose >= 1:
             unit = f"skills of L = {plan.horizon} env steps" if plan.horizon > 1 else "env steps"
             print(f"Training {algo} on {env_id} for {plan.remaining} {unit} (<= {plan.remaining * plan.horizon} env steps) -> {save_path}")
-        learn_kwargs: dict[str, Any] = {"callback": CallbackList(callbacks), "progress_bar": progress_bar}
-        if log_interval > 0:
-            learn_kwargs["log_interval"] = log_interval
+        learn_kwargs: dict[str, Any] = {"callback": CallbackList(callbacks), "progress_bar": config.progress_bar}
+        if config.log_interval > 0:
+            learn_kwargs["log_interval"] = config.log_interval
         if plan.model is not None:
             learn_kwargs["reset_num_timesteps"] = False
         keep_buffer = bool(plan.args_record.get("save_replay_buffer"))
