@@ -27,6 +27,7 @@ from sb3_helios.baselines.flat_prior import evaluate_nll
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+from sb3_helios.helios_sac import HeliosSAC, PriorRegularizedSAC
 
 th.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -215,9 +216,9 @@ def test_kitchen_pretrain_learn_save_load(kitchen_dataset, tmp_path):
     for key, value in loaded.policy.state_dict().items():
         assert th.equal(value, model.policy.state_dict()[key]), key
     assert (loaded.target_divergence, loaded.target_entropy, loaded.num_env_steps) == (2.0, -2.0, 60)
-    assert not hasattr(loaded, "skill_model")
-    with pytest.raises(HeliosError, match="raw env"):
-        loaded.wrap_env(env)
+    # HeliosSAC's sibling, not its child: no skill model, no skill wrapper.
+    assert not hasattr(loaded, "skill_model") and not hasattr(loaded, "wrap_env")
+    assert isinstance(loaded, PriorRegularizedSAC) and not isinstance(loaded, HeliosSAC)
     loaded.learn(20, reset_num_timesteps=False)
     assert loaded.num_timesteps == 80
     env.close()

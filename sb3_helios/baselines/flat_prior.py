@@ -17,22 +17,21 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import load_artifact, save_artifact
-from sb3_helios.helios_sac.helios_sac import HeliosSAC
+from sb3_helios.helios_sac.prior_regularized import PriorRegularizedSAC
 from sb3_helios.helios_sac.policies import (
     LeakyReLU02,
     PriorRegularizedSACPolicy,
@@ -41,7 +40,6 @@ from sb3_helios.helios_sac.policies import (
 from sb3_helios.skills.networks import SkillPrior
 from sb3_helios.skills.skill_model import ARTIFACT_FORMAT as SKILL_MODEL_FORMAT
 
-SelfFlatPriorSAC = TypeVar("SelfFlatPriorSAC", bound="FlatPriorSAC")
 
 ARTIFACT_FORMAT = "sb3-helios-flat-action-prior"
 FORMAT_VERSION = 1
@@ -466,10 +464,10 @@ def check_flat_spaces(obs_space: spaces.Space, act_space: spaces.Space, obs_dim:
 
 
 # --------------------------------------------------------------------------- Phase II: the algorithm
-class FlatPriorSAC(HeliosSAC):
+class FlatPriorSAC(PriorRegularizedSAC):
     """SAC on raw (flat) actions with D = KL(pi(.|s) || p(.|s)) to a single-step action prior in place of the entropy.
 
-    HeliosSAC's update (:meth:`HeliosSAC.train`) on the raw env: actor loss
+    :class:`PriorRegularizedSAC`'s update (HeliosSAC's sibling) on the raw env: actor loss
     ``mean(alpha * D - min Q)``, critic target ``r + (1 - d) * gamma * (min Q' - alpha * D(s'))``
     (one env step per transition, so SB3's plain :class:`ReplayBuffer` and the discount gamma),
     temperature loss ``-log_alpha * (D - delta)``. D is summed over the action dimensions and
@@ -481,7 +479,7 @@ class FlatPriorSAC(HeliosSAC):
         temperature aims at.
     :param kl_estimator: ``"mc"`` (reference default, ``n_kl_samples`` reparametrised draws) or ``"analytic"``.
     :param prior_warmup: sample warm-up actions from the prior instead of uniformly from the box.
-    The other parameters are SAC's, checked as HeliosSAC checks them (no gSDE, no n-step returns,
+    The other parameters are SAC's, checked as the parent checks them (no gSDE, no n-step returns,
     ``target_divergence`` instead of ``target_entropy``); ``ent_coef`` defaults to ``"auto_1.0"``.
     """
 
@@ -527,7 +525,7 @@ class FlatPriorSAC(HeliosSAC):
         # Used once by _setup_model, then the weights live in the policy (and in policy.pth).
         self._flat_prior = None if prior is None else as_flat_prior(prior)
         super().__init__(
-            policy, env, skill_model=None, target_divergence=target_divergence, kl_estimator=kl_estimator,
+            policy, env, target_divergence=target_divergence, kl_estimator=kl_estimator,
             n_kl_samples=n_kl_samples, regularization="prior", prior_warmup=prior_warmup,
             learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
@@ -551,10 +549,7 @@ class FlatPriorSAC(HeliosSAC):
             self._check_env()
         if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
             raise HeliosError("the flat prior normalises observations itself; use VecNormalize(norm_obs=False) (reward only)")
-        # SAC's temperature rule -log_alpha * (log_prob + target_entropy) becomes -log_alpha * (D - delta).
-        self.target_entropy = -self.target_divergence
-        # SAC's own setup (HeliosSAC's adds the skill buffer and wrapper checks a flat env has no use for).
-        SAC._setup_model(self)
+        super()._setup_model()  # PriorRegularizedSAC's: target_entropy = -delta, then SAC's (plain ReplayBuffer)
         if self._flat_prior is not None:
             self.policy.load_flat_prior(self._flat_prior)
             self._flat_prior = None
@@ -571,27 +566,6 @@ class FlatPriorSAC(HeliosSAC):
     def flat_prior(self) -> FlatActionPrior:
         """The frozen action prior the policy holds."""
         return self.policy.flat_prior
-
-    @property
-    def skill_model(self) -> Any:  # type: ignore[override]
-        """A flat model has no skill model (``hasattr(model, "skill_model")`` is False)."""
-        raise AttributeError("FlatPriorSAC acts on raw actions and has no skill model; see .flat_prior")
-
-    def wrap_env(self, env: Any, **overrides: Any) -> Any:
-        """Refused: FlatPriorSAC acts on the raw env (pass it as is)."""
-        raise HeliosError("FlatPriorSAC acts on the raw env's actions; use the env without a skill wrapper")
-
-    def learn(
-        self: SelfFlatPriorSAC,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "FlatPriorSAC",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfFlatPriorSAC:
-        """HeliosSAC's ``learn`` (env steps, subtasks logged); ``total_timesteps`` counts env steps."""
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_flat_prior"]

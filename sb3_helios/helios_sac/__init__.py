@@ -7,16 +7,20 @@ from sb3_helios.helios_sac.policies import (
     HeliosSACPolicy,
     LeakyReLU02,
     MlpPolicy,
+    PriorRegularizedSACPolicy,
     SkillPriorActor,
     analytic_kl,
     monte_carlo_kl,
 )
+from sb3_helios.helios_sac.prior_regularized import PriorRegularizedSAC
 
 __all__ = [
     "HeliosSAC",
     "HeliosSACPolicy",
     "LeakyReLU02",
     "MlpPolicy",
+    "PriorRegularizedSAC",
+    "PriorRegularizedSACPolicy",
     "SkillPriorActor",
     "SkillReplayBuffer",
     "SkillStatsCallback",

@@ -4,42 +4,32 @@ from __future__ import annotations
 
 import copy
 import os
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper
 from sb3_helios.helios_sac.buffers import SkillReplayBuffer
-from sb3_helios.helios_sac.callbacks import SkillStatsCallback
-from sb3_helios.helios_sac.policies import HeliosSACPolicy, analytic_kl, monte_carlo_kl
+from sb3_helios.helios_sac.policies import HeliosSACPolicy
+from sb3_helios.helios_sac.prior_regularized import KL_ESTIMATORS, MAX_DIVERGENCE, REGULARIZATIONS, PriorRegularizedSAC
 from sb3_helios.skills.skill_model import SkillModel
 
-SelfHeliosSAC = TypeVar("SelfHeliosSAC", bound="HeliosSAC")
-
-KL_ESTIMATORS = ("analytic", "mc")
-REGULARIZATIONS = ("prior", "entropy")
-#: The reference clamps the divergence to this range.
-MAX_DIVERGENCE = 100.0
+__all__ = ["KL_ESTIMATORS", "MAX_DIVERGENCE", "REGULARIZATIONS", "HeliosSAC"]
 
 
-class HeliosSAC(SAC):
+class HeliosSAC(PriorRegularizedSAC):
     """SAC over latent skills with the KL to a learned skill prior in place of the entropy.
 
-    With D(s) = KL(pi(.|s) || p(.|s)) (summed over latent dims, clamped to +-100):
-    actor loss ``mean(alpha * D - min Q)``, critic target
-    ``r + (1 - d) * gamma**k * (min Q' - alpha * D(s'))`` with k the env steps the skill ran,
-    temperature loss ``-log_alpha * (D - delta)`` (SAC's rule with target_entropy = -delta).
+    :class:`PriorRegularizedSAC`'s update with p(.|s) the skill prior: with D(s) = KL(pi(.|s) ||
+    p(.|s)) (summed over latent dims, clamped to +-100): actor loss ``mean(alpha * D - min Q)``,
+    critic target ``r + (1 - d) * gamma**k * (min Q' - alpha * D(s'))`` with k the env steps the
+    skill ran, temperature loss ``-log_alpha * (D - delta)`` (SAC's rule with target_entropy = -delta).
     ``regularization="entropy"`` is plain entropy SAC in skill space (the SSP baseline).
 
     The env must be a :class:`SkillActionWrapper` (its steps report ``skill_steps``). SB3's
@@ -106,42 +96,15 @@ class HeliosSAC(SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if regularization not in REGULARIZATIONS:
-            raise HeliosError(f"regularization must be one of {REGULARIZATIONS}, got {regularization!r}")
-        if kl_estimator not in KL_ESTIMATORS:
-            raise HeliosError(f"kl_estimator must be one of {KL_ESTIMATORS}, got {kl_estimator!r}")
-        if int(n_kl_samples) < 1:
-            raise HeliosError(f"n_kl_samples must be at least 1, got {n_kl_samples}")
-        try:
-            target_divergence = float(target_divergence)
-        except (TypeError, ValueError):
-            target_divergence = float("nan")
-        if not np.isfinite(target_divergence):
-            raise HeliosError(f"target_divergence must be a finite number, got {target_divergence}")
-        if regularization == "prior" and target_entropy != "auto":
-            raise HeliosError("with regularization='prior' set target_divergence, not target_entropy")
-        if use_sde:
-            raise HeliosError("HeliosSAC does not support gSDE (use_sde=True): its actor is the skill prior's Gaussian")
-        if n_steps != 1:
-            raise HeliosError("HeliosSAC does not combine n-step returns (n_steps > 1) with skill transitions; use n_steps=1")
         if skill_model is not None and not isinstance(skill_model, SkillModel):
             skill_model = SkillModel.load(skill_model)
         # Used once by _setup_model, then the weights live in the policy (and in policy.pth).
         self._skill_model = skill_model
-        self.target_divergence = float(target_divergence)
-        self.kl_estimator = kl_estimator
-        self.n_kl_samples = int(n_kl_samples)
-        self.regularization = regularization
-        self.prior_warmup = (regularization == "prior") if prior_warmup is None else bool(prior_warmup)
-        self.policy_refill = bool(policy_refill)
-        #: Env steps taken so far (kept up to date by SkillStatsCallback; saved with the model).
-        self.num_env_steps = 0
         self.skill_wrapper_kwargs: dict[str, Any] = {}
-        # SB3 keeps (and edits) these dicts as given; copies keep the caller's untouched.
-        policy_kwargs = dict(policy_kwargs or {})
-        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
         super().__init__(
-            policy, env, learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
+            policy, env, target_divergence=target_divergence, kl_estimator=kl_estimator, n_kl_samples=n_kl_samples,
+            regularization=regularization, prior_warmup=prior_warmup, policy_refill=policy_refill,
+            learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise=action_noise, replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs, optimize_memory_usage=optimize_memory_usage,
@@ -149,10 +112,8 @@ class HeliosSAC(SAC):
             target_entropy=target_entropy, use_sde=use_sde, sde_sample_freq=sde_sample_freq,
             use_sde_at_warmup=use_sde_at_warmup, stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
-            device=device, _init_setup_model=False,
-        )
-        if _init_setup_model:
-            self._setup_model()
+            device=device, _init_setup_model=_init_setup_model,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
@@ -179,11 +140,7 @@ class HeliosSAC(SAC):
         if self.replay_buffer_kwargs.get("gamma", self.gamma) != self.gamma:
             raise HeliosError("replay_buffer_kwargs['gamma'] must equal gamma; set only gamma")
         self.replay_buffer_kwargs["gamma"] = self.gamma
-        if self.regularization == "prior":
-            # SAC's temperature rule -log_alpha * (log_prob + target_entropy) becomes
-            # -log_alpha * (D - delta) once D stands where log_prob stood.
-            self.target_entropy = -self.target_divergence
-        super()._setup_model()
+        super()._setup_model()  # PriorRegularizedSAC's: target_entropy = -delta, then SAC's
         if self.ent_coef_optimizer is not None and self.policy.optimizer_kwargs.get("fused"):
             # SAC builds the temperature's Adam with torch's defaults; fused like the policy's.
             self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1), fused=True)
@@ -223,213 +180,6 @@ class HeliosSAC(SAC):
         """Wrap ``env`` in the SkillActionWrapper this model was trained with (a CPU copy of its skill model)."""
         kwargs = {**self.skill_wrapper_kwargs, **overrides}
         return SkillActionWrapper(env, copy.deepcopy(self.policy.skill_model).cpu(), **kwargs)
-
-    # ------------------------------------------------------------------ the regulariser
-    def _actions_and_regularizer(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Squashed actions a ~ pi(.|obs) and, per state, the term that stands where SAC has log pi(a|s).
-
-        ``"prior"``: D = KL(pi(.|s) || p(.|s)) of the pre-tanh Gaussians, clamped to +-100;
-        ``"entropy"``: log pi(a|s) (SAC itself).
-        """
-        mean, log_std, _ = self.actor.get_action_dist_params(obs)
-        actions, log_prob = self.actor.action_dist.log_prob_from_params(mean, log_std)
-        if self.regularization == "entropy":
-            return actions, log_prob.reshape(-1, 1)
-        prior_mean, prior_log_std = self.policy.prior_params(obs)
-        return actions, self._divergence(mean, log_std, prior_mean, prior_log_std)
-
-    def _divergence(self, mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor,
-                    prior_log_std: th.Tensor) -> th.Tensor:
-        """D = KL(pi || prior) per state (the configured estimator), clamped to +-100, as a column."""
-        if self.kl_estimator == "analytic":
-            divergence = analytic_kl(mean, log_std, prior_mean, prior_log_std)
-        else:
-            divergence = monte_carlo_kl(mean, log_std, prior_mean, prior_log_std, self.n_kl_samples)
-        return divergence.clamp(-MAX_DIVERGENCE, MAX_DIVERGENCE).reshape(-1, 1)
-
-    def _regularized_actions(
-        self, obs: th.Tensor, next_obs: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-        """:meth:`_actions_and_regularizer` of ``obs`` (with gradients) and of ``next_obs`` (without).
-
-        The same values, and the same draws in the same order, as two calls; the frozen prior
-        sees both batches in one forward pass (it draws nothing, its BatchNorm is in eval mode).
-        """
-        if self.regularization == "entropy":
-            actions_pi, reg = self._actions_and_regularizer(obs)
-            with th.no_grad():
-                next_actions, next_reg = self._actions_and_regularizer(next_obs)
-            return actions_pi, reg, next_actions, next_reg
-        mean, log_std, _ = self.actor.get_action_dist_params(obs)
-        actions_pi = self.actor.action_dist.actions_from_params(mean, log_std)  # log pi is not needed
-        prior_mean, prior_log_std = self.policy.prior_params(th.cat([obs, next_obs]))
-        n = obs.shape[0]
-        reg = self._divergence(mean, log_std, prior_mean[:n], prior_log_std[:n])
-        with th.no_grad():
-            next_mean, next_log_std, _ = self.actor.get_action_dist_params(next_obs)
-            next_actions = self.actor.action_dist.actions_from_params(next_mean, next_log_std)
-            next_reg = self._divergence(next_mean, next_log_std, prior_mean[n:], prior_log_std[n:])
-        return actions_pi, reg, next_actions, next_reg
-
-    # ------------------------------------------------------------------ the update
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """SAC's update with D(s) in place of log pi (see the class docstring).
-
-        Written for speed, with the numbers of the plain SB3-style update (``tests/test_speed_equivalence.py``
-        compares them): the frozen prior runs once on ``[obs; next_obs]``; the actor loss back-propagates
-        through the critic with the critic's parameters frozen (their gradients from that pass were
-        discarded by the next ``zero_grad`` anyway); the logged scalars stay tensors until one copy
-        after the loop (no host sync inside the step); the target update is two foreach calls.
-        """
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        critic_params = list(self.critic.parameters())
-        target_params = list(self.critic_target.parameters())
-
-        # Per step: alpha, actor loss, critic loss, mean reg (and the temperature loss, if learnt).
-        logged: list[th.Tensor] = []
-        for gradient_step in range(gradient_steps):
-            # 1. Sample. Rewards are sums over the skill's k env steps, discounts gamma**k; a buffer
-            #    without discounts (flat actions, one env step each) discounts by gamma, as SAC does.
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            discounts = data.discounts if data.discounts is not None else self.gamma
-
-            # 2. The swap: reg(s) is D(s) = KL(pi || prior) (or SAC's log pi for "entropy"); it
-            #    stands where SAC has log pi in the temperature, critic-target and actor losses.
-            actions_pi, reg, next_actions, next_reg = self._regularized_actions(
-                data.observations, data.next_observations
-            )
-            step_logs = [reg.detach().mean()]
-
-            # 3. Temperature: -log_alpha * (reg + target_entropy), target_entropy = -delta for the prior.
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-                alpha = th.exp(self.log_ent_coef.detach())
-                alpha_loss = -(self.log_ent_coef * (reg + self.target_entropy).detach()).mean()
-                step_logs.append(alpha_loss.detach())
-                self.ent_coef_optimizer.zero_grad()
-                alpha_loss.backward()
-                self.ent_coef_optimizer.step()
-            else:
-                alpha = self.ent_coef_tensor
-
-            # 4. Critic: target r + (1 - d) * gamma**k * (min Q'(s', a') - alpha * reg(s')).
-            with th.no_grad():
-                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
-                next_q, _ = th.min(next_q, dim=1, keepdim=True)
-                target_q = data.rewards + (1 - data.dones) * discounts * (next_q - alpha * next_reg)
-            current_q = self.critic(data.observations, data.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
-            assert isinstance(critic_loss, th.Tensor)
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            # 5. Actor: mean(alpha * reg(s) - min Q(s, a)), a ~ pi. The gradient flows through the
-            #    critic to the actions only: no weight gradients of the critic are formed.
-            for param in critic_params:
-                param.requires_grad_(False)
-            try:
-                q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
-                min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-                actor_loss = (alpha * reg - min_q_pi).mean()
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-            finally:
-                for param in critic_params:
-                    param.requires_grad_(True)
-            self.actor.optimizer.step()
-            logged.append(th.stack([alpha.reshape(()), actor_loss.detach(), critic_loss.detach(), *step_logs]))
-
-            # 6. Target critics (SB3's polyak_update: target * (1 - tau) + tau * param, in place).
-            if gradient_step % self.target_update_interval == 0:
-                with th.no_grad():
-                    th._foreach_mul_(target_params, 1 - self.tau)
-                    th._foreach_add_(target_params, critic_params, alpha=self.tau)
-                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-
-        self._n_updates += gradient_steps
-        # 7. Log (one device-to-host copy for the whole call).
-        values = th.stack(logged).double().cpu().numpy() if logged else np.full((0, 4), np.nan)
-        alphas, actor_losses, critic_losses, regs = (values[:, i] for i in range(4))
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/alpha", np.mean(alphas))
-        self.logger.record("train/ent_coef", np.mean(alphas))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        if self.regularization == "prior":
-            self.logger.record("train/kl_prior", np.mean(regs))
-        else:
-            self.logger.record("train/entropy", -np.mean(regs))
-        if values.shape[1] > 4:
-            self.logger.record("train/ent_coef_loss", np.mean(values[:, 4]))
-
-    # ------------------------------------------------------------------ rollouts
-    def _sample_action(
-        self,
-        learning_starts: int,
-        action_noise: ActionNoise | None = None,
-        n_envs: int = 1,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Before ``learning_starts`` draw u ~ p(z|s) and act b * tanh(u) (with ``prior_warmup``); else SAC's.
-
-        A refill (``policy_refill`` and a policy already trained) acts with the policy throughout.
-        """
-        if self.policy_refill and self._n_updates > 0:
-            return super()._sample_action(0, action_noise, n_envs)  # SAC acts with its policy from its threshold on
-        if not (self.prior_warmup and self.num_timesteps < learning_starts):
-            return super()._sample_action(learning_starts, action_noise, n_envs)
-        assert self._last_obs is not None, "self._last_obs was not set"
-        obs, _ = self.policy.obs_to_tensor(self._last_obs)
-        with th.no_grad():
-            mean, log_std = self.policy.prior_params(obs)  # type: ignore[arg-type]
-            u = mean + log_std.exp() * th.randn_like(mean)
-        # Box coordinates in [-1, 1], as SAC stores them; same squashing as the actor.
-        scaled_action = th.tanh(u).cpu().numpy().reshape(n_envs, -1)
-        if action_noise is not None:
-            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
-        return self.policy.unscale_action(scaled_action), scaled_action
-
-    def learn(
-        self: SelfHeliosSAC,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "HeliosSAC",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfHeliosSAC:
-        """SAC's ``learn`` (``total_timesteps`` in skill steps) with a :class:`SkillStatsCallback` added."""
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=self._with_skill_stats(callback, reset_num_timesteps),
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    def _with_skill_stats(self, callback: MaybeCallback, reset_num_timesteps: bool) -> BaseCallback:
-        if reset_num_timesteps:
-            self.num_env_steps = 0
-        if callback is None:
-            callbacks: list[BaseCallback] = []
-        elif isinstance(callback, list):
-            callbacks = list(callback)
-        elif isinstance(callback, BaseCallback):
-            callbacks = [callback]
-        else:
-            callbacks = [ConvertCallback(callback)]
-
-        def has_stats(cbs: list[BaseCallback]) -> bool:
-            return any(isinstance(c, SkillStatsCallback) or (isinstance(c, CallbackList) and has_stats(c.callbacks))
-                       for c in cbs)
-
-        if not has_stats(callbacks):
-            callbacks.insert(0, SkillStatsCallback(stats_window_size=self._stats_window_size))
-        return CallbackList(callbacks)
 
     # ------------------------------------------------------------------ saving
     def _excluded_save_params(self) -> list[str]:
