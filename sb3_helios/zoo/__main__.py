@@ -1,0 +1,42 @@
+"""``python -m sb3_helios.zoo {train,enjoy,...} ARGS``: rl_zoo3's own command with the plugin registered first.
+
+Also adds ``--gym-packages sb3_helios.zoo`` (so rl_zoo3's worker processes register the env) and,
+for ``train`` without ``-conf``, the packaged ``zoo_configs/rl_zoo3/<algo>.yml``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import sb3_helios.zoo as plugin
+
+
+def _with_defaults(argv: list[str]) -> list[str]:
+    """``argv`` with the plugin's defaults added where the caller set none."""
+    argv = list(argv)
+    if "--gym-packages" not in argv and argv and argv[0] in ("train", "enjoy"):
+        argv += ["--gym-packages", "sb3_helios.zoo"]
+    if argv and argv[0] == "train" and "-conf" not in argv and "--conf-file" not in argv and "--algo" in argv:
+        algo = argv[argv.index("--algo") + 1]
+        if algo in plugin.ZOO_ALGOS:
+            argv += ["-conf", str(plugin.config_path(algo))]
+    return argv
+
+
+def main() -> None:
+    """Run ``rl_zoo3 train`` / ``enjoy`` / ``plot_train`` ... with ``sys.argv[1]`` naming the script, as ``rl_zoo3``'s CLI does."""
+    import importlib
+
+    # rl_zoo3.cli would import every plotting script (rliable & co.) for train too: each script is imported on use.
+    scripts = {"train": "rl_zoo3.train:train", "enjoy": "rl_zoo3.enjoy:enjoy", "plot_train": "rl_zoo3.plots:plot_train",
+               "plot_from_file": "rl_zoo3.plots:plot_from_file", "all_plots": "rl_zoo3.plots:all_plots"}  # fmt: skip
+    if len(sys.argv) < 2 or sys.argv[1] not in scripts:
+        raise SystemExit(f"usage: python -m sb3_helios.zoo {{{','.join(scripts)}}} [rl_zoo3 arguments]")
+    argv = _with_defaults(sys.argv[1:])
+    module, _, name = scripts[argv[0]].partition(":")
+    sys.argv = [f"rl_zoo3 {argv[0]}", *argv[1:]]
+    getattr(importlib.import_module(module), name)()
+
+
+if __name__ == "__main__":
+    main()
