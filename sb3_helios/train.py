@@ -5,16 +5,49 @@ bench scripts and user code keep working; new code imports from the ``sb3_helios
 """
 
 from sb3_helios.common.validate import check_hyperparam_values
+from sb3_helios.training.callbacks import (
+    AtomicCheckpointCallback,
+    SaveBestModel,
+    SubtaskEvalCallback,
+    make_logger,
+)
+from sb3_helios.training.envs import (
+    EnvWrapper,
+    SubtaskInfo,
+    check_skill_model_dims,
+    default_env_kwargs,
+    kitchen_dims,
+    load_flat_prior,
+    load_prior,
+    make_vec_env,
+    model_wrapper,
+    skill_wrapper,
+    tasks_completed,
+)
+from sb3_helios.training.experiment import (
+    CONTINUATION_KEYS,
+    DEFAULT_EVAL_EPISODES,
+    DEFAULT_EVAL_FREQ,
+    REFILLS,
+    RunConfig,
+    RunPlan,
+    TrainResult,
+    check_refill,
+    defer_training_to_refill,
+    plan_run,
+    run_training,
+    train,
+)
 from sb3_helios.training.hyperparams import (
-    ALGOS,
     ALGO_FAMILY,
+    ALGOS,
     ENV_IDS,
     ENV_STEP_KEYS,
     FLAT_ALGOS,
-    ResolvedHyperparams,
     SKILL_ALGOS,
     WRAPPER_KEYS,
     ZOO_KEYS,
+    ResolvedHyperparams,
     algo_class,
     check_algo,
     check_env_id,
@@ -30,6 +63,15 @@ from sb3_helios.training.hyperparams import (
     resolve_policy_kwargs,
     valid_hyperparam_keys,
 )
+from sb3_helios.training.run_folders import (
+    CHECKPOINT_PREFIX,
+    Snapshot,
+    check_resume_matches,
+    dataset_record,
+    latest_run_id,
+    latest_snapshot,
+    new_run_dir,
+)
 from sb3_helios.training.zips import (
     atomic_save_model,
     atomic_save_replay_buffer,
@@ -40,48 +82,6 @@ from sb3_helios.training.zips import (
     method_of_zip,
     zip_data,
     zip_problem,
-)
-from sb3_helios.training.run_folders import (
-    CHECKPOINT_PREFIX,
-    Snapshot,
-    check_resume_matches,
-    dataset_record,
-    latest_run_id,
-    latest_snapshot,
-    new_run_dir,
-)
-from sb3_helios.training.envs import (
-    EnvWrapper,
-    SubtaskInfo,
-    check_skill_model_dims,
-    default_env_kwargs,
-    kitchen_dims,
-    load_flat_prior,
-    load_prior,
-    make_vec_env,
-    model_wrapper,
-    skill_wrapper,
-    tasks_completed,
-)
-from sb3_helios.training.callbacks import (
-    AtomicCheckpointCallback,
-    SaveBestModel,
-    SubtaskEvalCallback,
-    make_logger,
-)
-from sb3_helios.training.experiment import (
-    CONTINUATION_KEYS,
-    DEFAULT_EVAL_EPISODES,
-    DEFAULT_EVAL_FREQ,
-    REFILLS,
-    RunConfig,
-    RunPlan,
-    TrainResult,
-    check_refill,
-    defer_training_to_refill,
-    plan_run,
-    run_training,
-    train,
 )
 
 __all__ = [

@@ -31,15 +31,14 @@ from torch import nn
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import load_artifact, save_artifact
-from sb3_helios.helios_sac.prior_regularized import PriorRegularizedSAC
 from sb3_helios.helios_sac.policies import (
     LeakyReLU02,
     PriorRegularizedSACPolicy,
     sac_policy_kwargs,
 )
+from sb3_helios.helios_sac.prior_regularized import PriorRegularizedSAC
 from sb3_helios.skills.networks import SkillPrior
 from sb3_helios.skills.skill_model import ARTIFACT_FORMAT as SKILL_MODEL_FORMAT
-
 
 ARTIFACT_FORMAT = "sb3-helios-flat-action-prior"
 FORMAT_VERSION = 1

@@ -14,6 +14,7 @@ from sb3_helios.common.io import atomic_path
 from sb3_helios.training.envs import tasks_completed
 from sb3_helios.training.zips import atomic_save_model, atomic_save_replay_buffer
 
+
 class AtomicCheckpointCallback(CheckpointCallback):
     """CheckpointCallback with atomic writes; keeps only the newest replay buffer (each can be GBs).
 

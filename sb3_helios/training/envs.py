@@ -16,6 +16,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, make_kitchen_env, validate_tasks
 from sb3_helios.training.hyperparams import int_like
 
+
 def tasks_completed(info: Mapping[str, Any]) -> int:
     """Subtasks completed so far in the episode, from a step's ``info``."""
     # SkillActionWrapper reports the task names, SubtaskInfo (flat envs) their number.

@@ -36,7 +36,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import clean_stale_tmp, terminate_as_interrupt
-from sb3_helios.common.validate import check_device, check_env_kwargs, check_frequency, check_hyperparam_values, check_output_dir, check_seed
+from sb3_helios.common.validate import (
+    check_device,
+    check_env_kwargs,
+    check_frequency,
+    check_hyperparam_values,
+    check_output_dir,
+    check_seed,
+)
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.methods import METHODS, get_method, prior_kind

@@ -18,6 +18,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_path
 from sb3_helios.methods import METHOD_ATTR, METHODS, get_method, method_of_data
 
+
 def zip_data(path: str | os.PathLike) -> dict[str, Any]:
     """The JSON ``data`` record of an SB3 zip (class names, num_timesteps) without loading it."""
     try:
