@@ -4,13 +4,17 @@ Synthetic data of the kitchen's shapes (59-D states, 9-D actions; ``pretrain_epo
 the reference config (``zoo_configs/pretrain/kitchen.yml``: L 10, batch 128, GRU encoder, 5-layer BN
 decoder over all L steps, 6-layer prior, RAdam). Alternating blocks (the machine is shared) of:
 
-- ``library``: ``_Trainer.train_epoch`` (what ``helios-sb3 pretrain`` runs; foreach RAdam);
-- ``plain``: the same step written out with for-loop RAdam (``plain_step`` below; the same numbers,
-  ``tests/test_speed_equivalence.py``);
+- ``library``: ``_Trainer.train_epoch`` (what ``helios-sb3 pretrain`` runs: ``skills/fast_step.py``'s
+  forward, fused-GRU node and FlatRAdam);
+- ``plain``: the step before issue 17 (``bench/_reference.py``'s ``plain_pretrain_step``: ``nn.GRU``, the
+  decoder on concatenated repeated inputs, for-loop RAdam; the same numbers,
+  ``tests/test_speed_equivalence.py``, which imports it too);
 
 each with the N(0, I) KL (before the first DPM fit) and with the DPM KL (after it: the
 responsibilities of every batch come from the DPM on the CPU), at ``--threads`` (default 1 and 2).
-CPU time and wall time per step; writes bench/results/pretrain_throughput.md.
+CPU time and wall time per step; the ratios come from the CPU time of the process (one torch
+thread: the CPU time of that thread), which the other jobs on a shared machine disturb less than
+wall time. Writes bench/results/pretrain_throughput.md.
 
     python bench/pretrain_throughput.py [--steps 40] [--reps 4] [--threads 1 2] [--no-save]
 """
@@ -29,11 +33,11 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _reference import plain_optimizer, plain_pretrain_step  # noqa: E402
 from pretrain_epoch import synthetic_kitchen_like  # noqa: E402
 
 from sb3_helios.common.io import atomic_write_text  # noqa: E402
 from sb3_helios.data.minari_data import SkillWindows, split_episodes  # noqa: E402
-from sb3_helios.skills.losses import skill_loss  # noqa: E402
 from sb3_helios.skills.pretrain import _fit_dpm, _Trainer, load_config  # noqa: E402
 from sb3_helios.skills.skill_model import SkillModel  # noqa: E402
 
@@ -41,28 +45,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "pretrain_throughput.md"
 #: The reference epoch (bench/results/pretrain_epoch.md) and the issue's reference run.
 REFERENCE_EPOCH_STEPS = 1545
 REFERENCE_TOTAL_STEPS = 480_000
-
-
-def plain_step(trainer: _Trainer, optimizer: torch.optim.Optimizer, generator: torch.Generator) -> None:
-    """One Phase I step written out (sample, encode, z ~ q, reconstruct, prior, loss, for-loop RAdam)."""
-    cfg, model = trainer.cfg, trainer.model
-    states, actions = trainer.train.sample(cfg.optim.batch_size, generator)
-    mu, log_std = model.encoder(states, actions)
-    z = mu + torch.exp(log_std) * torch.randn_like(mu)
-    length = model.horizon
-    obs = states[:, :length].reshape(-1, states.shape[-1])
-    recon = model.decoder(obs, z.repeat_interleave(length, dim=0)).reshape(actions.shape)
-    prior_mu, prior_log_std = model.prior(states[:, 0])
-    dpm_args = {}
-    if trainer.dpm is not None:
-        resp = trainer.dpm.predict_proba(z.detach().numpy().astype(np.float64))
-        dpm_args = dict(dpm_means=trainer._dpm_tensors[0], dpm_variances=trainer._dpm_tensors[1],
-                        responsibilities=torch.as_tensor(resp, dtype=torch.float32))
-    loss = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, cfg.loss, **dpm_args)
-    optimizer.zero_grad()
-    loss.total.backward()
-    optimizer.step()
-    float(loss.total.detach())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     trainer.train_epoch(generator, keep_samples=True)  # warm-up, and the z of a first DPM fit
     z = torch.cat(trainer.epoch_samples).numpy().astype(np.float64)
     dpm = _fit_dpm(None, z, cfg.dpm, seed=0)  # the first fit, as after epoch 0
-    plain_opt = torch.optim.RAdam(model.parameters(), lr=cfg.optim.lr, foreach=False)
+    plain_opt = plain_optimizer(model, cfg.optim.lr)
 
     def run(kind: str) -> None:
         if kind == "library":
@@ -95,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             model.train()
             for _ in range(args.steps):
-                plain_step(trainer, plain_opt, generator)
+                plain_pretrain_step(trainer, plain_opt, generator)
 
     variants = [(kind, kl, threads) for threads in args.threads for kl in ("normal", "dpm")
                 for kind in ("plain", "library")]
@@ -124,22 +106,25 @@ def main(argv: list[str] | None = None) -> int:
         f"Data: {episodes.dataset_id} (59-D states, 9-D actions); config kitchen.yml (L {cfg.net.horizon}, batch "
         f"{cfg.optim.batch_size}); DPM rows: a fit with K = {dpm.n_components_} components.",
         "",
-        "| step | KL | threads | CPU ms/step | wall ms/step | steps/s (wall) | s per 1,545-step epoch | h per 480 k steps |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| step | KL | threads | CPU ms/step | steps/s (CPU) | wall ms/step | steps/s (wall) | s per 1,545-step epoch | h per 480 k steps |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for kind, kl, threads in variants:
         m = med[(kind, kl, threads)]
         lines.append(
-            f"| {kind} | {'N(0, I)' if kl == 'normal' else 'DPM'} | {threads} | {m['cpu']:.1f} | {m['wall']:.1f} | "
+            f"| {kind} | {'N(0, I)' if kl == 'normal' else 'DPM'} | {threads} | {m['cpu']:.1f} | {1000 / m['cpu']:.1f} | {m['wall']:.1f} | "
             f"{1000 / m['wall']:.1f} | {REFERENCE_EPOCH_STEPS * m['wall'] / 1000:.1f} | "
             f"{REFERENCE_TOTAL_STEPS * m['wall'] / 3.6e6:.2f} |"
         )
-    base = med[("plain", "normal", args.threads[0])]["wall"]
-    best = min(med[(k, "normal", t)]["wall"] for k, _, t in variants if k == "library")
+    t0 = args.threads[0]
+    ratio_cpu = {kl: med[("plain", kl, t0)]["cpu"] / med[("library", kl, t0)]["cpu"] for kl in ("normal", "dpm")}
+    ratio_wall = {kl: med[("plain", kl, t0)]["wall"] / med[("library", kl, t0)]["wall"] for kl in ("normal", "dpm")}
     lines += [
         "",
-        f"Library vs plain (N(0, I) KL, {args.threads[0]} thread): {base / med[('library', 'normal', args.threads[0])]['wall']:.2f}x; "
-        f"best library setting vs plain 1 thread: {base / best:.2f}x (target >= 2x).",
+        f"Plain (original) vs library Phase I gradient steps/s at {t0} thread, from CPU time: "
+        f"N(0, I) KL {1000 / med[('plain', 'normal', t0)]['cpu']:.1f} -> {1000 / med[('library', 'normal', t0)]['cpu']:.1f} "
+        f"steps/s, **{ratio_cpu['normal']:.2f}x**; DPM KL {ratio_cpu['dpm']:.2f}x (target >= 2x). "
+        f"From wall time: {ratio_wall['normal']:.2f}x and {ratio_wall['dpm']:.2f}x.",
         "CPU time counts both threads of a 2-thread run; with the cores shared, 2 threads can lose badly "
         "(OpenMP threads wait for a core), compare the wall columns.",
         "",

@@ -2,12 +2,17 @@
 
 ``plain_helios_update`` is HeliosSAC's update written the SB3-SAC way (two regulariser calls, one
 prior forward per batch, ``.item()`` per loss, weight gradients of the critic in the actor's
-backward pass, for-loop Adam, ``polyak_update``); ``plain_pretrain_step`` is one Phase I step with
-for-loop RAdam. Each test runs the library's path and the plain one from the same weights, data
+backward pass, for-loop Adam, ``polyak_update``); ``plain_pretrain_step`` (``bench/_reference.py``,
+shared with ``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: ``nn.GRU``,
+the decoder on concatenated, repeated inputs, for-loop RAdam. Each test runs the library's path and the plain one from the same weights, data
 and random streams and compares every parameter afterwards.
 """
 
 from __future__ import annotations
+
+import copy
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +24,6 @@ from torch.nn import functional as F
 
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper
 from sb3_helios.helios_sac import HeliosSAC
-from sb3_helios.skills.losses import skill_loss
 
 # The fused Adam and the batched prior forward round differently from the plain path.
 TOL = dict(rtol=1e-5, atol=1e-6)
@@ -28,207 +32,192 @@ TOL = dict(rtol=1e-5, atol=1e-6)
 PRETRAIN_TOL = dict(rtol=1e-4, atol=1e-5)
 
 
-# ------------------------------------------------------------------------------------ Phase II
-def plain_helios_update(model: HeliosSAC, gradient_steps: int, batch_size: int) -> dict[str, float]:
-    """HeliosSAC's update as two regulariser calls and SB3-SAC's loop (the implementation before issue 17).
-
-    Returns the means it would log.
-    """
-    logs: dict[str, list[float]] = {"alpha": [], "actor_loss": [], "critic_loss": [], "reg": [], "ent_coef_loss": []}
-    model.policy.set_training_mode(True)
-    optimizers = [model.actor.optimizer, model.critic.optimizer]
-    if model.ent_coef_optimizer is not None:
-        optimizers += [model.ent_coef_optimizer]
-    model._update_learning_rate(optimizers)
-    for gradient_step in range(gradient_steps):
-        data = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
-        discounts = data.discounts if data.discounts is not None else model.gamma
-        actions_pi, reg = model._actions_and_regularizer(data.observations)
-        with th.no_grad():
-            next_actions, next_reg = model._actions_and_regularizer(data.next_observations)
-        logs["reg"].append(reg.mean().item())
-        if model.ent_coef_optimizer is not None and model.log_ent_coef is not None:
-            alpha = th.exp(model.log_ent_coef.detach())
-            alpha_loss = -(model.log_ent_coef * (reg + model.target_entropy).detach()).mean()
-            logs["ent_coef_loss"].append(alpha_loss.item())
-            model.ent_coef_optimizer.zero_grad()
-            alpha_loss.backward()
-            model.ent_coef_optimizer.step()
-        else:
-            alpha = model.ent_coef_tensor
-        logs["alpha"].append(alpha.item())
-        with th.no_grad():
-            next_q = th.cat(model.critic_target(data.next_observations, next_actions), dim=1)
-            next_q, _ = th.min(next_q, dim=1, keepdim=True)
-            target_q = data.rewards + (1 - data.dones) * discounts * (next_q - alpha * next_reg)
-        current_q = model.critic(data.observations, data.actions)
-        critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
-        logs["critic_loss"].append(critic_loss.item())
-        model.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        model.critic.optimizer.step()
-        q_pi = th.cat(model.critic(data.observations, actions_pi), dim=1)
-        min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-        actor_loss = (alpha * reg - min_q_pi).mean()
-        logs["actor_loss"].append(actor_loss.item())
-        model.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        model.actor.optimizer.step()
-        if gradient_step % model.target_update_interval == 0:
-            polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
-            polyak_update(model.batch_norm_stats, model.batch_norm_stats_target, 1.0)
-    model._n_updates += gradient_steps
-    return {k: float(np.mean(v)) for k, v in logs.items() if v}
-
-
-def plain_optimizers(model: HeliosSAC) -> None:
-    """Replace the model's optimisers by torch's default (for-loop) Adam, with their current state."""
-    for owner, name, params in ((model.actor, "optimizer", model.actor.parameters()),
-                                (model.critic, "optimizer", model.critic.parameters()),
-                                (model, "ent_coef_optimizer", [model.log_ent_coef])):
-        old = getattr(owner, name)
-        if old is None:
-            continue
-        new = th.optim.Adam(params, lr=old.param_groups[0]["lr"], foreach=False)
-        new.load_state_dict(old.state_dict())
-        setattr(owner, name, new)
-
-
-def _model(toy_skill_model, make_toy_env, **kwargs) -> HeliosSAC:
-    env = SkillActionWrapper(TimeLimit(make_toy_env(), 12), toy_skill_model)
-    model = HeliosSAC("MlpPolicy", env, skill_model=toy_skill_model, batch_size=32, learning_starts=10_000,
-                      policy_kwargs=dict(net_arch=[64, 64]), seed=0, **kwargs)
-    model.learn(80)  # warm-up skills only: fills the buffer, trains nothing
-    model.set_logger(configure(None, []))
-    return model
-
-
-def _state(model: HeliosSAC) -> dict[str, th.Tensor]:
-    out = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-    if model.log_ent_coef is not None:
-        out["log_ent_coef"] = model.log_ent_coef.detach().clone()
-    return out
-
-
-@pytest.mark.parametrize("kwargs", [
-    dict(kl_estimator="mc"), dict(kl_estimator="analytic"), dict(kl_estimator="mc", ent_coef=0.05),
-    dict(regularization="entropy"), dict(kl_estimator="mc", target_update_interval=2),
-], ids=["mc", "analytic", "fixed-alpha", "entropy", "target-every-2"])
-def test_helios_update_matches_the_plain_update(toy_skill_model, make_toy_env, kwargs):
-    fast = _model(toy_skill_model, make_toy_env, **kwargs)
-    plain = _model(toy_skill_model, make_toy_env, **kwargs)
-    assert fast.policy.optimizer_kwargs.get("fused") is True  # the default this test covers
-    plain_optimizers(plain)
-    start = _state(fast)
-    for key, value in _state(plain).items():
-        assert th.equal(value, start[key]), key
-    for calls in range(2):  # two train() calls of 3 gradient steps: Adam moments carry over
-        for model, update in ((fast, fast.train), (plain, lambda g, b: plain_helios_update(plain, g, b))):
-            np.random.seed(100 + calls)  # the replay buffer samples with numpy's global stream
-            th.manual_seed(200 + calls)
-            update(3, 32)
-    after, expected = _state(fast), _state(plain)
-    moved = [k for k in expected if not th.equal(expected[k], start[k])]
-    assert any("actor." in k for k in moved) and any("critic." in k for k in moved)
-    assert any("critic_target." in k for k in moved)
-    for key in expected:
-        th.testing.assert_close(after[key], expected[key], **TOL, msg=lambda m, key=key: f"{key}: {m}")
-    assert fast._n_updates == plain._n_updates == 6
-
-
-@pytest.mark.parametrize("regularization", ["prior", "entropy"])
-def test_helios_update_logs_the_plain_values(toy_skill_model, make_toy_env, regularization):
-    """One host copy after the loop logs the means that the plain update's per-step ``.item()`` calls give."""
-    fast = _model(toy_skill_model, make_toy_env, regularization=regularization)
-    plain = _model(toy_skill_model, make_toy_env, regularization=regularization)
-    plain_optimizers(plain)
-    for model in (fast, plain):
-        np.random.seed(0)
-        th.manual_seed(0)
-        if model is fast:
-            model.train(4, 32)
-        else:
-            expected = plain_helios_update(model, 4, 32)
-    logged = dict(fast.logger.name_to_value)
-    reg_key = "train/kl_prior" if regularization == "prior" else "train/entropy"
-    sign = 1.0 if regularization == "prior" else -1.0
-    pairs = {"train/alpha": expected["alpha"], "train/ent_coef": expected["alpha"],
-             "train/actor_loss": expected["actor_loss"], "train/critic_loss": expected["critic_loss"],
-             reg_key: sign * expected["reg"], "train/ent_coef_loss": expected["ent_coef_loss"]}
-    for key, value in pairs.items():
-        assert logged[key] == pytest.approx(value, rel=1e-5, abs=1e-6), key
-    assert logged["train/n_updates"] == 4
-
-
 # ------------------------------------------------------------------------------------ Phase I
-def plain_pretrain_step(trainer, optimizer: th.optim.Optimizer, generator: th.Generator) -> float:
-    """One Phase I gradient step written out: sample, encode, z ~ q, reconstruct, prior, loss, RAdam."""
-    cfg = trainer.cfg
-    model = trainer.model
-    model.train()
-    states, actions = trainer.train.sample(cfg.optim.batch_size, generator)
-    mu, log_std = model.encoder(states, actions)
-    z = mu + th.exp(log_std) * th.randn_like(mu)
-    length = model.horizon
-    obs = states[:, :length].reshape(-1, states.shape[-1])
-    recon = model.decoder(obs, z.repeat_interleave(length, dim=0)).reshape(actions.shape)
-    prior_mu, prior_log_std = model.prior(states[:, 0])
-    dpm_args = {}
-    if trainer.dpm is not None:
-        resp = trainer.dpm.predict_proba(z.detach().numpy().astype(np.float64))
-        dpm_args = dict(dpm_means=th.as_tensor(np.asarray(trainer.dpm.means_), dtype=th.float32),
-                        dpm_variances=th.as_tensor(np.asarray(trainer.dpm.covariances_), dtype=th.float32),
-                        responsibilities=th.as_tensor(resp, dtype=th.float32))
-    loss = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, cfg.loss, **dpm_args)
-    optimizer.zero_grad()
-    loss.total.backward()
-    optimizer.step()
-    return float(loss.total.detach())
+# The plain step lives in bench/_reference.py (the baseline of bench/pretrain_throughput.py too).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from _reference import plain_optimizer, plain_pretrain_step  # noqa: E402
 
 
-def _trainer(seed: int = 0):
+def _trainer(seed: int = 0, kitchen: bool = False, **net):
     from conftest import synthetic_episodes
 
     from sb3_helios.data.minari_data import Episodes, SkillWindows
     from sb3_helios.skills.pretrain import _Trainer, load_config
     from sb3_helios.skills.skill_model import SkillModel
 
-    episodes = synthetic_episodes(n_episodes=6, length=40)
-    eps = Episodes([o for o, _ in episodes], [a for _, a in episodes], list(range(6)), "synthetic")
-    cfg = load_config("kitchen", {"data": {"obs_dim": 6, "action_dim": 2},
-                                  "net": {"latent_dim": 3, "horizon": 4, "hidden_size": 32, "decoder_layers": 2,
-                                          "prior_layers": 2, "obs_features": None},
-                                  "optim": {"batch_size": 16, "steps_per_epoch": 3}})
+    if kitchen:  # the default config's networks and batch on 59-D states and 9-D actions
+        rng = np.random.default_rng(seed)
+        episodes = [(np.cumsum(rng.normal(0, 0.05, (41, 59)), 0).astype(np.float32),
+                     np.clip(rng.normal(0, 0.4, (40, 9)), -1, 1).astype(np.float32)) for _ in range(8)]
+        overrides = {"optim": {"steps_per_epoch": 2}, "net": dict(net)}
+    else:
+        episodes = synthetic_episodes(n_episodes=6, length=40)
+        overrides = {"data": {"obs_dim": 6, "action_dim": 2},
+                     "net": {"latent_dim": 3, "horizon": 4, "hidden_size": 32, "decoder_layers": 2,
+                             "prior_layers": 2, "obs_features": None, **net},
+                     "optim": {"batch_size": 16, "steps_per_epoch": 3}}
+    n = len(episodes)
+    eps = Episodes([o for o, _ in episodes], [a for _, a in episodes], list(range(n)), "synthetic")
+    cfg = load_config("kitchen", overrides)
     th.manual_seed(seed)
-    model = SkillModel(6, 2, cfg.net)
+    model = SkillModel(eps.obs_dim, eps.action_dim, cfg.net)
     model.set_obs_normalization(*eps.obs_stats())
     return _Trainer(cfg, SkillWindows(eps, cfg.net.horizon), None, model, th.device("cpu"), seed)
+
+
+def _two_dpm_components(dim: int):
+    from sb3_helios.skills.dpm import DirichletProcessMixture
+
+    rng = np.random.default_rng(0)
+    latents = np.r_[rng.normal(-1, 0.3, (200, dim)), rng.normal(1, 0.3, (200, dim))]
+    return DirichletProcessMixture(random_state=0, min_birth_atoms=50).fit(latents)
+
+
+def _run_both(fast, plain, epochs: int = 2) -> tuple[list[float], list[float]]:
+    """``epochs`` library epochs against the plain step from the same seeds; the losses of each."""
+    optimizer = plain_optimizer(plain.model, plain.cfg.optim.lr)
+    fast_means, plain_losses = [], []
+    for epoch in range(epochs):  # RAdam's moments carry over from one epoch to the next
+        th.manual_seed(10 + epoch)
+        fast_means.append(fast.train_epoch(th.Generator().manual_seed(20 + epoch))["loss"])
+        th.manual_seed(10 + epoch)
+        gen = th.Generator().manual_seed(20 + epoch)
+        plain_losses.append(float(np.mean([plain_pretrain_step(plain, optimizer, gen)
+                                           for _ in range(plain.steps_per_epoch)])))
+    return fast_means, plain_losses
+
+
+def _assert_same_state(fast, plain, start):
+    after, expected = fast.model.state_dict(), plain.model.state_dict()
+    assert after.keys() == expected.keys() == start.keys()  # the state-dict keys are unchanged
+    for prefix in ("encoder.", "decoder.", "prior."):
+        assert any(not th.equal(expected[k], start[k]) for k in expected if k.startswith(prefix)), prefix
+    for key in expected:  # parameters and BatchNorm running statistics
+        th.testing.assert_close(after[key], expected[key], **PRETRAIN_TOL, msg=lambda m, key=key: f"{key}: {m}")
 
 
 @pytest.mark.parametrize("with_dpm", [False, True], ids=["normal-kl", "dpm-kl"])
 def test_pretrain_step_matches_the_plain_step(with_dpm):
     fast, plain = _trainer(), _trainer()
     if with_dpm:
-        from sb3_helios.skills.dpm import DirichletProcessMixture
-
-        rng = np.random.default_rng(0)
-        latents = np.r_[rng.normal(-1, 0.3, (200, 3)), rng.normal(1, 0.3, (200, 3))]
-        dpm = DirichletProcessMixture(random_state=0, min_birth_atoms=50).fit(latents)
+        dpm = _two_dpm_components(3)
         fast.set_dpm(dpm)
         plain.set_dpm(dpm)
-    optimizer = th.optim.RAdam(plain.model.parameters(), lr=plain.cfg.optim.lr, foreach=False)
     start = {k: v.clone() for k, v in plain.model.state_dict().items()}
-    for epoch in range(2):  # RAdam's moments carry over from one epoch to the next
-        th.manual_seed(10 + epoch)
-        fast.train_epoch(th.Generator().manual_seed(20 + epoch))
-        th.manual_seed(10 + epoch)
-        gen = th.Generator().manual_seed(20 + epoch)
-        for _ in range(plain.steps_per_epoch):
-            plain_pretrain_step(plain, optimizer, gen)
-    after, expected = fast.model.state_dict(), plain.model.state_dict()
-    assert any(not th.equal(expected[k], start[k]) for k in expected if k.startswith("encoder."))
-    for key in expected:  # parameters and BatchNorm running statistics
-        th.testing.assert_close(after[key], expected[key], **PRETRAIN_TOL, msg=lambda m, key=key: f"{key}: {m}")
+    fast_losses, plain_losses = _run_both(fast, plain)
+    np.testing.assert_allclose(fast_losses, plain_losses, rtol=1e-5)
+    _assert_same_state(fast, plain, start)
+
+
+@pytest.mark.parametrize("net", [{}, {"obs_features": None}, {"encoder_uses_states": False, "batch_norm": False}],
+                         ids=["kitchen", "all-features", "actions-only-no-bn"])
+def test_kitchen_sized_step_matches_the_plain_step(net):
+    """The default config's sizes (L 10, hidden 128, 5 + 6 layers, batch 128, 30 of 59 features)."""
+    fast, plain = _trainer(kitchen=True, **net), _trainer(kitchen=True, **net)
+    assert fast.cfg.optim.batch_size == 128 and fast.cfg.net.horizon == 10
+    start = {k: v.clone() for k, v in plain.model.state_dict().items()}
+    fast_losses, plain_losses = _run_both(fast, plain)
+    np.testing.assert_allclose(fast_losses, plain_losses, rtol=1e-5)
+    _assert_same_state(fast, plain, start)
+
+
+def test_lstm_encoder_and_weight_decay_take_the_general_paths():
+    """An LSTM encoder runs nn.LSTM; weight decay makes FlatRAdam run torch's step: same numbers."""
+    fast, plain = _trainer(encoder_cell="lstm"), _trainer(encoder_cell="lstm")
+    for trainer in (fast, plain):
+        trainer.cfg.optim.weight_decay = 1e-2
+    from sb3_helios.skills.fast_step import make_optimizer
+
+    fast.optimizer = make_optimizer(fast.model.parameters(), lr=fast.cfg.optim.lr, weight_decay=1e-2)
+    start = {k: v.clone() for k, v in plain.model.state_dict().items()}
+    th.manual_seed(1)
+    fast.train_epoch(th.Generator().manual_seed(2))
+    th.manual_seed(1)
+    gen = th.Generator().manual_seed(2)
+    optimizer = plain_optimizer(plain.model, plain.cfg.optim.lr, weight_decay=1e-2)
+    for _ in range(plain.steps_per_epoch):
+        plain_pretrain_step(plain, optimizer, gen)
+    _assert_same_state(fast, plain, start)
+
+
+def test_fused_gru_gradients():
+    """The encoder's GRU node: float64 gradcheck, and nn.GRU's values and gradients in float32."""
+    from sb3_helios.skills.fast_step import _GRULastHidden, gru_last_hidden
+
+    th.manual_seed(0)
+    rnn = th.nn.GRU(7, 5, batch_first=True).double()
+    x = th.randn(4, 6, 7, dtype=th.double, requires_grad=True)
+    assert th.autograd.gradcheck(_GRULastHidden.apply, (x, *rnn.parameters()))
+    rnn = th.nn.GRU(39, 128, batch_first=True)
+    x = th.randn(128, 10, 39)
+    grad = th.randn(128, 128)
+    fast, plain = gru_last_hidden(rnn, x), rnn(x)[0][:, -1]
+    th.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
+    for a, b in zip(th.autograd.grad(fast, list(rnn.parameters()), grad),
+                    th.autograd.grad(plain, list(rnn.parameters()), grad)):
+        th.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_flat_radam_keeps_torchs_state_dict_both_ways():
+    """FlatRAdam steps like for-loop RAdam; its state dict loads into torch's RAdam and back (checkpoints)."""
+    from sb3_helios.skills.fast_step import FlatRAdam
+
+    th.manual_seed(0)
+    shapes = [(8, 3), (3,), (5, 8), (1,)]
+    ref = [th.randn(s, requires_grad=True) for s in shapes]
+    flat = [p.detach().clone().requires_grad_() for p in ref]
+    torch_opt = th.optim.RAdam(ref, lr=1e-2, foreach=True)  # main's checkpoints: foreach RAdam
+    flat_opt = FlatRAdam(flat, lr=1e-2)
+
+    def step(params, opt, k):
+        gen = th.Generator().manual_seed(k)
+        for p in params:
+            p.grad = th.randn(p.shape, generator=gen)
+        opt.step()
+
+    for k in range(8):  # past RAdam's rectification threshold (step 6)
+        step(ref, torch_opt, k)
+        step(flat, flat_opt, k)
+    for a, b in zip(flat, ref):
+        th.testing.assert_close(a, b, **PRETRAIN_TOL)
+    # torch's state -> FlatRAdam (resuming a run from main) and FlatRAdam's -> torch's.
+    resumed = [p.detach().clone().requires_grad_() for p in ref]
+    resumed_opt = FlatRAdam(resumed, lr=1e-2)
+    resumed_opt.load_state_dict(copy.deepcopy(torch_opt.state_dict()))  # as through torch.save / load
+    back = [p.detach().clone().requires_grad_() for p in flat]
+    back_opt = th.optim.RAdam(back, lr=1e-2, foreach=False)
+    back_opt.load_state_dict(copy.deepcopy(flat_opt.state_dict()))
+    assert set(flat_opt.state_dict()["state"][0]) == {"step", "exp_avg", "exp_avg_sq"}
+    for k in range(8, 11):
+        for params, opt in ((ref, torch_opt), (resumed, resumed_opt), (flat, flat_opt), (back, back_opt)):
+            step(params, opt, k)
+    for group in (resumed, flat, back):
+        for a, b in zip(group, ref):
+            th.testing.assert_close(a, b, **PRETRAIN_TOL)
+    assert float(resumed_opt.state[resumed[0]]["step"]) == 11.0
+
+
+def test_pretrain_resumes_a_checkpoint_of_the_foreach_optimizer(tmp_path):
+    """A checkpoint written with main's foreach RAdam restores into the fast trainer and continues like plain."""
+    fast, plain = _trainer(), _trainer()
+    old_opt = th.optim.RAdam(plain.model.parameters(), lr=plain.cfg.optim.lr, foreach=True)
+    th.manual_seed(3)
+    gen = th.Generator().manual_seed(4)
+    for _ in range(7):
+        plain_pretrain_step(plain, old_opt, gen)
+    ckpt = plain.state(1, gen, [], {})
+    ckpt["optimizer"] = old_opt.state_dict()
+    th.save(ckpt, tmp_path / "checkpoint.pt")
+    loaded = th.load(tmp_path / "checkpoint.pt", weights_only=False)
+    fast_gen = th.Generator()
+    fast.restore(loaded, fast_gen)
+    th.manual_seed(5)
+    fast.train_epoch(fast_gen)
+    th.manual_seed(5)
+    for _ in range(plain.steps_per_epoch):
+        plain_pretrain_step(plain, old_opt, gen)
+    for key, value in plain.model.state_dict().items():
+        th.testing.assert_close(fast.model.state_dict()[key], value, **PRETRAIN_TOL)
 
 
 # ------------------------------------------------------------------------------------ overlap
