@@ -1,24 +1,27 @@
-"""The Phase I gradient step without the overhead around its matrix work (issue 17).
+"""The Phase I gradient step with less around its matrix work (issue 17).
 
 Three pieces, each giving the numbers of the plain implementation within float rounding
-(``tests/test_speed_equivalence.py`` compares a whole step against ``bench/_reference.py``):
+(``tests/test_speed_equivalence.py`` compares whole steps against ``bench/_reference.py``):
 
-- :func:`gru_last_hidden`: the encoder's one-layer GRU over the window as one autograd node
-  with a hand-written backward. The input projection runs once over all ``B * L`` rows, the
-  backward pass collects the gate gradients of every step and computes the weight gradients
-  with one matrix product each (autograd of ``nn.GRU`` on the CPU walks ~20 nodes per step and
-  multiplies per step), and no gradient is computed for the inputs (data) unless asked.
+- :func:`gru_last_hidden` (CPU): the encoder's one-layer GRU over the window as one autograd
+  node with a hand-written backward. The input projection runs once over all ``B * L`` rows,
+  each step works on cache-sized (B, H) blocks, the first step skips its product with
+  ``h_0 = 0``, the weight gradients come from one matrix product each over all steps (autograd
+  of ``nn.GRU`` on the CPU walks ~20 nodes and two weight products per step), and no gradient
+  is computed for the inputs (data) unless asked. On CUDA, ``nn.GRU`` (cuDNN) runs instead.
 - :func:`phase1_forward`: encoder, ``z ~ q``, the closed-loop decoder over the ``B * L`` known
-  states and the prior, written against the same modules and parameters (state-dict keys
-  unchanged). The decoder's first layer splits ``W [s; z]`` into ``W_s s + W_z z`` so ``z`` is
-  projected once per window, not once per step, and nothing is concatenated or repeated; each
-  network's observation normaliser selects its features before it normalises (same values).
-- :class:`FlatRAdam`: ``torch.optim.RAdam`` (same state dict, same options) whose step runs
-  the for-loop RAdam's arithmetic once over one flat buffer of all moments instead of ~15
-  small ops per parameter tensor; it falls back to torch's step for options it does not cover.
+  states and the prior, with the same modules and parameters (state-dict keys unchanged). The
+  decoder's first layer splits ``W [s; z]`` into ``W_s s + W_z z``, so ``z`` is projected once
+  per window, not once per step, and nothing is concatenated or repeated; each LeakyReLU runs in
+  place on the BatchNorm output; each observation normaliser selects its features before it
+  normalises, and the decoder and prior reuse the encoder's normalised states when their
+  statistics are the same (they always are after ``set_obs_normalization``).
+- :class:`FlatRAdam`: ``torch.optim.RAdam`` (same state dict, same options) whose step updates
+  one flat buffer of all moments with 6 passes (the for-loop RAdam: ~15 small ops per
+  parameter tensor, 60 tensors); it falls back to torch's step for options it does not cover.
 
 The public inference paths (``SkillModel.encode/decode/reconstruct/prior_params``, Phase II)
-are untouched.
+are untouched. Measured: ``bench/results/pretrain_throughput.md``.
 """
 
 from __future__ import annotations
@@ -167,7 +170,7 @@ def phase1_forward(model: Any, states: torch.Tensor, actions: torch.Tensor,
     ns_enc = _normalize(enc.obs_norm, window)
     # Encoder: q(z | s, a).
     x = torch.cat([actions, ns_enc], dim=-1) if enc.use_states else actions
-    if _fast_gru_fits(enc.rnn):
+    if x.device.type == "cpu" and _fast_gru_fits(enc.rnn):  # on CUDA, nn.GRU is cuDNN's fused kernel
         last = gru_last_hidden(enc.rnn, x)
     else:
         last = enc.rnn(x)[0][:, -1]
