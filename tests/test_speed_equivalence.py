@@ -197,6 +197,25 @@ def test_flat_radam_keeps_torchs_state_dict_both_ways():
     assert float(resumed_opt.state[resumed[0]]["step"]) == 11.0
 
 
+def test_flat_radam_after_a_step_with_a_missing_gradient():
+    """A step where one parameter has no gradient runs torch's step; the steps then differ per parameter."""
+    from sb3_helios.skills.fast_step import FlatRAdam
+
+    th.manual_seed(0)
+    ref = [th.randn(s, requires_grad=True) for s in [(4, 3), (3,)]]
+    flat = [p.detach().clone().requires_grad_() for p in ref]
+    opts = [th.optim.RAdam(ref, lr=1e-2, foreach=False), FlatRAdam(flat, lr=1e-2)]
+    for k in range(10):
+        for params, opt in zip((ref, flat), opts):
+            gen = th.Generator().manual_seed(k)
+            for i, p in enumerate(params):
+                p.grad = None if (k == 3 and i == 1) else th.randn(p.shape, generator=gen)
+            opt.step()
+    for a, b in zip(flat, ref):
+        th.testing.assert_close(a, b, **PRETRAIN_TOL)
+    assert [float(opts[1].state[p]["step"]) for p in flat] == [10.0, 9.0]
+
+
 def test_pretrain_resumes_a_checkpoint_of_the_foreach_optimizer(tmp_path):
     """A checkpoint written with main's foreach RAdam restores into the fast trainer and continues like plain."""
     fast, plain = _trainer(), _trainer()

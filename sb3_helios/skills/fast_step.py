@@ -282,6 +282,9 @@ class FlatRAdam(torch.optim.RAdam):
     @torch.no_grad()
     def step(self, closure: Any = None) -> Any:  # noqa: D102
         if closure is not None or not self._flat_ok():
+            # torch's step (on the same state tensors); a parameter it skips (no gradient) falls
+            # behind in ``step``, so the flat path re-checks the state before its next step.
+            self._flat = None
             return super().step(closure)
         flat = self._flat_state()
         if flat is None:
