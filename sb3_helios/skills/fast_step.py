@@ -204,8 +204,8 @@ def phase1_forward(model: Any, states: torch.Tensor, actions: torch.Tensor,
 class FlatRAdam(torch.optim.RAdam):
     """``torch.optim.RAdam`` whose step works on one flat buffer of moments.
 
-    The arithmetic is the for-loop RAdam's (``foreach=False``), element by element, so the
-    numbers are the same; the state dict is torch's (``step``, ``exp_avg``, ``exp_avg_sq`` per
+    Element by element the for-loop RAdam's arithmetic (``foreach=False``), with the scalar
+    factors of the update folded into one (the same numbers within ~1 ulp); the state dict is torch's (``step``, ``exp_avg``, ``exp_avg_sq`` per
     parameter; the moments are views of the flat buffers), so checkpoints load either way. The
     flat path covers one parameter group of dense float tensors on one device without
     ``weight_decay``, ``maximize``, ``capturable``, ``differentiable``, and every parameter with a
