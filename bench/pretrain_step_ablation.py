@@ -1,13 +1,14 @@
-"""Which part of the Phase I speed-up pays: the plain step, main's before this change, and each piece added.
+"""Which part of the Phase I speed-up pays: the plain step, then each piece of the library's step added.
 
 Interleaved blocks of 10 steps on one torch thread, median CPU time (``time.thread_time``) per step,
 synthetic kitchen-shaped data and the reference config (as ``pretrain_throughput.py``):
 
-- ``plain``: ``bench/_reference.py`` (nn.GRU, concatenated repeated decoder inputs, for-loop RAdam);
-- ``foreach RAdam``: the same forward, torch's foreach RAdam (main before this change);
-- ``FlatRAdam``: the same forward, ``fast_step.FlatRAdam``;
-- ``+ forward, nn.GRU``: ``fast_step.phase1_forward`` with the GRU node switched off;
-- ``+ GRU node``: everything (what ``_Trainer.train_epoch`` runs, without its bookkeeping);
+- ``plain``: ``bench/_reference.py`` (the networks' forward before issue 17, for-loop RAdam);
+- ``foreach RAdam``: the same forward, torch's ``RAdam(foreach=True)`` (the library's optimiser);
+- ``+ library networks, LeakyReLU out of place``: ``encode`` / ``reconstruct`` / ``prior_params``
+  of ``sb3_helios/skills/networks.py`` (features selected before normalising, the decoder's first
+  layer split so z is projected once per window) with each ``nn.LeakyReLU``'s ``inplace`` off;
+- ``+ in-place LeakyReLU``: the library's networks as they are (``train_epoch`` without its bookkeeping);
 - ``train_epoch``: the library's loop itself.
 
     python bench/pretrain_step_ablation.py [--reps 15]
@@ -22,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _reference import plain_optimizer, plain_pretrain_step  # noqa: E402
+from _reference import plain_encode, plain_optimizer, plain_pretrain_step, plain_prior, plain_reconstruct  # noqa: E402
 from pretrain_epoch import synthetic_kitchen_like  # noqa: E402
 
-import sb3_helios.skills.fast_step as fs  # noqa: E402
 from sb3_helios.data.minari_data import SkillWindows, split_episodes  # noqa: E402
 from sb3_helios.skills.losses import skill_loss  # noqa: E402
 from sb3_helios.skills.pretrain import _Trainer, load_config  # noqa: E402
@@ -49,33 +50,35 @@ def main(argv: list[str] | None = None) -> int:
     gen = torch.Generator().manual_seed(0)
     plain_opt = plain_optimizer(model, cfg.optim.lr)
     foreach_opt = torch.optim.RAdam(model.parameters(), lr=cfg.optim.lr, foreach=True)
-    flat_opt = fs.FlatRAdam(model.parameters(), lr=cfg.optim.lr)
-    gru_fits = fs._fast_gru_fits
+    relus = [m for m in model.modules() if isinstance(m, nn.LeakyReLU)]
 
-    def run(opt: torch.optim.Optimizer, fast_forward: bool = True, gru: bool = True) -> None:
+    def run(library_networks: bool, inplace: bool = True) -> None:
         model.train()
-        fs._fast_gru_fits = gru_fits if gru else (lambda rnn: False)
+        for m in relus:
+            m.inplace = inplace
         for _ in range(10):
             states, actions = trainer.train.sample(cfg.optim.batch_size, gen)
-            if fast_forward:
-                mu, log_std, z, recon, pm, pl = fs.phase1_forward(model, states, actions)
-            else:
+            if library_networks:
                 mu, log_std = model.encode(states, actions)
                 z = mu + torch.exp(log_std) * torch.randn_like(mu)
                 recon, (pm, pl) = model.reconstruct(states, z), model.prior_params(states[:, 0])
+            else:
+                mu, log_std = plain_encode(model.encoder, states, actions)
+                z = mu + torch.exp(log_std) * torch.randn_like(mu)
+                recon, (pm, pl) = plain_reconstruct(model, states, z), plain_prior(model.prior, states[:, 0])
             loss = skill_loss(recon, actions, mu, log_std, pm, pl, cfg.loss)
-            opt.zero_grad(set_to_none=True)
+            foreach_opt.zero_grad(set_to_none=True)
             loss.total.backward()
-            opt.step()
+            foreach_opt.step()
             float(loss.total.detach())
-        fs._fast_gru_fits = gru_fits
+        for m in relus:
+            m.inplace = True
 
     variants = {
         "plain (bench/_reference.py)": lambda: [plain_pretrain_step(trainer, plain_opt, gen) for _ in range(10)],
-        "foreach RAdam (main before)": lambda: run(foreach_opt, fast_forward=False),
-        "FlatRAdam": lambda: run(flat_opt, fast_forward=False),
-        "+ phase1_forward, nn.GRU": lambda: run(flat_opt, gru=False),
-        "+ GRU node": lambda: run(flat_opt),
+        "foreach RAdam": lambda: run(False),
+        "+ library networks, LeakyReLU out of place": lambda: run(True, inplace=False),
+        "+ in-place LeakyReLU": lambda: run(True),
         "train_epoch (library)": lambda: trainer.train_epoch(gen),
     }
     for f in variants.values():

@@ -4,11 +4,12 @@ Synthetic data of the kitchen's shapes (59-D states, 9-D actions; ``pretrain_epo
 the reference config (``zoo_configs/pretrain/kitchen.yml``: L 10, batch 128, GRU encoder, 5-layer BN
 decoder over all L steps, 6-layer prior, RAdam). Alternating blocks (the machine is shared) of:
 
-- ``library``: ``_Trainer.train_epoch`` (what ``helios-sb3 pretrain`` runs: ``skills/fast_step.py``'s
-  forward, fused-GRU node and FlatRAdam);
-- ``plain``: the step before issue 17 (``bench/_reference.py``'s ``plain_pretrain_step``: ``nn.GRU``, the
-  decoder on concatenated repeated inputs, for-loop RAdam; the same numbers,
-  ``tests/test_speed_equivalence.py``, which imports it too);
+- ``library``: ``_Trainer.train_epoch`` (what ``helios-sb3 pretrain`` runs: the networks of
+  ``skills/networks.py`` and torch's ``RAdam(foreach=True)``);
+- ``plain``: the step before issue 17 (``bench/_reference.py``'s ``plain_pretrain_step``: the networks'
+  forward as it was then, normalise-then-select, the decoder on concatenated repeated inputs,
+  out-of-place LeakyReLU, for-loop RAdam; the same numbers, ``tests/test_speed_equivalence.py``,
+  which imports it too);
 
 each with the N(0, I) KL (before the first DPM fit) and with the DPM KL (after it: the
 responsibilities of every batch come from the DPM on the CPU), at ``--threads`` (default 1 and 2).

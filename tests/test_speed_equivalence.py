@@ -3,9 +3,10 @@
 ``plain_helios_update`` is HeliosSAC's update written the SB3-SAC way (two regulariser calls, one
 prior forward per batch, ``.item()`` per loss, weight gradients of the critic in the actor's
 backward pass, for-loop Adam, ``polyak_update``); ``plain_pretrain_step`` (``bench/_reference.py``,
-shared with ``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: ``nn.GRU``,
-the decoder on concatenated, repeated inputs, for-loop RAdam. Each test runs the library's path and the plain one from the same weights, data
-and random streams and compares every parameter afterwards.
+shared with ``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: the
+networks' forward passes as they were then (normalise then select, the decoder on concatenated,
+repeated inputs, out-of-place LeakyReLU), for-loop RAdam. Each test runs the library's path and
+the plain one from the same weights, data and random streams and compares every parameter afterwards.
 """
 
 from __future__ import annotations
@@ -35,10 +36,17 @@ PRETRAIN_TOL = dict(rtol=1e-4, atol=1e-5)
 # ------------------------------------------------------------------------------------ Phase I
 # The plain step lives in bench/_reference.py (the baseline of bench/pretrain_throughput.py too).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from _reference import plain_optimizer, plain_pretrain_step  # noqa: E402
+from _reference import (  # noqa: E402
+    plain_decode,
+    plain_encode,
+    plain_optimizer,
+    plain_pretrain_step,
+    plain_prior,
+    plain_reconstruct,
+)
 
 
-def _trainer(seed: int = 0, kitchen: bool = False, **net):
+def _trainer(seed: int = 0, kitchen: bool = False, optim: dict | None = None, **net):
     from conftest import synthetic_episodes
 
     from sb3_helios.data.minari_data import Episodes, SkillWindows
@@ -49,13 +57,13 @@ def _trainer(seed: int = 0, kitchen: bool = False, **net):
         rng = np.random.default_rng(seed)
         episodes = [(np.cumsum(rng.normal(0, 0.05, (41, 59)), 0).astype(np.float32),
                      np.clip(rng.normal(0, 0.4, (40, 9)), -1, 1).astype(np.float32)) for _ in range(8)]
-        overrides = {"optim": {"steps_per_epoch": 2}, "net": dict(net)}
+        overrides = {"optim": {"steps_per_epoch": 2, **(optim or {})}, "net": dict(net)}
     else:
         episodes = synthetic_episodes(n_episodes=6, length=40)
         overrides = {"data": {"obs_dim": 6, "action_dim": 2},
                      "net": {"latent_dim": 3, "horizon": 4, "hidden_size": 32, "decoder_layers": 2,
                              "prior_layers": 2, "obs_features": None, **net},
-                     "optim": {"batch_size": 16, "steps_per_epoch": 3}}
+                     "optim": {"batch_size": 16, "steps_per_epoch": 3, **(optim or {})}}
     n = len(episodes)
     eps = Episodes([o for o, _ in episodes], [a for _, a in episodes], list(range(n)), "synthetic")
     cfg = load_config("kitchen", overrides)
@@ -75,7 +83,7 @@ def _two_dpm_components(dim: int):
 
 def _run_both(fast, plain, epochs: int = 2) -> tuple[list[float], list[float]]:
     """``epochs`` library epochs against the plain step from the same seeds; the losses of each."""
-    optimizer = plain_optimizer(plain.model, plain.cfg.optim.lr)
+    optimizer = plain_optimizer(plain.model, plain.cfg.optim.lr, plain.cfg.optim.weight_decay)
     fast_means, plain_losses = [], []
     for epoch in range(epochs):  # RAdam's moments carry over from one epoch to the next
         th.manual_seed(10 + epoch)
@@ -121,103 +129,76 @@ def test_kitchen_sized_step_matches_the_plain_step(net):
     _assert_same_state(fast, plain, start)
 
 
-def test_lstm_encoder_and_weight_decay_take_the_general_paths():
-    """An LSTM encoder runs nn.LSTM; weight decay makes FlatRAdam run torch's step: same numbers."""
-    fast, plain = _trainer(encoder_cell="lstm"), _trainer(encoder_cell="lstm")
-    for trainer in (fast, plain):
-        trainer.cfg.optim.weight_decay = 1e-2
-    from sb3_helios.skills.fast_step import make_optimizer
-
-    fast.optimizer = make_optimizer(fast.model.parameters(), lr=fast.cfg.optim.lr, weight_decay=1e-2)
+def test_lstm_encoder_and_weight_decay_match_the_plain_step():
+    optim = {"weight_decay": 1e-2}
+    fast, plain = _trainer(encoder_cell="lstm", optim=optim), _trainer(encoder_cell="lstm", optim=optim)
+    assert fast.optimizer.defaults["weight_decay"] == 1e-2
     start = {k: v.clone() for k, v in plain.model.state_dict().items()}
-    th.manual_seed(1)
-    fast.train_epoch(th.Generator().manual_seed(2))
-    th.manual_seed(1)
-    gen = th.Generator().manual_seed(2)
-    optimizer = plain_optimizer(plain.model, plain.cfg.optim.lr, weight_decay=1e-2)
-    for _ in range(plain.steps_per_epoch):
-        plain_pretrain_step(plain, optimizer, gen)
+    _run_both(fast, plain, epochs=1)
     _assert_same_state(fast, plain, start)
 
 
-def test_fused_gru_gradients():
-    """The encoder's GRU node: float64 gradcheck, and nn.GRU's values and gradients in float32."""
-    from sb3_helios.skills.fast_step import _GRULastHidden, gru_last_hidden
+@pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
+@pytest.mark.parametrize("net", [{}, {"obs_features": None, "squash_actions": False}, {"batch_norm": False}],
+                         ids=["kitchen", "all-features-unsquashed", "no-bn"])
+def test_networks_match_their_plain_forward(train, net):
+    """encode / decode / reconstruct / prior_params (what training, evaluation and Phase II run)
+    against the plain forward passes: the same values and the same gradients."""
+    from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 
+    cfg = SkillNetConfig(**{"obs_features": tuple(range(0, 9)) + tuple(range(18, 39)), **net})
     th.manual_seed(0)
-    rnn = th.nn.GRU(7, 5, batch_first=True).double()
-    x = th.randn(4, 6, 7, dtype=th.double, requires_grad=True)
-    assert th.autograd.gradcheck(_GRULastHidden.apply, (x, *rnn.parameters()))
-    rnn = th.nn.GRU(39, 128, batch_first=True)
-    x = th.randn(128, 10, 39)
-    grad = th.randn(128, 128)
-    fast, plain = gru_last_hidden(rnn, x), rnn(x)[0][:, -1]
-    th.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
-    for a, b in zip(th.autograd.grad(fast, list(rnn.parameters()), grad),
-                    th.autograd.grad(plain, list(rnn.parameters()), grad)):
-        th.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-
-
-def test_flat_radam_keeps_torchs_state_dict_both_ways():
-    """FlatRAdam steps like for-loop RAdam; its state dict loads into torch's RAdam and back (checkpoints)."""
-    from sb3_helios.skills.fast_step import FlatRAdam
-
-    th.manual_seed(0)
-    shapes = [(8, 3), (3,), (5, 8), (1,)]
-    ref = [th.randn(s, requires_grad=True) for s in shapes]
-    flat = [p.detach().clone().requires_grad_() for p in ref]
-    torch_opt = th.optim.RAdam(ref, lr=1e-2, foreach=True)  # main's checkpoints: foreach RAdam
-    flat_opt = FlatRAdam(flat, lr=1e-2)
-
-    def step(params, opt, k):
-        gen = th.Generator().manual_seed(k)
-        for p in params:
-            p.grad = th.randn(p.shape, generator=gen)
-        opt.step()
-
-    for k in range(8):  # past RAdam's rectification threshold (step 6)
-        step(ref, torch_opt, k)
-        step(flat, flat_opt, k)
-    for a, b in zip(flat, ref):
-        th.testing.assert_close(a, b, **PRETRAIN_TOL)
-    # torch's state -> FlatRAdam (resuming a run from main) and FlatRAdam's -> torch's.
-    resumed = [p.detach().clone().requires_grad_() for p in ref]
-    resumed_opt = FlatRAdam(resumed, lr=1e-2)
-    resumed_opt.load_state_dict(copy.deepcopy(torch_opt.state_dict()))  # as through torch.save / load
-    back = [p.detach().clone().requires_grad_() for p in flat]
-    back_opt = th.optim.RAdam(back, lr=1e-2, foreach=False)
-    back_opt.load_state_dict(copy.deepcopy(flat_opt.state_dict()))
-    assert set(flat_opt.state_dict()["state"][0]) == {"step", "exp_avg", "exp_avg_sq"}
-    for k in range(8, 11):
-        for params, opt in ((ref, torch_opt), (resumed, resumed_opt), (flat, flat_opt), (back, back_opt)):
-            step(params, opt, k)
-    for group in (resumed, flat, back):
-        for a, b in zip(group, ref):
-            th.testing.assert_close(a, b, **PRETRAIN_TOL)
-    assert float(resumed_opt.state[resumed[0]]["step"]) == 11.0
-
-
-def test_flat_radam_after_a_step_with_a_missing_gradient():
-    """A step where one parameter has no gradient runs torch's step; the steps then differ per parameter."""
-    from sb3_helios.skills.fast_step import FlatRAdam
-
-    th.manual_seed(0)
-    ref = [th.randn(s, requires_grad=True) for s in [(4, 3), (3,)]]
-    flat = [p.detach().clone().requires_grad_() for p in ref]
-    opts = [th.optim.RAdam(ref, lr=1e-2, foreach=False), FlatRAdam(flat, lr=1e-2)]
-    for k in range(10):
-        for params, opt in zip((ref, flat), opts):
-            gen = th.Generator().manual_seed(k)
-            for i, p in enumerate(params):
-                p.grad = None if (k == 3 and i == 1) else th.randn(p.shape, generator=gen)
-            opt.step()
-    for a, b in zip(flat, ref):
-        th.testing.assert_close(a, b, **PRETRAIN_TOL)
-    assert [float(opts[1].state[p]["step"]) for p in flat] == [10.0, 9.0]
+    model = SkillModel(59, 9, cfg)
+    model.set_obs_normalization(th.randn(59), 0.5 + th.rand(59))
+    if not train:  # BatchNorm's running statistics away from (0, 1)
+        model.train()
+        with th.no_grad():
+            for _ in range(3):
+                model.prior_params(th.randn(256, 59) * 2 + 1)
+                model.decode(th.randn(256, 59) * 2 + 1, th.randn(256, cfg.latent_dim))
+    model.train(train)
+    plain_model = copy.deepcopy(model)
+    gen = th.Generator().manual_seed(1)
+    states = th.randn(64, cfg.horizon + 1, 59, generator=gen) * 2 + 1
+    actions = th.rand(64, cfg.horizon, 9, generator=gen) * 2 - 1
+    z = th.randn(64, cfg.latent_dim, generator=gen)
+    outs = []
+    for m, plain in ((model, False), (plain_model, True)):
+        if plain:
+            enc = plain_encode(m.encoder, states, actions)
+            rec = plain_reconstruct(m, states, z)
+            dec = plain_decode(m.decoder, states[:, 1], z)
+            pri = plain_prior(m.prior, states[:, 0])
+        else:
+            enc = m.encode(states, actions)
+            rec = m.reconstruct(states, z)
+            dec = m.decode(states[:, 1], z)
+            pri = m.prior_params(states[:, 0])
+        values = [*enc, rec, dec, *pri]
+        loss = sum((v * th.linspace(-1, 1, v.numel()).view_as(v)).sum() for v in values)
+        loss.backward()
+        outs.append((values, {k: p.grad for k, p in m.named_parameters()},
+                     {k: b.clone() for k, b in m.named_buffers()}))
+    (values, grads, buffers), (p_values, p_grads, p_buffers) = outs
+    for a, b in zip(values, p_values):
+        th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert grads.keys() == p_grads.keys()
+    # float32 sums over 640 rows: the elements that cancel (a Linear's bias before a BatchNorm has a
+    # gradient of 0) differ by rounding of the gradients' scale, seen ~2e-6 of it.
+    atol = 1e-5 * max(float(g.abs().max()) for g in p_grads.values())
+    for key in grads:
+        th.testing.assert_close(grads[key], p_grads[key], rtol=1e-4, atol=atol, msg=lambda m, key=key: f"{key}: {m}")
+    for key in buffers:  # BatchNorm's running statistics after the train-mode passes
+        th.testing.assert_close(buffers[key], p_buffers[key], rtol=1e-5, atol=1e-6)
+    # act() on one observation and a batch: the decoder's numbers
+    with th.no_grad():
+        single = model.act(states[0, 0].numpy(), z[0].numpy())
+        expected = plain_decode(model.decoder.eval(), states[:1, 0], z[:1])[0].numpy()
+    np.testing.assert_allclose(single, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_pretrain_resumes_a_checkpoint_of_the_foreach_optimizer(tmp_path):
-    """A checkpoint written with main's foreach RAdam restores into the fast trainer and continues like plain."""
+    """A checkpoint written with torch's foreach RAdam restores into the trainer and continues like plain."""
     fast, plain = _trainer(), _trainer()
     old_opt = th.optim.RAdam(plain.model.parameters(), lr=plain.cfg.optim.lr, foreach=True)
     th.manual_seed(3)

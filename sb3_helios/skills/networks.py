@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 class ObsNormalizer(nn.Module):
@@ -42,8 +43,11 @@ class ObsNormalizer(nn.Module):
         self.std.copy_(torch.as_tensor(std, dtype=self.std.dtype).clamp_min(1e-3))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        out = (obs - self.mean) / self.std
-        return out if self.features is None else out.index_select(-1, self.features)
+        if self.features is None:
+            return (obs - self.mean) / self.std
+        # Select first, then normalise: the same values on only the entries kept.
+        f = self.features
+        return (obs.index_select(-1, f) - self.mean.index_select(0, f)) / self.std.index_select(0, f)
 
 
 def mlp(
@@ -54,14 +58,18 @@ def mlp(
     batch_norm: bool,
     negative_slope: float = 0.2,
 ) -> nn.Sequential:
-    """``n_hidden`` layers of Linear (+ BatchNorm) + LeakyReLU, then a linear head (the reference MLP)."""
+    """``n_hidden`` layers of Linear (+ BatchNorm) + LeakyReLU, then a linear head (the reference MLP).
+
+    Each LeakyReLU runs in place on the output of the layer before it: neither BatchNorm1d's nor
+    Linear's backward needs its output, so autograd allows it, and a pass saves one activation.
+    """
     layers: list[nn.Module] = []
     last = in_dim
     for _ in range(n_hidden):
         layers.append(nn.Linear(last, hidden_size))
         if batch_norm:
             layers.append(nn.BatchNorm1d(hidden_size))
-        layers.append(nn.LeakyReLU(negative_slope))
+        layers.append(nn.LeakyReLU(negative_slope, inplace=negative_slope > 0))
         last = hidden_size
     layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
@@ -110,6 +118,11 @@ class SkillDecoder(nn.Module):
 
     With ``squash`` the output passes through tanh, in training and at run time alike, so the
     decoder never emits actions outside the env's [-1, 1] box that it was not trained on.
+
+    The first layer ``W [s; z] + b`` runs as ``W_s s + (W_z z + b)`` on the two column blocks of
+    its one weight (the state dict is that of the MLP on the concatenation), so ``z`` may be
+    given once per window and broadcast over its steps (:meth:`SkillModel.reconstruct`): it is
+    projected once, and nothing is concatenated or repeated.
     """
 
     def __init__(
@@ -129,8 +142,23 @@ class SkillDecoder(nn.Module):
         self.net = mlp(self.obs_norm.out_dim + latent_dim, action_dim, hidden_size, n_hidden, batch_norm)
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """Actions for ``obs`` (N, S) under skills ``z`` (N, nz)."""
-        out = self.net(torch.cat([self.obs_norm(obs), z], dim=-1))
+        """Actions for ``obs`` (..., S) under skills ``z`` (..., nz).
+
+        The leading dims of ``z`` broadcast against those of ``obs``: (N, S) with (N, nz), or a
+        window (B, L, S) with (B, 1, nz); the output has the leading dims of the broadcast.
+        """
+        first = self.net[0]
+        n_obs = self.obs_norm.out_dim
+        h = F.linear(self.obs_norm(obs), first.weight[:, :n_obs])
+        hz = F.linear(z, first.weight[:, n_obs:], first.bias)
+        # In place where the shapes allow (the product's backward keeps its inputs, not its output).
+        h = h.add_(hz) if torch.broadcast_shapes(h.shape, hz.shape) == h.shape else h + hz
+        lead = h.shape[:-1]
+        out = h.reshape(-1, h.shape[-1])  # BatchNorm1d takes (N, C)
+        for i, layer in enumerate(self.net):
+            if i > 0:
+                out = layer(out)
+        out = out.reshape(*lead, out.shape[-1])
         return torch.tanh(out) if self.squash else out
 
 

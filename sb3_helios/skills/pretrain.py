@@ -35,7 +35,6 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_text, clean_stale_tmp
 from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
-from sb3_helios.skills.fast_step import make_optimizer, phase1_forward
 from sb3_helios.skills.losses import LossConfig, reconstruction_loss, skill_loss
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig, resolve_obs_features
 
@@ -494,8 +493,10 @@ class _Trainer:
     def __init__(self, cfg: PretrainConfig, train: SkillWindows, val: SkillWindows | None,
                  model: SkillModel, device: torch.device, seed: int) -> None:
         self.cfg, self.train, self.val, self.model, self.device, self.seed = cfg, train, val, model, device, seed
-        # torch's RAdam (same state dict) stepping over one flat buffer of moments (fast_step.py).
-        self.optimizer = make_optimizer(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+        # foreach: one fused update over all tensors (torch picks it only on CUDA by default).
+        self.optimizer = torch.optim.RAdam(
+            model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True
+        )
         self.dpm: Any = None
         self._dpm_tensors: tuple[torch.Tensor, torch.Tensor] | None = None
         self.n_fits = 0
@@ -536,8 +537,10 @@ class _Trainer:
         for step in range(self.steps_per_epoch):
             states, actions = self.train.sample(cfg.optim.batch_size, generator)
             states, actions = states.to(self.device), actions.to(self.device)
-            # encode, z ~ q, reconstruct and prior_params in fewer, larger ops (fast_step.py)
-            mu, log_std, z, recon, prior_mu, prior_log_std = phase1_forward(self.model, states, actions)
+            mu, log_std = self.model.encode(states, actions)
+            z = mu + torch.exp(log_std) * torch.randn_like(mu)
+            recon = self.model.reconstruct(states, z)
+            prior_mu, prior_log_std = self.model.prior_params(states[:, 0])
             dpm_args = {}
             if self._dpm_tensors is not None:
                 dpm_args = dict(

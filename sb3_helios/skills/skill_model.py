@@ -165,11 +165,10 @@ class SkillModel(nn.Module):
         return self.decoder(obs, z)
 
     def reconstruct(self, states: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """Closed-loop reconstruction of a window: decode z on each of the first L states."""
-        batch, length = states.shape[0], self.horizon
-        obs = states[:, :length].reshape(batch * length, -1)
-        z_rep = z.unsqueeze(1).expand(batch, length, z.shape[-1]).reshape(batch * length, -1)
-        return self.decoder(obs, z_rep).reshape(batch, length, -1)
+        """Closed-loop reconstruction of a window: decode z on each of the first L states.
+
+        ``z`` (B, nz) is broadcast over the window's steps (projected once per window)."""
+        return self.decoder(states[:, : self.horizon], z.unsqueeze(1))
 
     def prior_params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mu, log_std) of the skill prior p(z | obs)."""
