@@ -167,7 +167,8 @@ class SkillModel(nn.Module):
     def reconstruct(self, states: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Closed-loop reconstruction of a window: decode z on each of the first L states.
 
-        ``z`` (B, nz) is broadcast over the window's steps (projected once per window)."""
+        ``z`` (B, nz) is broadcast over the window's steps (projected once per window).
+        """
         return self.decoder(states[:, : self.horizon], z.unsqueeze(1))
 
     def prior_params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
