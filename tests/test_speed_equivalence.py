@@ -19,9 +19,6 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium.wrappers import TimeLimit
-from stable_baselines3.common.logger import configure
-from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
 
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper
 from sb3_helios.helios_sac import HeliosSAC
