@@ -1,0 +1,29 @@
+dataset: helios/kitchen-scripted-v2
+tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+eval_tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+env_kwargs:
+  max_episode_steps: 280
+eval_freq: 25000
+eval_episodes: 10
+hyperparams:
+  helios: {}
+  spirl: {}
+pretrain_epochs: 12
+pretrain_overrides: {}
+priors:
+  helios: bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+n_timesteps: 300000
+methods:
+- helios
+- spirl
+seeds:
+- 0
+- 1
