@@ -110,7 +110,7 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
     """SIGINT to the bench once one run has finished and others have evaluated: the running runs are saved
     (``ray.cancel``), the next call skips the finished run, resumes the saved ones and trains the rest."""
     pytest.importorskip("ray")
-    out, budget, freq = tmp_path / "bench", 400, 100
+    out, budget, freq = tmp_path / "bench", 600, 100
     params = [f"{k}:{v}" for k, v in TINY.items()]
     command = [sys.executable, "-m", "sb3_helios.cli", "bench", "--backend", "ray", "--workers", "2", "--out", str(out),
                "--methods", *METHODS, "--seeds", *map(str, SEEDS), "-n", str(budget), "--dataset", str(kitchen_dataset.path),
@@ -128,8 +128,10 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
 
     try:
         deadline = time.monotonic() + 400
-        # One run finished, another past its first evaluation point after the one before training, and still training.
-        while not (finished() and any(0 < points(*r)[-1] < budget for r in runs if points(*r) and r not in finished())):
+        # One run finished, another past its first evaluation point after the one before training and at most
+        # two points in, so that it is still training when the signal lands (on loaded cores a run near its
+        # budget could finish in between, leaving nothing to save).
+        while not (finished() and any(0 < points(*r)[-1] <= 2 * freq for r in runs if points(*r) and r not in finished())):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
             time.sleep(0.1)
         proc.send_signal(signal.SIGINT)
@@ -160,7 +162,9 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
         if r in done_before or r in saved:  # nothing written before the stop is recomputed or lost
             kept = [row for row in rows_before[r] if r in done_before or row["env_steps"] <= saved[r]]
             assert kept and rows[: len(kept)] == kept, r
-        assert zip_data(final_zip(out, *r))["num_timesteps"] == budget
+        # SB3 collects train_freq steps per rollout: a run saved mid-rollout by the stop resumes off the
+        # train_freq grid and ends up to train_freq - 1 steps past the budget (its budget point is still made).
+        assert budget <= zip_data(final_zip(out, *r))["num_timesteps"] < budget + TINY["train_freq"]
     for r, stamp in stamps.items():
         assert final_zip(out, *r).stat().st_mtime_ns == stamp  # the finished run was not touched
 
