@@ -198,7 +198,9 @@ def test_a_slurm_job_signalled_before_its_time_limit_saves_its_run_and_is_requeu
     rows = read_rows(curve)
     assert sorted({r["env_steps"] for r in rows}) == list(range(0, budget + 1, freq))
     assert rows[: len(rows_before)] == rows_before  # nothing written before the signal is lost or recomputed
-    assert zip_data(final_zip(out, "sac", 0))["num_timesteps"] == budget
+    # A run saved mid-rollout resumes off SB3's train_freq grid and may end up to train_freq - 1 steps
+    # past its budget (its budget point is still made; the same bound as the Ray stop test's).
+    assert budget <= zip_data(final_zip(out, "sac", 0))["num_timesteps"] < budget + TINY["train_freq"]
 
 
 def _is_job_of(proc: Path, out: Path) -> bool:
