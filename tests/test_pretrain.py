@@ -369,3 +369,13 @@ def test_flat_prior_config_dispatches_to_the_action_prior(kitchen_dataset, tmp_p
     # The skill-model loop refuses an action-prior config by name.
     with pytest.raises(HeliosError, match="trains a flat action prior"):
         pretrain(kitchen_dataset.path, tmp_path / "skills", config="flat_prior")
+
+
+def test_margins_spelled_in_extra_kwargs_are_the_same_config():
+    """Configs and checkpoints written before the margins were fields carried them in ``dpm.extra_kwargs``:
+    they load to the same config (so such a checkpoint resumes under today's config) and reach the mixture."""
+    old = load_config({"dpm": {"extra_kwargs": {"component_margin": 0.25, "merge_margin": 0.05}}})
+    new = load_config({"dpm": {"component_margin": 0.25, "merge_margin": 0.05}})
+    assert old.to_dict() == new.to_dict() and old.dpm.extra_kwargs == {}
+    assert load_config(old.to_dict()).to_dict() == new.to_dict()
+    assert load_config({"dpm": {"extra_kwargs": {"component_margin": 0.25}}}).to_dict() != load_config().to_dict()

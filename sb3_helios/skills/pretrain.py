@@ -178,6 +178,13 @@ class DPMConfig:
     extra_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        # Configs (and checkpoints) written before the margins were fields carried them in
+        # extra_kwargs: lift them, so that both spellings are one config (and resume alike).
+        extra = dict(self.extra_kwargs)
+        for name in ("component_margin", "merge_margin"):
+            if name in extra:
+                setattr(self, name, extra.pop(name))
+        self.extra_kwargs = extra
         if self.samples not in ("training", "windows"):
             raise HeliosError(f"dpm.samples must be 'training' or 'windows', not {self.samples!r}")
         if self.refit_schedule not in REFIT_SCHEDULES:
@@ -724,7 +731,8 @@ def pretrain(
         ckpt = _load_checkpoint(out_dir / CHECKPOINT_NAME)
         saved = ckpt["config"]
         cfg = load_config(saved if config is None else config)
-        diff = [k for k in _config_diff(cfg.to_dict(), saved) if k != "optim.epochs"]
+        # Compared as loaded, so that a checkpoint of an older spelling of the same config resumes.
+        diff = [k for k in _config_diff(cfg.to_dict(), load_config(saved).to_dict()) if k != "optim.epochs"]
         if diff:
             raise HeliosError(
                 f"the config differs from the checkpoint's in {diff}; resume with the same config or use --force to start over"
