@@ -66,16 +66,32 @@ def plot_pretrain_loss(rows: Sequence[Mapping[str, Any]], path: str | os.PathLik
     return _save(fig, path)
 
 
+# What the HELIOS paper reports for its kitchen DPM (../shared/REFERENCE_NOTES.md): up to ~12
+# components early in Phase I, settling at 6-8 by the end.
+PAPER_EARLY_MAX_CLUSTERS = 12
+PAPER_FINAL_CLUSTERS = (6, 8)
+
+
+def mark_paper_cluster_counts(ax: Any) -> None:
+    """Draw the paper's reported DPM counts on a clusters-per-epoch axis: the 6-8 band it settles in, the ~12 early peak."""
+    low, high = PAPER_FINAL_CLUSTERS
+    ax.axhspan(low - 0.5, high + 0.5, color="tab:green", alpha=0.12, label=f"paper: settles at {low}-{high}")
+    ax.axhline(PAPER_EARLY_MAX_CLUSTERS, color="tab:gray", linestyle="--", linewidth=1,
+               label=f"paper: up to ~{PAPER_EARLY_MAX_CLUSTERS} early")  # fmt: skip
+
+
 def plot_num_clusters(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
-    """DPM components per epoch; refit epochs are marked."""
+    """DPM components per epoch (refit epochs marked), beside the counts the paper reports."""
     epochs = _column(rows, "epoch")
     clusters = _column(rows, "num_clusters")
     refit = _column(rows, "dpm_refit") > 0
     fig = _new_figure()
     ax = fig.subplots()
+    mark_paper_cluster_counts(ax)
     ax.step(epochs, clusters, where="post", label="components")
     if refit.any():
         ax.plot(epochs[refit], clusters[refit], "o", markersize=4, label="refit")
+    ax.set_ylim(bottom=0)
     ax.set_xlabel("epoch")
     ax.set_ylabel("number of clusters")
     ax.set_title("DPM components over pretraining")
