@@ -297,6 +297,25 @@ def test_same_seed_same_updates(toy_skill_model, make_toy_env, kl_estimator):
     assert any(not th.equal(runs[0][k], runs[2][k]) for k in runs[0] if "critic." in k)
 
 
+def test_temperature_lr_sets_the_step_of_log_alpha_alone(toy_skill_model, make_toy_env, tmp_path):
+    """Adam's first step moves log alpha by its learning rate: ``temperature_lr`` sets that step (actor
+    and critic keep ``learning_rate``), and a saved model keeps it."""
+    steps, lrs = {}, {}
+    for temperature_lr in (None, 3e-3):
+        model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
+                          temperature_lr=temperature_lr, **{**SMALL, "seed": 0})  # fmt: skip
+        before = model.log_ent_coef.item()
+        model.learn(SMALL["learning_starts"] + 1)  # the warm-up, then one update
+        assert model._n_updates == 1
+        steps[temperature_lr] = abs(model.log_ent_coef.item() - before)
+        lrs[temperature_lr] = (model.ent_coef_optimizer.param_groups[0]["lr"], model.actor.optimizer.param_groups[0]["lr"])
+    assert steps[None] == pytest.approx(model.learning_rate, rel=1e-3)
+    assert steps[3e-3] == pytest.approx(3e-3, rel=1e-3)
+    assert lrs[3e-3] == (3e-3, model.learning_rate) and lrs[None] == (model.learning_rate, model.learning_rate)
+    model.save(tmp_path / "m.zip")
+    assert HeliosSAC.load(tmp_path / "m.zip").temperature_lr == 3e-3
+
+
 def test_the_reference_mc_estimator_is_the_default_of_helios_and_spirl():
     import inspect
 
@@ -359,6 +378,7 @@ def test_entropy_regularisation_is_plain_sac_in_skill_space(toy_skill_model, mak
         (dict(kl_estimator="exact"), "kl_estimator"),
         (dict(regularization="kl"), "regularization"),
         (dict(n_kl_samples=0), "n_kl_samples"),
+        (dict(temperature_lr=0.0), "temperature_lr"),
         (dict(target_entropy=-3.0), "target_divergence"),
         (dict(use_sde=True), "gSDE"),
         (dict(n_steps=3), "n_steps"),

@@ -75,7 +75,7 @@ def test_registration_and_packaged_configs(prior: Path) -> None:
 def test_sampler_gives_heliossac_arguments() -> None:
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     params = zoo.sample_helios_params(study.ask(), 4, 1, {})
-    assert set(params) == {"target_divergence", "learning_rate", "tau", "batch_size", "gamma"}
+    assert set(params) == {"target_divergence", "learning_rate", "temperature_lr", "tau", "batch_size", "gamma"}
     assert 32 <= params["batch_size"] <= 512 and 0.99 <= params["gamma"] < 1 and 1 <= params["target_divergence"] <= 10
 
 

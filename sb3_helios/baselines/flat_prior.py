@@ -478,6 +478,7 @@ class FlatPriorSAC(PriorRegularizedSAC):
         temperature aims at.
     :param kl_estimator: ``"mc"`` (reference default, ``n_kl_samples`` reparametrised draws) or ``"analytic"``.
     :param prior_warmup: sample warm-up actions from the prior instead of uniformly from the box.
+    :param temperature_lr: Adam step size of log alpha (``None``: ``learning_rate``; see :class:`PriorRegularizedSAC`).
     The other parameters are SAC's, checked as the parent checks them (no gSDE, no n-step returns,
     ``target_divergence`` instead of ``target_entropy``); ``ent_coef`` defaults to ``"auto_1.0"``.
     """
@@ -494,6 +495,7 @@ class FlatPriorSAC(PriorRegularizedSAC):
         kl_estimator: str = "mc",
         n_kl_samples: int = 10,
         prior_warmup: bool = True,
+        temperature_lr: float | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -526,6 +528,7 @@ class FlatPriorSAC(PriorRegularizedSAC):
         super().__init__(
             policy, env, target_divergence=target_divergence, kl_estimator=kl_estimator,
             n_kl_samples=n_kl_samples, regularization="prior", prior_warmup=prior_warmup,
+            temperature_lr=temperature_lr,
             learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise=action_noise, replay_buffer_class=replay_buffer_class,

@@ -50,6 +50,9 @@ class HeliosSAC(PriorRegularizedSAC):
     :param policy_refill: the warm-up of a continued run (one already trained, e.g. loaded without its
         replay buffer) acts with the policy instead of the prior; a new run's warm-up is unchanged.
         :func:`sb3_helios.train.defer_training_to_refill` sets it.
+    :param temperature_lr: Adam step size of the temperature's log alpha; ``None`` (default) uses
+        ``learning_rate``, as SAC does. Log alpha moves about this much per update, so from alpha_0 = 1
+        it needs ln(100) / temperature_lr updates to reach 0.01 (~15 k at 3e-4).
     :param gamma: discount per env step; a skill of k steps is discounted by gamma**k. The
         reference discounts 0.99 per skill, i.e. gamma = 0.99 ** (1 / L) per env step.
     The other parameters are SAC's; ``ent_coef`` defaults to ``"auto_1.0"`` (alpha_0 = 1).
@@ -69,6 +72,7 @@ class HeliosSAC(PriorRegularizedSAC):
         regularization: str = "prior",
         prior_warmup: bool | None = None,
         policy_refill: bool = False,
+        temperature_lr: float | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -104,6 +108,7 @@ class HeliosSAC(PriorRegularizedSAC):
         super().__init__(
             policy, env, target_divergence=target_divergence, kl_estimator=kl_estimator, n_kl_samples=n_kl_samples,
             regularization=regularization, prior_warmup=prior_warmup, policy_refill=policy_refill,
+            temperature_lr=temperature_lr,
             learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             action_noise=action_noise, replay_buffer_class=replay_buffer_class,

@@ -49,6 +49,9 @@ class PriorRegularizedSAC(SAC):
     :param prior_warmup: sample warm-up actions (before ``learning_starts``) from the prior instead
         of uniformly from the box; ``None`` = only with ``regularization="prior"``.
     :param policy_refill: the warm-up of a continued run acts with the policy instead of the prior.
+    :param temperature_lr: Adam step size of the temperature's log alpha; ``None`` (default) uses
+        ``learning_rate``, as SAC does. Log alpha moves about this much per update, so from alpha_0 = 1
+        it needs ln(100) / temperature_lr updates to reach 0.01 (~15 k at 3e-4).
     The other parameters are SAC's (no gSDE, no n-step returns).
     """
 
@@ -64,6 +67,7 @@ class PriorRegularizedSAC(SAC):
         regularization: str = "prior",
         prior_warmup: bool | None = None,
         policy_refill: bool = False,
+        temperature_lr: float | None = None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -115,6 +119,10 @@ class PriorRegularizedSAC(SAC):
         self.regularization = regularization
         self.prior_warmup = (regularization == "prior") if prior_warmup is None else bool(prior_warmup)
         self.policy_refill = bool(policy_refill)
+        if temperature_lr is not None and not (np.isfinite(float(temperature_lr)) and float(temperature_lr) > 0):
+            raise HeliosError(f"temperature_lr must be a positive number (or None: the learning rate), got {temperature_lr}")
+        #: Adam step size of log alpha (None: ``learning_rate``, as SB3's SAC).
+        self.temperature_lr = None if temperature_lr is None else float(temperature_lr)
         #: Env steps taken so far (kept up to date by SkillStatsCallback; saved with the model).
         self.num_env_steps = 0
         # SB3 keeps (and edits) these dicts as given; copies keep the caller's untouched.
@@ -205,6 +213,10 @@ class PriorRegularizedSAC(SAC):
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
+        temperature_lr = getattr(self, "temperature_lr", None)  # (absent from zips saved before it existed)
+        if temperature_lr is not None and self.ent_coef_optimizer is not None:
+            for group in self.ent_coef_optimizer.param_groups:
+                group["lr"] = temperature_lr
         critic_params = list(self.critic.parameters())
         target_params = list(self.critic_target.parameters())
 

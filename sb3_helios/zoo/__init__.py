@@ -66,10 +66,12 @@ def make_skill_env(prior: str | os.PathLike | None = None, episode_steps: int = 
 
 
 def sample_helios_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
-    """Optuna sampler of HeliosSAC: target divergence, learning rate, tau, batch size, discount per env step."""
+    """Optuna sampler of HeliosSAC: target divergence, learning rates, tau, batch size, discount per env step."""
     params = {
         "target_divergence": trial.suggest_float("target_divergence", 1.0, 10.0),
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
+        # The temperature's own step: how fast alpha tracks the divergence (issue 15's switch).
+        "temperature_lr": trial.suggest_float("temperature_lr", 1e-4, 1e-2, log=True),
         "tau": trial.suggest_float("tau", 1e-3, 0.05, log=True),
         "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 9),
         # Per env step (a skill of k steps is discounted by gamma**k): 0.99 per 10-step skill is ~1e-3.
