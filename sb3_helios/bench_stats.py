@@ -11,7 +11,7 @@ their library rliable (the ``report`` extra; imported only when a report asks fo
 :func:`iqm_intervals` gives each method's interquartile mean over its runs (one run per seed,
 scored by its final evaluation) with a 95 % stratified-bootstrap confidence interval, and
 :func:`performance_profiles` the fraction of runs scoring above each threshold tau, drawn by
-:func:`plot_performance_profiles`. The benchmark has one task, so a stratum is all of a method's
+:func:`sb3_helios.plots.plot_performance_profiles`. The benchmark has one task, so a stratum is all of a method's
 seeds. The bootstrap seed is fixed (:data:`BOOTSTRAP_SEED`): the same CSVs give the same report.
 At the benchmark's seed counts read them with care: with fewer than 4 runs the IQM *is* the mean
 (``trim_mean`` cuts ``int(n / 4)`` = 0 runs at each end), and with 2 or 3 runs the percentile
@@ -228,22 +228,3 @@ def performance_profiles(scores: Mapping[str, Sequence[float]], taus: Sequence[f
             _score_matrices(scores), taus, custom_profile_func=_fraction_above, reps=reps, confidence_interval_size=level)
     return ({k: np.asarray(v, dtype=np.float64) for k, v in profiles.items()},
             {k: np.asarray(v, dtype=np.float64) for k, v in cis.items()})  # fmt: skip
-
-
-def plot_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis: Mapping[str, np.ndarray],
-                              taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], title: str) -> Any:  # fmt: skip
-    """Draw :func:`performance_profiles` on ``ax`` with ``rliable.plot_utils`` (a note on an empty axis)."""
-    if not profiles:
-        ax.text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=ax.transAxes)
-        ax.set_title(title, fontsize=10)
-        return ax
-    from rliable import plot_utils
-
-    plot_utils.plot_performance_profiles(
-        dict(profiles), taus, performance_profile_cis=dict(cis), ax=ax, colors={k: colours.get(k, "k") for k in profiles},
-        xticks=list(range(n_tasks + 1)), xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
-        ylabel=r"fraction of runs with score $> \tau$", labelsize="medium", ticklabelsize="medium", wrect=5, hrect=5)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="upper right", frameon=False)
-    return ax

@@ -20,37 +20,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text
-from sb3_helios.envs.kitchen import make_kitchen_env
 from sb3_helios.methods import METHODS
-from sb3_helios.train import (
-    SubtaskInfo,
-    default_env_kwargs,
-    detect_algo_family,
-    load_algorithm,
-    method_of_zip,
-    read_yaml,
-)
+from sb3_helios.train import default_env_kwargs, detect_algo_family, load_algorithm, method_of_zip, read_yaml
+
+# The protocol (episodes, seeds, the env) is the training runs' and the benchmark's; its pieces keep
+# their names here (`from sb3_helios.evaluate import make_eval_env, run_episode`).
+from sb3_helios.training.evaluation import EpisodeResult, PolicyEvaluation, evaluate_episodes, make_eval_env, run_episode
+from sb3_helios.training.evaluation import FrameCapture as FrameCapture
+from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrapper
 
 #: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
 #: registered later are accepted too.
 EVAL_ALGOS: tuple[str, ...] = ("auto", *METHODS)
 #: GL backends tried for ``--video`` when MUJOCO_GL is not set, in order.
 GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
-
-
-@dataclass
-class EpisodeResult:
-    """One evaluation episode."""
-
-    episode_return: float
-    env_steps: int
-    tasks_completed: list[str]
-    success: bool
 
 
 @dataclass
@@ -69,19 +56,27 @@ class EvaluationReport:
     notes: list[str] = field(default_factory=list)
 
     @property
+    def evaluation(self) -> PolicyEvaluation:
+        """The episodes as the protocol summarises them (the training runs' and the benchmark's numbers)."""
+        return PolicyEvaluation(self.deterministic, self.episodes)
+
+    @property
     def subtasks(self) -> np.ndarray:
-        return np.array([len(e.tasks_completed) for e in self.episodes], dtype=np.float64)
+        """Subtasks completed in each episode (float64)."""
+        return self.evaluation.subtasks.astype(np.float64)
 
     @property
     def success_rate(self) -> float:
-        return float(np.mean([e.success for e in self.episodes]))
+        """Fraction of the episodes that completed every task."""
+        return self.evaluation.success_rate
 
     def task_completion_rate(self) -> dict[str, float]:
+        """Fraction of the episodes that completed each task."""
         return {t: float(np.mean([t in e.tasks_completed for e in self.episodes])) for t in self.tasks}
 
     def to_dict(self) -> dict[str, Any]:
-        returns = np.array([e.episode_return for e in self.episodes])
-        lengths = np.array([e.env_steps for e in self.episodes])
+        """The JSON report (``--json``)."""
+        returns, lengths = self.evaluation.returns, self.evaluation.lengths
         usage = None
         if self.skill_counts is not None:
             total = max(sum(self.skill_counts), 1)
@@ -140,69 +135,6 @@ def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", devic
     return load_algorithm(algo, path, device=device), family
 
 
-def find_skill_wrapper(env: gym.Env) -> Any:
-    """The SkillActionWrapper in ``env``'s wrapper chain."""
-    from sb3_helios.envs.skill_wrapper import SkillActionWrapper
-
-    current: Any = env
-    while current is not None:
-        if isinstance(current, SkillActionWrapper):
-            return current
-        current = getattr(current, "env", None)
-    raise HeliosError("the evaluation env has no SkillActionWrapper")
-
-
-def make_eval_env(model: Any, family: str, env_kwargs: dict[str, Any], render_mode: str | None = None, frames: list | None = None) -> gym.Env:
-    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models).
-
-    The flat families (``flat_prior``, ``sac``) act on the raw env.
-    """
-    # No Gymnasium passive checker: its shared-object warnings about the kitchen's dict observations
-    # are noise behind the flat view (as in training).
-    env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
-    if frames is not None:
-        env = FrameCapture(env, frames)
-    env = SubtaskInfo(env)
-    if family == "helios":
-        env = model.wrap_env(env, return_actions=False)
-    return env
-
-
-class FrameCapture(gym.Wrapper):
-    """Render after reset and after every env step (inside the skill wrapper, so every env step is a frame)."""
-
-    def __init__(self, env: gym.Env, frames: list) -> None:
-        super().__init__(env)
-        self.frames = frames
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        out = self.env.reset(**kwargs)
-        self.frames.append(self.env.render())
-        return out
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        out = self.env.step(action)
-        self.frames.append(self.env.render())
-        return out
-
-
-def run_episode(model: Any, env: gym.Env, seed: int, deterministic: bool, skills: list[np.ndarray] | None) -> EpisodeResult:
-    """One episode; appends the latent skills z the decoder ran to ``skills`` (skill models)."""
-    wrapper = find_skill_wrapper(env) if skills is not None else None
-    obs, info = env.reset(seed=seed)
-    total, steps, done = 0.0, 0, False
-    while not done:
-        action, _ = model.predict(obs, deterministic=deterministic)
-        if wrapper is not None:
-            skills.append(np.asarray(wrapper.latent(action), dtype=np.float64))  # type: ignore[union-attr]
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += float(reward)
-        steps += int(info.get("skill_steps", 1))
-        done = bool(terminated or truncated)
-    # Success is set by the caller, which knows the task list (the kitchen drops completed tasks).
-    return EpisodeResult(total, steps, list(info.get("tasks_completed", ())), False)
-
-
 # --------------------------------------------------------------------------- evaluation
 def evaluate_model(
     model_path: str | os.PathLike,
@@ -236,15 +168,11 @@ def evaluate_model(
         run_algo = family  # a zip moved next to another run's args.yml
     env = make_eval_env(model, family, kwargs)
     skills: list[np.ndarray] | None = [] if family == "helios" else None
-    results: list[EpisodeResult] = []
     try:
-        for i in range(episodes):
-            result = run_episode(model, env, seed + i, deterministic, skills)
-            result.success = len(result.tasks_completed) >= len(kwargs["tasks"])
-            results.append(result)
+        result = evaluate_episodes(model, env, episodes, len(kwargs["tasks"]), deterministic, seed=seed, skills=skills)
     finally:
         env.close()
-    report = EvaluationReport(model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), results)
+    report = EvaluationReport(model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), result.episodes)
     if skills is not None:
         report.n_skills = len(skills)
         dpm = model.skill_model.dpm
@@ -254,7 +182,7 @@ def evaluate_model(
             labels = np.asarray(dpm.predict(np.stack(skills)), dtype=np.int64)
             report.skill_counts = np.bincount(labels, minlength=int(model.skill_model.n_components)).tolist()
             if plot:
-                from sb3_helios.plots_rl import plot_skill_usage
+                from sb3_helios.plots import plot_skill_usage
 
                 anchor = Path(json_path) if json_path is not None else model_path
                 report.pie_chart = plot_skill_usage(
@@ -302,7 +230,6 @@ def print_report(report: EvaluationReport) -> None:
 
 # --------------------------------------------------------------------------- video
 _GL_PROBE = """
-from sb3_helios.envs.kitchen import make_kitchen_env
 env = make_kitchen_env(render_mode="rgb_array", max_episode_steps=5)
 env.reset(seed=0)
 frame = env.render()

@@ -1,7 +1,9 @@
-"""Every figure the CLI writes (PNG, Agg canvas, atomic writes).
+"""Every figure the CLI writes (PNG, Agg canvas, atomic writes): Phase I (``pretrain``), skill usage (``evaluate``), the benchmark report (``bench``).
 
 Figures are drawn on a bare ``matplotlib.figure.Figure`` with the Agg canvas, so importing
-this module never changes the caller's pyplot backend.
+this module never changes the caller's pyplot backend. The functions take plain data (rows,
+counts, arrays); what to plot is the caller's, so this module imports nothing of the project
+but its atomic writes (Phase I knows nothing of SB3).
 """
 
 from __future__ import annotations
@@ -26,10 +28,28 @@ def _new_figure(width: float = 6.4, height: float = 4.0) -> Any:
     return fig
 
 
-def _save(fig: Any, path: str | os.PathLike) -> Path:
+def _figure_row(width: float, height: float, ncols: int) -> tuple[Any, np.ndarray]:
+    """A figure of ``ncols`` axes in a row (``axes[0, i]``), laid out by ``tight_layout`` when saved (the report's figures)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(1, ncols, squeeze=False)
+
+
+def _save(fig: Any, path: str | os.PathLike, **savefig_kwargs: Any) -> Path:
+    """Save ``fig`` atomically, in the format of ``path``'s suffix (PNG without one)."""
+    fmt = Path(path).suffix.lstrip(".") or "png"
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format=fmt, **savefig_kwargs)
     return Path(path)
+
+
+def _save_tight(fig: Any, path: str | os.PathLike) -> Path:
+    """The report's figures: ``tight_layout``, 120 dpi."""
+    fig.tight_layout()
+    return _save(fig, path, dpi=120)
 
 
 def _column(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
@@ -121,3 +141,147 @@ def _colormap(n: int) -> Any:
     from matplotlib import colormaps
 
     return colormaps["tab10" if n <= 10 else "tab20" if n <= 20 else "turbo"].resampled(max(n, 1))
+
+
+# --------------------------------------------------------------------------- Phase II: evaluate
+def plot_skill_usage(
+    counts: Sequence[int],
+    path: str | os.PathLike,
+    title: str = "Skills chosen, by DPM component",
+) -> Path:
+    """Save a pie chart of ``counts[k]`` = skills assigned to DPM component k; returns the path.
+
+    Components never chosen get no wedge but are listed in the legend, so the chart still
+    shows how many clusters the prior offered.
+    """
+    from matplotlib import colormaps
+    from matplotlib.patches import Patch
+
+    counts_arr = np.asarray(counts, dtype=np.int64)
+    total = int(counts_arr.sum())
+    used = np.flatnonzero(counts_arr)
+    colours = colormaps["tab20"](np.arange(len(counts_arr)) % 20)
+    fig = _new_figure(6.0, 4.5)
+    ax = fig.subplots()
+    if total > 0:
+        ax.pie(
+            counts_arr[used], colors=colours[used], startangle=90, counterclock=False,
+            autopct=lambda pct: f"{pct:.0f}%" if pct >= 3 else "",
+            wedgeprops={"linewidth": 1, "edgecolor": "white"},
+        )  # fmt: skip
+    else:
+        ax.text(0.5, 0.5, "no skills recorded", ha="center", va="center", transform=ax.transAxes)
+    ax.set_aspect("equal")
+    labels = [f"component {k}: {c} ({100 * c / max(total, 1):.1f}%)" for k, c in enumerate(counts_arr)]
+    handles = [Patch(color=colours[k]) for k in range(len(counts_arr))]
+    ax.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+    ax.set_title(f"{title}\n({total} skills)")
+    return _save(fig, path, dpi=120, bbox_inches="tight")
+
+
+# --------------------------------------------------------------------------- the benchmark report
+def curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(env steps, mean over seeds, std over seeds) of ``key`` for one method and mode of the benchmark's rows."""
+    by_step: dict[int, list[float]] = {}
+    for row in rows:
+        if row["method"] == method and row["mode"] == mode:
+            by_step.setdefault(int(row["env_steps"]), []).append(float(row[key]))
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    values = [by_step[s] for s in steps]
+    return steps, np.array([np.mean(v) for v in values]), np.array([np.std(v) for v in values])
+
+
+def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks: int, modes: Sequence[str],
+                         colours: Mapping[str, str]) -> Path:  # fmt: skip
+    """Mean +- std over seeds against env steps, one colour per method; the first mode solid, the second dashed.
+
+    :param rows: the benchmark's evaluation rows (``method``, ``mode``, ``env_steps``, ``mean_subtasks``, ``success_rate``).
+    :param modes: the policies, deterministic first.
+    """
+    fig, axes = _figure_row(11.0, 4.2, 2)
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for ax, key, label, top in ((axes[0, 0], "mean_subtasks", f"subtasks completed (of {n_tasks})", n_tasks),
+                                (axes[0, 1], "success_rate", "success rate (all tasks)", 1.0)):  # fmt: skip
+        for method in methods:
+            for mode, style in zip(modes, ("-", "--")):
+                steps, mean, std = curves(rows, method, mode, key)
+                if not len(steps):
+                    continue
+                colour = colours.get(method, "k")
+                ax.plot(steps, mean, style, color=colour, marker="." if len(steps) < 30 else None,
+                        label=f"{method} ({mode})")  # fmt: skip
+                ax.fill_between(steps, np.clip(mean - std, 0, top), np.clip(mean + std, 0, top), color=colour, alpha=0.12 if mode == modes[0] else 0.06)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    if not rows:
+        axes[0, 0].text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=axes[0, 0].transAxes)
+    else:
+        axes[0, 1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, handlelength=3.5)
+    fig.suptitle("Learning curves: mean ± std over seeds (solid: deterministic, dashed: stochastic)", fontsize=10)
+    return _save_tight(fig, path)
+
+
+def plot_performance_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray], Mapping[str, np.ndarray]]],
+                              taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], path: Path) -> Path:  # fmt: skip
+    """One panel per policy of :func:`sb3_helios.bench_stats.performance_profiles`, drawn with ``rliable.plot_utils``.
+
+    :param panels: ``(title, profiles, cis)`` per panel.
+    """
+    fig, axes = _figure_row(11.0, 4.0, len(panels))
+    for ax, (title, profiles, cis) in zip(axes[0], panels):
+        _draw_performance_profiles(ax, profiles, cis, taus, n_tasks, colours, title)
+    fig.suptitle("Performance profiles: each seed's last point, 95 % stratified-bootstrap bands (rliable)", fontsize=10)
+    return _save_tight(fig, path)
+
+
+def _draw_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis: Mapping[str, np.ndarray],
+                               taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], title: str) -> Any:  # fmt: skip
+    """Draw profiles on ``ax`` with ``rliable.plot_utils`` (a note on an empty axis)."""
+    if not profiles:
+        ax.text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(title, fontsize=10)
+        return ax
+    from rliable import plot_utils
+
+    plot_utils.plot_performance_profiles(
+        dict(profiles), taus, performance_profile_cis=dict(cis), ax=ax, colors={k: colours.get(k, "k") for k in profiles},
+        xticks=list(range(n_tasks + 1)), xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
+        ylabel=r"fraction of runs with score $> \tau$", labelsize="medium", ticklabelsize="medium", wrect=5, hrect=5)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper right", frameon=False)
+    return ax
+
+
+def plot_phase1(facts: Sequence[Any], path: Path) -> Path:
+    """The paper's Fig. 3 for each prior: skill-model loss, flat-prior NLL and DPM clusters per epoch.
+
+    :param facts: one per prior, with ``name`` and ``metrics`` (its rows per epoch; :class:`sb3_helios.benchmark.report.PriorFacts`).
+    """
+    fig, axes = _figure_row(13.0, 3.8, 3)
+    ax_loss, ax_nll, ax_k = axes[0]
+    for f in facts:
+        if not f.metrics:
+            continue
+        epochs = [r.get("epoch", i) for i, r in enumerate(f.metrics)]
+        if f.name == "flat_prior":
+            ax_nll.plot(epochs, [float(r["nll"]) for r in f.metrics], marker=".", label="train")
+            val = [float(r.get("val_nll", math.nan)) for r in f.metrics]
+            if np.isfinite(val).any():
+                ax_nll.plot(epochs, val, marker=".", label="validation")
+            continue
+        ax_loss.plot(epochs, [float(r["loss"]) for r in f.metrics], marker=".", label=f.name)
+        if f.name != "spirl" and "num_clusters" in f.metrics[0]:  # SPIRL's prior is one Gaussian
+            ax_k.plot(epochs, [int(r["num_clusters"]) for r in f.metrics], marker=".", drawstyle="steps-post", label=f.name)
+    ax_loss.set_title("skill models: Phase I loss")
+    ax_nll.set_title("flat action prior: NLL per step")
+    ax_k.set_title("DPM clusters")
+    for ax in (ax_loss, ax_nll, ax_k):
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        if ax.get_lines():
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "not in this benchmark", ha="center", va="center", transform=ax.transAxes)
+    return _save_tight(fig, path)

@@ -7,7 +7,6 @@ bench scripts and user code keep working; new code imports from the ``sb3_helios
 from sb3_helios.common.validate import check_hyperparam_values
 from sb3_helios.training.callbacks import (
     AtomicCheckpointCallback,
-    SaveBestModel,
     SubtaskEvalCallback,
     make_logger,
 )
@@ -22,7 +21,6 @@ from sb3_helios.training.envs import (
     make_vec_env,
     model_wrapper,
     skill_wrapper,
-    tasks_completed,
 )
 from sb3_helios.training.experiment import (
     CONTINUATION_KEYS,
@@ -101,7 +99,6 @@ __all__ = [
     "RunConfig",
     "RunPlan",
     "SKILL_ALGOS",
-    "SaveBestModel",
     "Snapshot",
     "SubtaskEvalCallback",
     "SubtaskInfo",
@@ -147,7 +144,6 @@ __all__ = [
     "resolve_policy_kwargs",
     "run_training",
     "skill_wrapper",
-    "tasks_completed",
     "train",
     "valid_hyperparam_keys",
     "zip_data",

@@ -14,11 +14,12 @@ import torch
 
 import sb3_helios.evaluate as evaluate_module
 import sb3_helios.training.envs as training_envs_module
+import sb3_helios.training.evaluation as evaluation_module
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
 from sb3_helios.evaluate import evaluate_model, find_gl_backend
-from sb3_helios.plots_rl import plot_skill_usage
+from sb3_helios.plots import plot_skill_usage
 from sb3_helios.skills.dpm import DirichletProcessMixture
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 
@@ -158,14 +159,15 @@ def test_completed_tasks_are_counted_in_reports_and_training_evals(
     def kitchen(**kwargs: Any) -> gym.Env:
         return OpenMicrowave(make_kitchen_env(**kwargs))
 
-    monkeypatch.setattr(evaluate_module, "make_kitchen_env", kitchen)
+    # The evaluation env of `evaluate`, `train` and `bench`: one protocol (sb3_helios.training.evaluation).
+    monkeypatch.setattr(evaluation_module, "make_kitchen_env", kitchen)
     report = evaluate_model(runs["helios"], episodes=2, tasks=["microwave", "kettle"], plot=False)
     assert [e.tasks_completed for e in report.episodes] == [["microwave"], ["microwave"]]
     assert report.success_rate == 0.0 and report.subtasks.mean() == 1.0
     report = evaluate_model(runs["sac"], episodes=1, tasks=["microwave"], plot=False)
     assert report.success_rate == 1.0 and report.episodes[0].env_steps == 1  # terminates when all are done
 
-    # The same accounting in training: monitor CSV and the evaluations of EvalCallback.
+    # The same accounting in training: monitor CSV (the training env) and evaluations.npz (the protocol's env).
     monkeypatch.setattr(training_envs_module, "make_kitchen_env", kitchen)
     logs = tmp_path / "logs"
     argv = ["train", "--algo", "sac", "-n", "20", "-f", str(logs), "--seed", "0", "--verbose", "0", "--tasks", "microwave",

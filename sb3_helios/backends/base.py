@@ -2,9 +2,9 @@
 
 The scheduler decides *what* may run: each prior is pretrained once, and a run that needs a
 prior is submitted when its pretraining has finished (runs that need none start at once). A
-backend decides *where*: :meth:`Backend.submit` hands one job (a :class:`~sb3_helios.benchmark.PretrainSpec`
-or a :class:`~sb3_helios.benchmark.RunSpec`) to worker processes, Ray or Slurm. Every job is
-resumable on its own (:func:`~sb3_helios.benchmark.execute_run`): killed at any moment, it
+backend decides *where*: :meth:`Backend.submit` hands one job (a :class:`~sb3_helios.benchmark.jobs.PretrainSpec`
+or a :class:`~sb3_helios.benchmark.jobs.RunSpec`) to worker processes, Ray or Slurm. Every job is
+resumable on its own (:func:`~sb3_helios.benchmark.jobs.execute_run`): killed at any moment, it
 continues from its run folder's last snapshot when submitted again, so a backend may retry or
 requeue it freely.
 """
@@ -20,7 +20,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
-from sb3_helios.benchmark import PRIOR_OF, PretrainSpec, RunOutcome, RunSpec, execute_pretrain, execute_run
+from sb3_helios.benchmark.jobs import PretrainSpec, RunOutcome, RunSpec, execute_pretrain, execute_run
+from sb3_helios.benchmark.settings import PRIOR_OF
 from sb3_helios.common.io import ignore_repeated_signals
 
 Job = PretrainSpec | RunSpec

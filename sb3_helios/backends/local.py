@@ -54,7 +54,7 @@ class LocalBackend(Backend):
         the interrupt is always passed on (SIGTERM; a worker takes the first of the two signals and
         ignores the rest while it saves, :func:`~sb3_helios.common.io.terminate_as_interrupt`). A
         job the pool had queued ahead of a busy worker ends at once in it, unstarted
-        (:func:`~sb3_helios.benchmark.execute_run`). Further signals to this process are ignored
+        (:func:`~sb3_helios.benchmark.jobs.execute_run`). Further signals to this process are ignored
         until the workers are done (a cut-short wait left them saving into closed pipes, and lost
         their runs); only a Ctrl-C after :data:`~sb3_helios.common.io.REPEAT_GRACE_S` stops waiting.
         """

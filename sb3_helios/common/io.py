@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import os
 import pickle
 import re
 import secrets
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +99,22 @@ def atomic_write_text(text: str, path: str | os.PathLike) -> None:
     """Write a text file through a temporary file and a rename."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def atomic_write_csv(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, columns: Sequence[str] | None = None) -> None:
+    """Write ``rows`` as a CSV (``\n`` line ends) through :func:`atomic_write_text`.
+
+    :param columns: the header; None: every key of the rows, in the order they first appear
+        (a row without a column leaves its cell empty).
+    """
+    if columns is None:
+        columns = list(dict.fromkeys(key for row in rows for key in row))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({key: row.get(key, "") for key in columns})
+    atomic_write_text(buffer.getvalue(), path)
 
 
 def save_artifact(path: str | os.PathLike, fmt: str, version: int, spec: dict[str, Any], module: torch.nn.Module) -> Path:

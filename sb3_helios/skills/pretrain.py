@@ -13,10 +13,8 @@ reproduces an uninterrupted run exactly.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import math
 import os
 import random
@@ -32,7 +30,7 @@ import torch
 import yaml
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_torch_save, atomic_write_text, clean_stale_tmp
+from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, clean_stale_tmp
 from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
 from sb3_helios.skills.losses import LossConfig, reconstruction_loss, skill_loss
@@ -474,12 +472,7 @@ def _run_files(out_dir: Path) -> list[Path]:
 
 
 def _write_metrics(rows: list[dict[str, Any]], path: Path) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(METRIC_COLUMNS), lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: row.get(k, "") for k in METRIC_COLUMNS})
-    atomic_write_text(buffer.getvalue(), path)
+    atomic_write_csv(rows, path, METRIC_COLUMNS)
 
 
 def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:

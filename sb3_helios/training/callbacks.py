@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, configure
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_helios.common.io import atomic_path
-from sb3_helios.training.envs import tasks_completed
+from sb3_helios.training.evaluation import EvalEnvCallback
 from sb3_helios.training.zips import atomic_save_model, atomic_save_replay_buffer
 
 
@@ -40,51 +40,44 @@ class AtomicCheckpointCallback(CheckpointCallback):
         return True
 
 
-class SaveBestModel(BaseCallback):
-    """Called by EvalCallback on a new best mean reward: write ``best_model.zip`` atomically."""
+class SubtaskEvalCallback(EvalEnvCallback):
+    """The training run's evaluation, every ``eval_freq`` callback calls, by the protocol of :mod:`~sb3_helios.training.evaluation`.
 
-    def __init__(self, path: Path) -> None:
-        super().__init__()
-        self.path = path
+    Writes ``evaluations.npz`` in the layout of SB3's ``EvalCallback`` (which rl_zoo3's plot
+    scripts read): ``timesteps`` (agent steps), ``results`` (returns), ``ep_lengths`` (env steps)
+    and ``successes``, plus ``subtasks``; it is replaced atomically after each evaluation. A new
+    best mean return saves ``best_model.zip`` (atomically). Logs ``eval/mean_reward``,
+    ``eval/mean_ep_length``, ``eval/success_rate`` and ``eval/subtasks_completed``, as EvalCallback's.
 
-    def _on_step(self) -> bool:
-        atomic_save_model(self.model, self.path)
-        return True
-
-
-class SubtaskEvalCallback(EvalCallback):
-    """EvalCallback that also records subtasks completed per episode and the all-tasks success rate.
-
-    ``evaluations.npz`` holds the standard ``timesteps`` (agent steps), ``results``,
-    ``ep_lengths`` (env steps, from the inner Monitor) and ``successes``, plus ``subtasks``;
-    it is replaced atomically after each evaluation.
-
-    :param n_tasks: number of tasks of the env; an episode succeeds when all are done.
+    :param family: the model's load family (how the evaluation env is built).
+    :param env_kwargs: the evaluation env (its tasks: an episode succeeds when all are done).
     :param save_path: the run folder (``evaluations.npz``, ``best_model.zip``).
     :param previous: an earlier ``evaluations.npz`` of this run to continue (``--resume``).
+    :param eval_freq: callback calls between evaluations (<= 0: none).
+    :param deterministic: evaluate the deterministic policy (else the stochastic one).
     """
 
     def __init__(
         self,
-        eval_env: VecEnv,
-        n_tasks: int,
+        family: str,
+        env_kwargs: Mapping[str, Any],
         save_path: Path,
         previous: Path | None = None,
-        **kwargs: Any,
+        n_eval_episodes: int = 5,
+        eval_freq: int = 10_000,
+        deterministic: bool = True,
+        verbose: int = 1,
     ) -> None:
-        super().__init__(
-            eval_env,
-            callback_on_new_best=SaveBestModel(save_path / "best_model.zip"),
-            log_path=str(save_path),
-            best_model_save_path=None,
-            **kwargs,
-        )
-        self.n_tasks = int(n_tasks)
+        super().__init__(family, env_kwargs, n_eval_episodes, verbose)
+        self.eval_freq, self.deterministic = int(eval_freq), bool(deterministic)
+        self.best_model_path = save_path / "best_model.zip"
         self.npz_path = save_path / "evaluations.npz"
-        # SB3 writes its npz non-atomically; let it write a scratch file we then publish.
-        self.log_path = str(save_path / ".evaluations_scratch")
+        self.best_mean_reward, self.last_mean_reward = -np.inf, -np.inf
+        self.evaluations_timesteps: list[int] = []
+        self.evaluations_results: list[list[float]] = []
+        self.evaluations_length: list[list[int]] = []
+        self.evaluations_successes: list[list[bool]] = []
         self.evaluations_subtasks: list[list[int]] = []
-        self._episode_subtasks: list[int] = []
         if previous is not None and previous.is_file():
             self._load_previous(previous)
 
@@ -101,7 +94,6 @@ class SubtaskEvalCallback(EvalCallback):
             self.best_mean_reward = float(max(np.mean(r) for r in self.evaluations_results))
 
     def _on_training_start(self) -> None:
-        super()._on_training_start()
         # --resume keeps the run's grid (issue 20, fault injection): points after the resumed
         # snapshot (a run killed past its last checkpoint) are trained again, so they are dropped
         # rather than doubled; a point the interruption cut short (killed during its evaluation,
@@ -116,27 +108,36 @@ class SubtaskEvalCallback(EvalCallback):
         if self.eval_freq > 0 and self.n_calls > 0 and self.n_calls % self.eval_freq == 0 and last < self.num_timesteps:
             self._on_step()
 
-    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
-        super()._log_success_callback(locals_, globals_)
-        info = locals_["info"]
-        # With a Monitor, evaluate_policy counts only dones that carry the "episode" record.
-        if locals_["done"] and ("episode" in info or not locals_.get("is_monitor_wrapped", False)):
-            count = tasks_completed(info)
-            self._episode_subtasks.append(count)
-            if "is_success" not in info:
-                self._is_success_buffer.append(count >= self.n_tasks)
-            # Recorded before EvalCallback dumps the logger; the last episode's mean stays.
-            self.logger.record("eval/subtasks_completed", float(np.mean(self._episode_subtasks)))
-
     def _on_step(self) -> bool:
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-            self._episode_subtasks = []
-        before = len(self.evaluations_timesteps)
-        continue_training = super()._on_step()
-        if len(self.evaluations_timesteps) > before:
-            self.evaluations_subtasks.append(list(self._episode_subtasks))
-            self._publish()
-        return continue_training
+            self._evaluate()
+        return True
+
+    def _evaluate(self) -> None:
+        result = self.evaluate(self.deterministic)
+        self.evaluations_timesteps.append(int(self.num_timesteps))
+        self.evaluations_results.append(result.returns.tolist())
+        self.evaluations_length.append(result.lengths.tolist())
+        self.evaluations_successes.append(result.successes.tolist())
+        self.evaluations_subtasks.append(result.subtasks.tolist())
+        self._publish()
+        mean_reward, mean_length = float(result.returns.mean()), float(result.lengths.mean())
+        self.last_mean_reward = mean_reward
+        if self.verbose >= 1:
+            print(f"Eval num_timesteps={self.num_timesteps}, episode_reward={mean_reward:.2f} +/- {result.returns.std():.2f}")
+            print(f"Episode length: {mean_length:.2f} +/- {result.lengths.std():.2f}")
+            print(f"Success rate: {100 * result.success_rate:.2f}%, subtasks completed: {result.mean_subtasks:.2f}")
+        self.logger.record("eval/mean_reward", mean_reward)
+        self.logger.record("eval/mean_ep_length", mean_length)
+        self.logger.record("eval/success_rate", result.success_rate)
+        self.logger.record("eval/subtasks_completed", result.mean_subtasks)
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(self.num_timesteps)
+        if mean_reward > self.best_mean_reward:
+            if self.verbose >= 1:
+                print("New best mean reward!")
+            atomic_save_model(self.model, self.best_model_path)
+            self.best_mean_reward = mean_reward
 
     def _publish(self) -> None:
         arrays: dict[str, Any] = dict(
@@ -150,7 +151,6 @@ class SubtaskEvalCallback(EvalCallback):
         with atomic_path(self.npz_path) as tmp:
             with open(tmp, "wb") as handle:
                 np.savez(handle, **arrays)
-        Path(f"{self.log_path}.npz").unlink(missing_ok=True)
 
 
 class _ContinuedCSVOutputFormat(CSVOutputFormat):

@@ -1,4 +1,7 @@
-"""Training and evaluation envs: kitchen -> SubtaskInfo -> Monitor -> the skill wrapper (skill methods), and the priors they need."""
+"""Training envs: kitchen -> SubtaskInfo -> Monitor -> the skill wrapper (skill methods), and the priors they need.
+
+The evaluation env is the protocol's (:func:`sb3_helios.training.evaluation.make_eval_env`).
+"""
 
 from __future__ import annotations
 
@@ -15,13 +18,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, make_kitchen_env, validate_tasks
 from sb3_helios.training.hyperparams import int_like
-
-
-def tasks_completed(info: Mapping[str, Any]) -> int:
-    """Subtasks completed so far in the episode, from a step's ``info``."""
-    # SkillActionWrapper reports the task names, SubtaskInfo (flat envs) their number.
-    value = info.get("tasks_completed", info.get("episode_task_completions", ()))
-    return len(value) if isinstance(value, (list, tuple)) else int(value)
 
 
 class SubtaskInfo(gym.Wrapper):

@@ -336,8 +336,8 @@ def train(
     :param prior: skill model (``skill_model.pt``) for helios / spirl / ssp; the action prior
         (``flat_prior.pt``) for flat_prior.
     :param hyperparams: ``-params`` overrides of the config entry.
-    :param eval_freq: evaluate (deterministic, ``eval_episodes`` episodes) every this many env
-        steps; <= 0 disables.
+    :param eval_freq: evaluate (deterministic, ``eval_episodes`` episodes, by the protocol of
+        :mod:`sb3_helios.training.evaluation`) every this many env steps; <= 0 disables.
     :param save_freq: checkpoint every this many env steps; <= 0 disables.
     :param trained_agent: continue training this zip (``-i``) for ``n_timesteps`` more env
         steps, in a new run folder (with ``replay_buffer.pkl`` beside it, if there is one).
@@ -375,7 +375,7 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
     save_path = plan.save_path if plan.save_path is not None else new_run_dir(config.log_folder, algo, env_id)
     rh, model = plan.resolved, plan.model
     started = False
-    train_env = eval_env = None
+    train_env, evaluator = None, None
     try:
         # 1. Envs: Monitor inside the skill wrapper, so episode stats are env-level.
         spec = get_method(algo)
@@ -390,7 +390,6 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
 
         train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume,
                                  vec_env_cls=subproc_vec_env if config.overlap else DummyVecEnv)  # fmt: skip
-        eval_env = make_vec_env(plan.env_kwargs, 1, plan.seed + 10_000, wrap)
 
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
         if model is None:
@@ -430,11 +429,12 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
                 save_replay_buffer=bool(plan.args_record.get("save_replay_buffer")),
             ))  # fmt: skip
         if plan.eval_calls > 0:
-            callbacks.append(SubtaskEvalCallback(
-                eval_env, len(plan.env_kwargs["tasks"]), save_path, previous=plan.previous_eval,
+            evaluator = SubtaskEvalCallback(
+                spec.load_family, plan.env_kwargs, save_path, previous=plan.previous_eval,
                 n_eval_episodes=int(plan.args_record["eval_episodes"]), eval_freq=plan.eval_calls,
-                deterministic=True, verbose=verbose, warn=False,
-            ))  # fmt: skip
+                deterministic=True, verbose=verbose,
+            )  # fmt: skip
+            callbacks.append(evaluator)
 
         if resume:
             # The run's schedule: a callback counts its calls from 0, so a run resumed at an agent step
@@ -472,9 +472,10 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
             shutil.rmtree(save_path, ignore_errors=True)  # nothing trained yet: leave no empty run folder
         raise
     finally:
-        for env in (train_env, eval_env):
-            if env is not None:
-                env.close()
+        if train_env is not None:
+            train_env.close()
+        if evaluator is not None:
+            evaluator.close()  # (closed at the end of training; here after an interruption)
         if model is not None and getattr(model, "_logger", None) is not None:
             model.logger.close()  # progress.csv (and TensorBoard) closed: no unclosed-file warning
     if verbose >= 1:

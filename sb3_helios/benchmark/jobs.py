@@ -1,0 +1,295 @@
+"""The benchmark's jobs: one training run (:func:`execute_run`) or one pretraining (:func:`execute_pretrain`), each resumable.
+
+A job is plain data (:class:`RunSpec`, :class:`PretrainSpec`) so a backend
+(:mod:`sb3_helios.backends`) can send it to a worker process, a Ray task or a Slurm job. Killed at
+any moment, a job continues from its folder when submitted again: a run whose final zip holds its
+budget is not redone, any other run with a snapshot resumes through ``train(resume=True)``, a run
+without one starts over; an interrupted skill-model pretraining resumes from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sb3_helios.benchmark.evaluations import LearningCurveCallback, read_rows
+from sb3_helios.benchmark.settings import PRIOR_CONFIGS, PRIOR_FILES, RUN_CSV
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_write_csv, exit_if_orphaned
+from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+from sb3_helios.methods import METHODS as METHOD_SPECS
+from sb3_helios.methods import PRIORS as PRIOR_SPECS
+from sb3_helios.train import CHECKPOINT_PREFIX, latest_snapshot, read_yaml, zip_data
+
+
+@dataclass
+class RunSpec:
+    """One training run of the benchmark (plain data: it crosses to a worker process)."""
+
+    method: str
+    seed: int
+    n_timesteps: int
+    folder: str  # runs/<method>/seed_<k>: train()'s log folder and the run's evaluations.csv
+    log_path: str
+    prior: str | None
+    dataset: str | None
+    hyperparams: dict[str, Any]
+    env_kwargs: dict[str, Any]  # training env (tasks included)
+    eval_env_kwargs: dict[str, Any]
+    eval_freq: int
+    eval_episodes: int
+    checkpoint_freq: int
+    save_replay_buffer: bool
+    keep_replay_buffers: bool
+    keep_checkpoints: bool
+    device: str
+    num_threads: int
+    verbose: int
+    refill: str = "policy"  # how an extension without its replay buffer refills it (train()'s ``refill``)
+
+    @property
+    def run_dir(self) -> Path:
+        """train()'s run folder of this run."""
+        return run_dir_of(self.folder, self.method)
+
+    @property
+    def csv_path(self) -> Path:
+        """The run's learning curve (``evaluations.csv``)."""
+        return Path(self.folder) / RUN_CSV
+
+
+@dataclass
+class RunOutcome:
+    """What became of one run in this invocation."""
+
+    method: str
+    seed: int
+    # "done" (finished earlier), "trained", "resumed", "final point evaluated" (finished earlier; its curve
+    # lacked the budget point), "failed", "skipped" (its prior failed)
+    status: str
+    log_path: str
+    error: str | None = None
+    elapsed_s: float = 0.0
+
+
+def run_dir_of(folder: str | os.PathLike, method: str) -> Path:
+    """train()'s run folder inside a benchmark run's log folder ``runs/<method>/seed_<k>``."""
+    return Path(folder) / method / f"{KITCHEN_ENV_ID}_1"
+
+
+def final_zip_steps(run_dir: Path) -> int | None:
+    """Agent steps held by the run's final zip (``None`` without one)."""
+    final = run_dir / f"{KITCHEN_ENV_ID}.zip"
+    return int(zip_data(final).get("num_timesteps", 0)) if final.is_file() else None
+
+
+def run_state(spec: RunSpec) -> str:
+    """``'done'`` (the final zip holds the budget), ``'resume'`` (a snapshot to continue) or ``'new'``."""
+    run_dir = spec.run_dir
+    args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
+    if not args_path.is_file():
+        return "new"
+    try:
+        args = read_yaml(args_path, "run arguments")
+        horizon = int(args.get("skill_horizon", 1))
+        try:
+            steps = final_zip_steps(run_dir)
+        except HeliosError:  # a damaged final zip: resume from the newest intact checkpoint
+            steps = None
+        if steps is not None and steps >= spec.n_timesteps // horizon:
+            return "done"
+        return "resume" if latest_snapshot(run_dir, KITCHEN_ENV_ID) is not None else "new"
+    except (HeliosError, AttributeError, TypeError, ValueError):
+        return "new"  # a damaged run folder: start it over
+
+
+def curve_callback(spec: RunSpec) -> LearningCurveCallback:
+    """The run's evaluation callback (its curve goes to ``spec.csv_path``)."""
+    return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, METHOD_SPECS[spec.method].load_family, spec.eval_env_kwargs,
+                                 spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1)  # fmt: skip
+
+
+def lacks_final_point(spec: RunSpec) -> bool:
+    """A finished run whose curve stops short of its budget (trained before the end of training was evaluated)."""
+    rows = read_rows(spec.csv_path)
+    return bool(rows) and max(r["env_steps"] for r in rows) < spec.n_timesteps
+
+
+def evaluate_final_point(spec: RunSpec) -> None:
+    """Evaluate a finished run's final zip at its budget, as :class:`LearningCurveCallback` does at the end of training.
+
+    The point gets the wall time the zip saved (:data:`~sb3_helios.benchmark.evaluations.WALL_TIME_ATTR`);
+    a zip from before it was saved keeps the run's last recorded wall time (the training time after it was not measured).
+    """
+    from stable_baselines3.common.logger import configure
+
+    from sb3_helios.evaluate import load_for_evaluation
+
+    model, _ = load_for_evaluation(spec.run_dir / f"{KITCHEN_ENV_ID}.zip", algo=spec.method, device=spec.device)
+    model.set_logger(configure(None, []))
+    callback = curve_callback(spec)
+    callback.init_callback(model)
+    try:
+        callback.evaluate_final_point()
+    finally:
+        callback.close()
+
+
+# --------------------------------------------------------------------------- running a job in a worker
+@contextlib.contextmanager
+def _logging_to(path: str) -> Iterator[None]:
+    """stdout and stderr of this process appended to ``path`` inside the block."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", buffering=1) as handle, contextlib.redirect_stdout(handle), contextlib.redirect_stderr(handle):
+        yield
+
+
+def _stamp() -> str:
+    return datetime.datetime.now().isoformat(timespec="seconds")
+
+
+_STOPPING = False  # set in a worker process once a job of it was interrupted
+
+
+@contextlib.contextmanager
+def _stop_worker_on_interrupt(what: str) -> Iterator[None]:
+    """Refuse the job if this worker was interrupted before; mark the worker interrupted if this job is.
+
+    The pool queues a job ahead of each busy worker, which ``cancel_futures`` cannot take back, so
+    a worker whose run was saved on ``kill`` would start the queued run next and the bench would
+    not stop. Here that job ends at once, before it writes anything.
+    """
+    global _STOPPING
+    if _STOPPING:
+        raise KeyboardInterrupt(f"{what}: not started, the benchmark is stopping")
+    try:
+        yield
+    except KeyboardInterrupt:
+        _STOPPING = True
+        raise
+
+
+def execute_run(spec: RunSpec) -> RunOutcome:
+    """Train (or resume) one run with the evaluation callback; its output goes to ``spec.log_path``."""
+    with _stop_worker_on_interrupt(f"{spec.method} seed {spec.seed}"):
+        return _execute_run(spec)
+
+
+def _execute_run(spec: RunSpec) -> RunOutcome:
+    start = time.perf_counter()
+    state = run_state(spec)
+    if state == "done" and not lacks_final_point(spec):
+        return RunOutcome(spec.method, spec.seed, "done", spec.log_path)
+    if spec.num_threads > 0:
+        torch.set_num_threads(spec.num_threads)
+    with _logging_to(spec.log_path):
+        try:
+            if state == "done":
+                print(f"=== {_stamp()} {spec.method} seed {spec.seed}: finished earlier; evaluating its final zip "
+                      f"at the budget, {spec.n_timesteps} env steps", flush=True)  # fmt: skip
+                evaluate_final_point(spec)
+                status = "final point evaluated"
+            else:
+                _train_run(spec, state)
+                status = "resumed" if state == "resume" else "trained"
+        except KeyboardInterrupt:  # train() saved the run (Ctrl-C, or SIGTERM from the parent or its death)
+            exit_if_orphaned()
+            raise
+        except Exception as exc:  # recorded: one failed run must not stop the others
+            traceback.print_exc()
+            return RunOutcome(spec.method, spec.seed, "failed", spec.log_path, f"{type(exc).__name__}: {exc}",
+                              time.perf_counter() - start)  # fmt: skip
+    return RunOutcome(spec.method, spec.seed, status, spec.log_path, elapsed_s=time.perf_counter() - start)
+
+
+def _train_run(spec: RunSpec, state: str) -> None:
+    """``train()`` the run from scratch (``'new'``) or from its newest snapshot (``'resume'``), then tidy its folder."""
+    from sb3_helios.train import train
+
+    print(f"=== {_stamp()} {spec.method} seed {spec.seed}: {'resuming' if state == 'resume' else 'new run'} "
+          f"to {spec.n_timesteps} env steps", flush=True)  # fmt: skip
+    if state == "new":
+        shutil.rmtree(Path(spec.folder) / spec.method, ignore_errors=True)
+        spec.csv_path.unlink(missing_ok=True)
+    train(
+        algo=spec.method, env_id=KITCHEN_ENV_ID, prior=spec.prior, n_timesteps=spec.n_timesteps, seed=spec.seed,
+        hyperparams=spec.hyperparams, eval_freq=-1, eval_episodes=spec.eval_episodes,
+        save_freq=spec.checkpoint_freq, log_folder=spec.folder, device=spec.device,
+        env_kwargs=spec.env_kwargs, save_replay_buffer=spec.save_replay_buffer, resume=state == "resume",
+        verbose=spec.verbose, callback=curve_callback(spec), dataset=spec.dataset, refill=spec.refill,
+    )  # fmt: skip
+    _tidy_finished(spec)
+    print(f"=== {_stamp()} finished", flush=True)
+
+
+def _tidy_finished(spec: RunSpec) -> None:
+    """Drop a finished run's intermediate checkpoints and replay buffers (each can be GBs) unless asked to keep them."""
+    run_dir = spec.run_dir
+    if not spec.keep_checkpoints:
+        for path in run_dir.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+            path.unlink(missing_ok=True)
+    if not spec.keep_replay_buffers:
+        for path in [*run_dir.glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"), run_dir / "replay_buffer.pkl"]:
+            path.unlink(missing_ok=True)
+
+
+# --------------------------------------------------------------------------- pretraining a prior
+@dataclass
+class PretrainSpec:
+    """One prior to pretrain (seed 0), cached in ``folder``."""
+
+    prior: str
+    dataset: str
+    folder: str
+    log_path: str
+    epochs: int | None
+    overrides: dict[str, Any]
+    device: str
+    num_threads: int
+
+    @property
+    def artifact(self) -> Path:
+        """The artifact pretraining writes (``skill_model.pt`` or ``flat_prior.pt``)."""
+        return Path(self.folder) / PRIOR_FILES[self.prior]
+
+
+def execute_pretrain(spec: PretrainSpec) -> str:
+    """Pretrain ``spec.prior`` unless its artifact exists (an interrupted skill-model run resumes); returns the artifact."""
+    with _stop_worker_on_interrupt(f"pretraining {spec.prior}"):
+        return _execute_pretrain(spec)
+
+
+def _execute_pretrain(spec: PretrainSpec) -> str:
+    if spec.artifact.is_file():
+        return str(spec.artifact)
+    if spec.num_threads > 0:
+        torch.set_num_threads(spec.num_threads)
+    folder = Path(spec.folder)
+    with _logging_to(spec.log_path):
+        print(f"=== {_stamp()} pretraining the {spec.prior} prior (config {PRIOR_CONFIGS[spec.prior]})", flush=True)
+        if PRIOR_SPECS[spec.prior].kind == "flat":
+            from sb3_helios.baselines import pretrain_flat_prior
+
+            folder.mkdir(parents=True, exist_ok=True)
+            prior = pretrain_flat_prior(spec.dataset, spec.artifact, config=PRIOR_CONFIGS[spec.prior], epochs=spec.epochs,
+                                        seed=0, device=spec.device, overrides=spec.overrides)  # fmt: skip
+            atomic_write_csv(prior.metadata["metrics"], folder / "metrics.csv")
+        else:
+            from sb3_helios.skills.pretrain import CHECKPOINT_NAME, load_config, pretrain
+
+            config = load_config(PRIOR_CONFIGS[spec.prior], spec.overrides)
+            resume = (folder / CHECKPOINT_NAME).is_file()
+            pretrain(spec.dataset, folder, config=config, epochs=spec.epochs, seed=None if resume else 0,
+                     device=spec.device, resume=resume, force=not resume, progress=False)  # fmt: skip
+        print(f"=== {_stamp()} wrote {spec.artifact}", flush=True)
+    return str(spec.artifact)

@@ -1,0 +1,392 @@
+"""The benchmark's report from the runs on disk: ``evaluations.csv``, the figures, ``phase1/`` and ``results.md``.
+
+Everything here reads files only (each run's ``evaluations.csv``, ``args.yml`` and final zip, the
+priors' ``metrics.csv``), so a committed bench folder regenerates its report with ``--report-only``.
+The table and the figures hold finished runs only; the others are listed as in progress. The
+figures are drawn by :mod:`sb3_helios.plots`, the statistics computed by :mod:`sb3_helios.bench_stats`.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_helios import bench_stats, plots
+from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, read_rows, write_rows
+from sb3_helios.benchmark.jobs import RunOutcome, final_zip_steps, run_dir_of
+from sb3_helios.benchmark.settings import (
+    METHODS,
+    PAPER_BUDGET,
+    PAPER_EPISODE_STEPS,
+    PAPER_RESULTS,
+    PRIOR_OF,
+    PRIORS,
+    RUN_CSV,
+    read_settings,
+)
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_write_csv, atomic_write_text
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
+from sb3_helios.train import read_yaml
+
+#: The report's "late" column averages each seed's last this many evaluation points (100 k env steps at the default grid).
+LATE_POINTS = 5
+
+
+@dataclass
+class BenchResult:
+    """Where the benchmark wrote and what happened to each run."""
+
+    out_dir: Path
+    evaluations_csv: Path
+    learning_curves: Path
+    results_md: Path
+    phase1_plot: Path | None
+    runs: list[RunOutcome] = field(default_factory=list)
+    priors: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> list[RunOutcome]:
+        """The runs that failed or were skipped (their prior failed)."""
+        return [r for r in self.runs if r.status in ("failed", "skipped")]
+
+
+# --------------------------------------------------------------------------- the rows
+def collect_rows(out: Path) -> list[dict[str, Any]]:
+    """Every run's evaluation rows in the bench folder, in method order, then seed, env steps and mode."""
+    rows = []
+    for path in (out / "runs").glob(f"*/seed_*/{RUN_CSV}"):
+        rows.extend(read_rows(path))
+    order = {m: i for i, m in enumerate(METHODS)}
+    rows.sort(key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"])))
+    return rows
+
+
+def run_finished(run_dir: Path) -> bool:
+    """Whether the run reached the budget it was trained to (its args.yml).
+
+    An interrupted run has only checkpoints, or the zip that Ctrl-C saves short of that budget.
+    """
+    args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
+    if not args_path.is_file():
+        return False
+    try:
+        steps = final_zip_steps(run_dir)
+        return steps is not None and steps >= int(read_yaml(args_path, "run arguments")["agent_timesteps"])
+    except (HeliosError, KeyError, TypeError, ValueError):
+        return False
+
+
+def published_run_finished(folder: Path, last_step: int) -> bool:
+    """Whether a run as ``bench/publish_learning.py`` commits it reached its budget.
+
+    That copy keeps the run's curve and ``config/args.yml`` but not train()'s folder (nor, for most
+    seeds, the final zip), so :func:`run_finished` cannot tell: it is finished when its curve reaches
+    the env-step budget its args.yml records.
+    """
+    try:
+        return last_step >= int(read_yaml(folder / "config" / "args.yml", "run arguments")["n_timesteps"])
+    except (HeliosError, KeyError, TypeError, ValueError):
+        return False
+
+
+def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:
+    """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress)."""
+    finished, in_progress, state = [], {}, {}
+    last: dict[tuple[str, int], int] = {}
+    for row in rows:
+        key = (row["method"], int(row["seed"]))
+        last[key] = max(last.get(key, 0), int(row["env_steps"]))
+    for row in rows:
+        key = (row["method"], int(row["seed"]))
+        if key not in state:
+            folder = out / "runs" / key[0] / f"seed_{key[1]}"
+            run_dir = run_dir_of(folder, key[0])
+            published = not run_dir.exists() and (folder / "config" / "args.yml").is_file()
+            state[key] = published_run_finished(folder, last[key]) if published else run_finished(run_dir)
+        if state[key]:
+            finished.append(row)
+        else:
+            in_progress[key] = max(in_progress.get(key, 0), int(row["env_steps"]))
+    return finished, in_progress
+
+
+def seed_curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[list[Mapping[str, Any]]]:
+    """Each seed's evaluation points of ``method`` in ``mode``, in env-step order (seeds in order)."""
+    by_seed: dict[int, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        if row["method"] == method and row["mode"] == mode:
+            by_seed.setdefault(int(row["seed"]), []).append(row)
+    return [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
+
+
+def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[Mapping[str, Any]]:
+    """Each seed's last evaluation point of ``method`` in ``mode``."""
+    return [curve[-1] for curve in seed_curves(rows, method, mode)]
+
+
+def late_means(rows: Sequence[Mapping[str, Any]], method: str, mode: str, points: int = LATE_POINTS) -> list[float]:
+    """Each seed's mean subtasks over its last ``points`` evaluation points: less noisy than the last point alone."""
+    return [float(np.mean([float(r["mean_subtasks"]) for r in curve[-points:]])) for curve in seed_curves(rows, method, mode)]
+
+
+def method_colours() -> dict[str, str]:
+    """One matplotlib colour per registered method, the same in every figure of the report."""
+    return {m: f"C{i}" for i, m in enumerate(METHODS)}
+
+
+# --------------------------------------------------------------------------- the priors
+@dataclass
+class PriorFacts:
+    """Phase I facts of one prior, for the report."""
+
+    name: str
+    path: str
+    source: str  # "pretrained here" or "given"
+    methods: list[str]
+    epochs: int | None = None
+    final_loss: float | None = None
+    num_clusters: int | None = None
+    max_clusters: int | None = None  # the DPM's truncation cap (max_components)
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+
+
+def prior_facts(name: str, path: str, given: bool, methods: Sequence[str]) -> PriorFacts:
+    """Epochs, final loss and DPM clusters of a prior, from its run's metrics.csv (or the artifact's metadata)."""
+    facts = PriorFacts(name, path, "given" if given else "pretrained here", [m for m in methods if PRIOR_OF.get(m) == name])
+    metrics_csv = Path(path).parent / "metrics.csv"
+    if metrics_csv.is_file():
+        with open(metrics_csv, newline="") as handle:
+            facts.metrics = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    elif name == "flat_prior" and Path(path).is_file():
+        from sb3_helios.baselines import FlatActionPrior
+
+        facts.metrics = list(FlatActionPrior.load(path).metadata.get("metrics") or [])
+    if facts.metrics:
+        last = facts.metrics[-1]
+        facts.epochs = len(facts.metrics)
+        loss = last.get("loss", last.get("nll"))
+        facts.final_loss = None if loss is None or loss == "" else float(loss)
+        if name != "flat_prior" and last.get("num_clusters") not in (None, ""):
+            facts.num_clusters = int(last["num_clusters"])
+    if name != "flat_prior" and (facts.num_clusters is None or name == "helios") and Path(path).is_file():
+        from sb3_helios.skills.skill_model import SkillModel
+
+        model = SkillModel.load(path)
+        if facts.num_clusters is None:
+            facts.num_clusters = int(model.n_components)
+        if name == "helios" and model.dpm is not None:
+            facts.max_clusters = int(model.dpm.max_components)  # the truncation cap pretraining used
+    return facts
+
+
+def _number(text: str) -> Any:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return text
+    return int(value) if value.is_integer() and "." not in text and "e" not in text.lower() else value
+
+
+# --------------------------------------------------------------------------- text
+def _fmt(values: Sequence[float], digits: int = 2, scale: float = 1.0) -> str:
+    if not values:
+        return "–"
+    arr = scale * np.asarray(values, dtype=np.float64)
+    return f"{arr.mean():.{digits}f} ± {arr.std():.{digits}f}" if len(arr) > 1 else f"{arr[0]:.{digits}f}"
+
+
+def _shown_path(path: str | Path, base: Path | None = None) -> str:
+    """``path`` relative to ``base`` (default: the working directory) when it lies under it, else as given.
+
+    A report names files beside it, not this machine's folders.
+    """
+    resolved, root = Path(path).resolve(), (Path.cwd() if base is None else Path(base)).resolve()
+    return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else str(path)
+
+
+def _table_row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+# --------------------------------------------------------------------------- the report
+def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping[str, str], n_timesteps: int,
+                 eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset()) -> BenchResult:  # fmt: skip
+    """``evaluations.csv``, ``learning_curves.png``, ``performance_profile.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
+    out.mkdir(parents=True, exist_ok=True)
+    all_rows = collect_rows(out)
+    csv_path = out / "evaluations.csv"
+    write_rows(all_rows, csv_path)  # every point, finished runs or not
+    rows, in_progress = split_finished(out, all_rows)  # the table and figure: finished runs only
+    curves_path = plots.plot_learning_curves(rows, out / "learning_curves.png", len(eval_tasks), MODES, method_colours())
+    methods = list(dict.fromkeys([*(r["method"] for r in all_rows), *(o.method for o in outcomes)]))
+    facts = _phase1_facts(out, prior_paths, given, methods)
+    phase1 = plots.plot_phase1(facts, out / "phase1" / "phase1.png") if facts else None
+    settings = read_settings(out)
+    paper_tasks = list(eval_tasks) == list(DEFAULT_TASKS)  # the paper's figures are for its 4-task list
+    lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks)
+    lines += _final_table(rows, methods, paper_tasks)
+    lines += _table_notes(in_progress, paper_tasks)
+    lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png")
+    if {"helios", "spirl"} <= set(methods) and paper_tasks:
+        lines += _gap_section(rows)
+    lines += _phase1_section(facts, phase1 is not None)
+    lines += _invocation_section(outcomes, out)
+    md_path = out / "results.md"
+    atomic_write_text("\n".join(lines) + "\n", md_path)
+    return BenchResult(out, csv_path, curves_path, md_path, phase1, list(outcomes), dict(prior_paths))
+
+
+def _phase1_facts(out: Path, prior_paths: Mapping[str, str], given: set[str] | frozenset[str],
+                  methods: Sequence[str]) -> list[PriorFacts]:  # fmt: skip
+    """:func:`prior_facts` of each prior on disk (in :data:`PRIORS` order); their metrics are copied to ``phase1/``."""
+    facts = []
+    for name, path in sorted(prior_paths.items(), key=lambda item: PRIORS.index(item[0])):
+        if Path(path).is_file():
+            f = prior_facts(name, path, name in given, methods or METHODS)
+            facts.append(f)
+            if f.metrics:
+                atomic_write_csv(f.metrics, out / "phase1" / f"{name}_metrics.csv")
+    return facts
+
+
+def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: int, eval_tasks: Sequence[str],
+            paper_tasks: bool) -> list[str]:  # fmt: skip
+    """The title and the paragraph of settings: tasks, dataset, kitchen, budget, evaluation, overrides, comparability."""
+    lines = ["# Learning benchmark: FrankaKitchen-v1", ""]
+    lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
+                 f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: `{settings.get('dataset', '?')}`.")  # fmt: skip
+    env_kwargs = settings.get("env_kwargs") or {}
+    if env_kwargs:
+        paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
+        lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
+                     + (" (the paper's and the env's own episode length)." if paper_episode else
+                        f" (not the paper's: its episodes, like the env's own, are {PAPER_EPISODE_STEPS} steps)."))  # fmt: skip
+    lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
+                 f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
+    overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}
+    if overrides:
+        lines.append("Hyperparameters changed from the zoo configs (`-params`): " + "; ".join(
+            f"{m}: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(hp.items())) for m, hp in overrides.items()) + ".")  # fmt: skip
+    # The paper's figures are for its 4-task list; against another list they would mislead.
+    if not paper_tasks:
+        lines.append(f"**The paper's figures are for its {len(DEFAULT_TASKS)} tasks ({', '.join(DEFAULT_TASKS)}); "
+                     "these tasks differ, so the table has no paper column.**")  # fmt: skip
+    elif n_timesteps < PAPER_BUDGET:
+        lines.append(f"**The paper's figures are at {PAPER_BUDGET:,} env steps; this benchmark's budget is "
+                     f"{n_timesteps:,}, so its numbers are not comparable to them.**")  # fmt: skip
+    return lines
+
+
+def _final_table(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], paper_tasks: bool) -> list[str]:
+    """The mean ± std table of each seed's last point (and the paper's figure, for its tasks)."""
+    columns = ["method", "seeds", "env steps", "subtasks (deterministic)", "subtasks (stochastic)", "success det. (%)",
+               "success stoch. (%)", f"last {LATE_POINTS} points, det.", "train wall time (s)"]  # fmt: skip
+    if paper_tasks:
+        columns.append("paper (1.5M env steps)")
+    lines = ["", "## Final evaluation (each seed's last point; mean ± std over seeds)", "",
+             _table_row(columns), "|" + "---|" * len(columns)]  # fmt: skip
+    for method in methods:
+        det, sto = final_rows(rows, method, MODES[0]), final_rows(rows, method, MODES[1])
+        steps = sorted({int(r["env_steps"]) for r in det})
+        steps_text = "–" if not steps else (f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}–{steps[-1]:,}")
+        cells = [method, str(len(det)), steps_text, _fmt([r["mean_subtasks"] for r in det]),
+                 _fmt([r["mean_subtasks"] for r in sto]), _fmt([r["success_rate"] for r in det], 1, 100),
+                 _fmt([r["success_rate"] for r in sto], 1, 100), _fmt(late_means(rows, method, MODES[0])),
+                 _fmt([r["wall_time_s"] for r in det], 0)]  # fmt: skip
+        lines.append(_table_row(cells + [PAPER_RESULTS.get(method, "–")] if paper_tasks else cells))
+    return lines
+
+
+def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool) -> list[str]:
+    """The runs left out (in progress), the paper's figures in words, what the columns mean, the curves figure."""
+    lines: list[str] = []
+    if in_progress:
+        lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
+                  "(their points are in `evaluations.csv`; the same command resumes them): "
+                  + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
+    paper_text = ("Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
+                  "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. ") if paper_tasks else ""
+    lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
+              f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
+              f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
+              "can be a lucky one.", "", "![learning curves](learning_curves.png)", ""]  # fmt: skip
+    return lines
+
+
+def rliable_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], n_tasks: int, path: Path) -> list[str]:
+    """The report's rliable section (IQM and stratified-bootstrap CIs of each seed's last point) and its
+    performance-profile figure at ``path``; a note instead where rliable cannot be imported."""
+    lines = ["## IQM and 95 % stratified-bootstrap CIs (rliable)", ""]
+    missing = bench_stats.rliable_unavailable()
+    if missing is not None:
+        return lines + [f"Not computed: rliable does not import here ({missing}). "
+                        "`pip install -e \".[report]\"`, then `helios-sb3 bench --report-only --out <folder>`.", ""]  # fmt: skip
+    scores = {mode: {m: [float(r["mean_subtasks"]) for r in final_rows(rows, m, mode)] for m in methods} for mode in MODES}
+    estimates = {mode: bench_stats.iqm_intervals(scores[mode]) for mode in MODES}
+    taus = bench_stats.profile_thresholds(n_tasks)
+    panels = [(f"{mode} policy", *bench_stats.performance_profiles(scores[mode], taus)) for mode in MODES]
+    plots.plot_performance_profiles(panels, taus, n_tasks, method_colours(), path)
+    lines += [f"Each seed's run scored by its last point (the table above), in subtasks completed of {n_tasks} "
+              f"(rliable's normalised score is this divided by {n_tasks}): interquartile mean over seeds, with the 95 % "
+              f"percentile interval of rliable's stratified bootstrap over seeds ({bench_stats.BOOTSTRAP_REPS:,} resamples, "
+              f"seed {bench_stats.BOOTSTRAP_SEED}, so the same CSVs give the same numbers). At these seed counts: with fewer "
+              "than 4 seeds the IQM is the mean, and with 2 or 3 seeds the interval is [lowest seed, highest seed], a "
+              "description of these seeds, not a population interval (for helios against spirl, the Welch interval "
+              "below is the test); one seed has no interval.", "",
+              "| method | seeds | IQM det. [95 % CI] | IQM stoch. [95 % CI] |", "|---|---:|---:|---:|"]  # fmt: skip
+    for method in methods:
+        shown = [estimates[mode].get(method) for mode in MODES]
+        runs = [e.n_runs for e in shown if e is not None]
+        if runs:
+            lines.append(_table_row([method, str(max(runs)), *("–" if e is None else e.text() for e in shown)]))
+    lines += ["", f"Performance profiles (`{path.name}`): the fraction of runs whose last point exceeds tau subtasks "
+              "(rliable's score distribution; at tau = 0, the runs that completed anything), with 95 % bootstrap bands.",
+              "", f"![performance profiles]({path.name})", ""]  # fmt: skip
+    return lines
+
+
+def _gap_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """helios against spirl at every budget, with Welch intervals (empty without a common budget)."""
+    gaps = [g for mode in reversed(MODES) for g in bench_stats.method_gaps(rows, "helios", "spirl", mode)]
+    gap_lines = bench_stats.gap_table(gaps, "helios", "spirl")
+    if not gap_lines:
+        return []
+    return ["## helios against spirl, budget by budget (the paper's claim: helios above)", "",
+            "Mean subtasks over seeds at each budget (stochastic first: the reference evaluates by sampling), "
+            "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
+            "SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where it has points.", "",
+            *gap_lines, ""]  # fmt: skip
+
+
+def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]:
+    """The priors' table (epochs, final loss, DPM clusters) and the Phase I figure."""
+    lines = ["## Phase I: the priors", "",
+             "| prior | used by | source | epochs | final loss | DPM clusters |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for f in facts:
+        clusters = "– (action prior)" if f.name == "flat_prior" else ("1 (single Gaussian, no DPM)" if f.name == "spirl"
+                                                                     else str(f.num_clusters))  # fmt: skip
+        if f.max_clusters is not None and f.num_clusters is not None:
+            clusters += f" (cap {f.max_clusters})"
+        loss = "–" if f.final_loss is None else f"{f.final_loss:.4g}"
+        lines.append(f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{_shown_path(f.path)}`) | {f.epochs or '–'} | {loss} | {clusters} |")
+    if with_figure:
+        lines += ["", "Loss and DPM clusters per epoch (the paper's Fig. 3; the paper reports up to ~12 clusters early, "
+                  "settling at 6-8):", "", "![phase 1](phase1/phase1.png)"]  # fmt: skip
+    return lines
+
+
+def _invocation_section(outcomes: Sequence[RunOutcome], out: Path) -> list[str]:
+    """What became of each run in this invocation, with its log (none for ``--report-only``)."""
+    if not outcomes:
+        return []
+    lines = ["", "## This invocation", "", "| method | seed | status | log |", "|---|---|---|---|"]
+    for o in outcomes:
+        status = o.status + (f": {o.error}" if o.error else "")
+        lines.append(f"| {o.method} | {o.seed} | {status} | `{_shown_path(o.log_path, out)}` |")
+    return lines

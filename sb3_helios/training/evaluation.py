@@ -1,0 +1,225 @@
+"""The evaluation protocol, one for ``train``, ``bench`` and ``evaluate``: the env, the episodes, their seeds, subtasks and success.
+
+A policy (deterministic or stochastic) is evaluated for ``n`` episodes on an env of its own:
+kitchen -> :class:`~sb3_helios.training.envs.SubtaskInfo` -> the model's skill wrapper (skill
+methods; the flat ones act on the raw env). Episode i is seeded ``seed + i``, by default
+:data:`EVAL_SEED` + i (``train`` and ``bench``; ``helios-sb3 evaluate`` takes ``--seed``): the same
+episodes at every evaluation point, for every method and training seed, so two curves differ by
+their policies only. An episode's subtasks are the tasks completed
+by its last step (``info['tasks_completed']``), its success is all the env's tasks done, its
+length counts env steps (a skill reports the env steps it took), its return sums the env's
+rewards. Torch's RNG is forked around the episodes: the stochastic policy's draws leave a
+training run's random stream as it was.
+
+Its callers: :class:`~sb3_helios.training.callbacks.SubtaskEvalCallback` (``train``:
+``evaluations.npz`` on the agent-step grid), :class:`~sb3_helios.benchmark.evaluations.LearningCurveCallback`
+(``bench``: both policies on the env-step grid, ``evaluations.csv``) and
+:func:`~sb3_helios.evaluate.evaluate_model` (``helios-sb3 evaluate``: the JSON report). Both
+callbacks derive from :class:`EvalEnvCallback`, which owns the env; they decide when to evaluate
+and what to record.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, make_kitchen_env
+from sb3_helios.training.envs import SubtaskInfo
+
+#: Episode i of every evaluation is seeded EVAL_SEED + i (away from the training seeds).
+EVAL_SEED = 1_000_000
+#: The two policies of a model: its mean action, and a sample of its action distribution.
+MODES: tuple[str, ...] = ("deterministic", "stochastic")
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluation episode."""
+
+    episode_return: float
+    env_steps: int
+    tasks_completed: list[str]
+    success: bool
+
+
+@dataclass
+class PolicyEvaluation:
+    """One policy's episodes of one evaluation, and what the callers record of them."""
+
+    deterministic: bool
+    episodes: list[EpisodeResult]
+
+    @property
+    def mode(self) -> str:
+        """``'deterministic'`` or ``'stochastic'`` (:data:`MODES`)."""
+        return MODES[0] if self.deterministic else MODES[1]
+
+    @property
+    def subtasks(self) -> np.ndarray:
+        """Subtasks completed in each episode (int64)."""
+        return np.array([len(e.tasks_completed) for e in self.episodes], dtype=np.int64)
+
+    @property
+    def returns(self) -> np.ndarray:
+        """Each episode's return (float64)."""
+        return np.array([e.episode_return for e in self.episodes], dtype=np.float64)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Each episode's length in env steps (int64)."""
+        return np.array([e.env_steps for e in self.episodes], dtype=np.int64)
+
+    @property
+    def successes(self) -> np.ndarray:
+        """Whether each episode completed all the env's tasks."""
+        return np.array([e.success for e in self.episodes], dtype=bool)
+
+    @property
+    def mean_subtasks(self) -> float:
+        """Mean subtasks completed over the episodes."""
+        return float(self.subtasks.astype(np.float64).mean())
+
+    @property
+    def std_subtasks(self) -> float:
+        """Their standard deviation over the episodes (numpy's, ddof 0)."""
+        return float(self.subtasks.astype(np.float64).std())
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of the episodes that completed every task."""
+        return float(np.mean(self.successes))
+
+
+# --------------------------------------------------------------------------- the env
+def make_eval_env(model: Any, family: str, env_kwargs: Mapping[str, Any], render_mode: str | None = None,
+                  frames: list | None = None) -> gym.Env:  # fmt: skip
+    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models).
+
+    :param family: the model's load family (:attr:`sb3_helios.methods.MethodSpec.load_family`):
+        ``'helios'`` (any HeliosSAC) acts through ``model.wrap_env``; the others on the raw env.
+    :param frames: a list that receives a rendered frame after reset and after every env step.
+    """
+    # No Gymnasium passive checker: its shared-object warnings about the kitchen's dict observations
+    # are noise behind the flat view (as in training).
+    env: gym.Env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
+    if frames is not None:
+        env = FrameCapture(env, frames)
+    env = SubtaskInfo(env)
+    if family == "helios":
+        env = model.wrap_env(env, return_actions=False)
+    return env
+
+
+class FrameCapture(gym.Wrapper):
+    """Render after reset and after every env step (inside the skill wrapper, so every env step is a frame)."""
+
+    def __init__(self, env: gym.Env, frames: list) -> None:
+        super().__init__(env)
+        self.frames = frames
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        out = self.env.reset(**kwargs)
+        self.frames.append(self.env.render())
+        return out
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        out = self.env.step(action)
+        self.frames.append(self.env.render())
+        return out
+
+
+def find_skill_wrapper(env: gym.Env) -> Any:
+    """The SkillActionWrapper in ``env``'s wrapper chain."""
+    from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+
+    current: Any = env
+    while current is not None:
+        if isinstance(current, SkillActionWrapper):
+            return current
+        current = getattr(current, "env", None)
+    raise HeliosError("the evaluation env has no SkillActionWrapper")
+
+
+# --------------------------------------------------------------------------- the episodes
+def run_episode(model: Any, env: gym.Env, seed: int, deterministic: bool, skills: list[np.ndarray] | None = None,
+                n_tasks: int | None = None) -> EpisodeResult:  # fmt: skip
+    """One episode from ``env.reset(seed=seed)``; appends the latent skills z the decoder ran to ``skills`` (skill models).
+
+    :param n_tasks: the env's number of tasks: the episode succeeds when it completes them all
+        (the kitchen drops completed tasks from its list, so the env cannot say); None: no success.
+    """
+    wrapper = find_skill_wrapper(env) if skills is not None else None
+    obs, info = env.reset(seed=seed)
+    total, steps, done = 0.0, 0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        if wrapper is not None:
+            skills.append(np.asarray(wrapper.latent(action), dtype=np.float64))  # type: ignore[union-attr]
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        steps += int(info.get("skill_steps", 1))
+        done = bool(terminated or truncated)
+    tasks = list(info.get("tasks_completed", ()))
+    return EpisodeResult(total, steps, tasks, n_tasks is not None and len(tasks) >= n_tasks)
+
+
+def evaluate_episodes(model: Any, env: gym.Env, n_episodes: int, n_tasks: int, deterministic: bool = True,
+                      seed: int = EVAL_SEED, skills: list[np.ndarray] | None = None) -> PolicyEvaluation:  # fmt: skip
+    """The protocol: ``n_episodes`` episodes of one policy, episode i seeded ``seed + i``, torch's RNG left as it was.
+
+    :param skills: a list that receives the latent skill of every decision (skill models).
+    """
+    device = getattr(model, "device", None)
+    devices = [device] if isinstance(device, torch.device) and device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        episodes = [run_episode(model, env, seed + i, deterministic, skills, n_tasks) for i in range(int(n_episodes))]
+    return PolicyEvaluation(bool(deterministic), episodes)
+
+
+class EvalEnvCallback(BaseCallback):
+    """Base of the evaluators that run during training: the protocol's env, built from the model when training starts.
+
+    Subclasses decide when to evaluate (:meth:`evaluate`) and what to record. The env is closed
+    at the end of training, or by :meth:`close` (after an interruption).
+
+    :param family: the model's load family (how :func:`make_eval_env` builds its env).
+    :param env_kwargs: the evaluation env (its tasks decide success).
+    :param n_episodes: episodes per policy and evaluation.
+    """
+
+    def __init__(self, family: str, env_kwargs: Mapping[str, Any], n_episodes: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.family, self.env_kwargs, self.n_episodes = family, dict(env_kwargs), int(n_episodes)
+        self._env: gym.Env | None = None
+
+    @property
+    def n_tasks(self) -> int:
+        """The evaluation env's number of tasks (the kitchen's default four without ``env_kwargs['tasks']``)."""
+        return len(self.env_kwargs.get("tasks", DEFAULT_TASKS))
+
+    def _init_callback(self) -> None:
+        self.close()
+        self._env = make_eval_env(self.model, self.family, self.env_kwargs)
+
+    def evaluate(self, deterministic: bool = True) -> PolicyEvaluation:
+        """The model's current policy, evaluated by the protocol."""
+        if self._env is None:
+            raise HeliosError("evaluation before the callback was initialised (init_callback)")
+        return evaluate_episodes(self.model, self._env, self.n_episodes, self.n_tasks, deterministic)
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the evaluation env (again: a no-op)."""
+        if self._env is not None:
+            self._env.close()
+            self._env = None
