@@ -293,6 +293,9 @@ def plot_phase1(facts: Sequence[Any], path: Path) -> Path:
     ax_loss.set_title("skill models: Phase I loss")
     ax_nll.set_title("flat action prior: NLL per step")
     ax_k.set_title("DPM clusters")
+    if ax_k.get_lines():  # beside the counts the paper reports
+        mark_paper_cluster_counts(ax_k)
+        ax_k.set_ylim(bottom=0)
     for ax in (ax_loss, ax_nll, ax_k):
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
