@@ -70,7 +70,7 @@ def make_fixtures(work: Path, env: dict[str, str]) -> dict[str, Path]:
     f["overwritten_zip"] = work / "overwritten.zip"
     data = bytearray(f["zip"].read_bytes())
     middle = len(data) // 2
-    data[middle:middle + 16] = bytes(b ^ 0xFF for b in data[middle:middle + 16])
+    data[middle : middle + 16] = bytes(b ^ 0xFF for b in data[middle : middle + 16])
     f["overwritten_zip"].write_bytes(bytes(data))
     f["truncated_zip"] = work / "truncated.zip"
     f["truncated_zip"].write_bytes(f["zip"].read_bytes()[: len(data) // 2])
@@ -170,8 +170,20 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
         ("pretrain", "--device cuda without a GPU", pre + ["--out", str(work / "p3"), "--device", "cuda"]),
         ("pretrain", "--out is a file", pre + ["--out", str(f["file"])]),
         ("pretrain", "--out in a read-only place", pre + ["--out", str(f["ro"])]),
-        ("pretrain", "truncated dataset .hdf5", ["pretrain", "--dataset", str(f["truncated_dataset"]), "--config",
-                                                 str(f["config"]), "--out", str(work / "p4"), "--no-progress"]),  # fmt: skip
+        (
+            "pretrain",
+            "truncated dataset .hdf5",
+            [
+                "pretrain",
+                "--dataset",
+                str(f["truncated_dataset"]),
+                "--config",
+                str(f["config"]),
+                "--out",
+                str(work / "p4"),
+                "--no-progress",
+            ],
+        ),  # fmt: skip
         ("pretrain", "--resume without a run", ["pretrain", "--out", str(work / "p5"), "--resume"]),
         ("pretrain", "--resume and --force", ["pretrain", "--out", str(work / "p6"), "--resume", "--force"]),
         ("evaluate", "negative seed", ev + ["--seed", "-2"]),
@@ -188,22 +200,40 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
         ("bench", "-params gamma:2", bench + ["-params", "gamma:2"]),
         ("bench", "--out is a file", ["bench", "--out", str(f["file"]), "--methods", "sac", "-n", "100"]),
         ("bench", "--out in a read-only place", ["bench", "--out", str(f["ro"]), "--methods", "sac", "-n", "100"]),
-        ("bench", "--prior-helios not a prior", ["bench", "--out", str(work / "b2"), "--methods", "helios", "-n", "100",
-                                                 "--prior-helios", str(f["not_a_model"])]),  # fmt: skip
-        ("bench", "a flat prior as --prior-helios", ["bench", "--out", str(work / "b3"), "--methods", "helios", "-n",
-                                                     "100", "--prior-helios", str(f["flat"])]),  # fmt: skip
-        ("bench", "a prior without DPM as --prior-helios", ["bench", "--out", str(work / "b4"), "--methods", "helios",
-                                                            "-n", "100", "--prior-helios", str(f["prior"])]),  # fmt: skip
-        ("bench", "a skill model as --prior-flat", ["bench", "--out", str(work / "b5"), "--methods", "flat_prior", "-n",
-                                                    "100", "--prior-flat", str(f["prior"])]),  # fmt: skip
-        ("bench", "unknown --pretrain-params key", ["bench", "--out", str(work / "b6"), "--methods", "spirl", "-n", "100",
-                                                    "--pretrain-params", "optim.batchsize:8"]),  # fmt: skip
+        (
+            "bench",
+            "--prior-helios not a prior",
+            ["bench", "--out", str(work / "b2"), "--methods", "helios", "-n", "100", "--prior-helios", str(f["not_a_model"])],
+        ),  # fmt: skip
+        (
+            "bench",
+            "a flat prior as --prior-helios",
+            ["bench", "--out", str(work / "b3"), "--methods", "helios", "-n", "100", "--prior-helios", str(f["flat"])],
+        ),  # fmt: skip
+        (
+            "bench",
+            "a prior without DPM as --prior-helios",
+            ["bench", "--out", str(work / "b4"), "--methods", "helios", "-n", "100", "--prior-helios", str(f["prior"])],
+        ),  # fmt: skip
+        (
+            "bench",
+            "a skill model as --prior-flat",
+            ["bench", "--out", str(work / "b5"), "--methods", "flat_prior", "-n", "100", "--prior-flat", str(f["prior"])],
+        ),  # fmt: skip
+        (
+            "bench",
+            "unknown --pretrain-params key",
+            ["bench", "--out", str(work / "b6"), "--methods", "spirl", "-n", "100", "--pretrain-params", "optim.batchsize:8"],
+        ),  # fmt: skip
         ("bench", "unknown --backend", bench + ["--backend", "dask"]),
         ("bench", "a --ray-* option with --backend local", bench + ["--ray-address", "auto"]),
         ("bench", "--ray-num-cpus 0", bench + ["--backend", "ray", "--ray-num-cpus", "0"]),
         ("bench", "--backend slurm without Slurm", bench + ["--backend", "slurm"]),
-        ("bench", "an unknown --slurm-params key", bench + ["--backend", "slurm", "--slurm-cluster", "local",
-                                                            "--slurm-params", "qos_level:high"]),  # fmt: skip
+        (
+            "bench",
+            "an unknown --slurm-params key",
+            bench + ["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"],
+        ),  # fmt: skip
         ("collect", "negative seed", ["collect", "--out", str(work / "c1"), "--seed", "-1"]),
     ]
 

@@ -110,7 +110,20 @@ def _md_rates(r: dict) -> str:
 
 def full_summary(summary: dict) -> dict:
     """The parts of a collection summary worth committing."""
-    keep = ("dataset_id", "profile", "episodes", "steps", "mean_episode_steps", "failures", "wall_time_s", "steps_per_s", "workers", "seed", "config", "episodes_by_tasks_completed")
+    keep = (
+        "dataset_id",
+        "profile",
+        "episodes",
+        "steps",
+        "mean_episode_steps",
+        "failures",
+        "wall_time_s",
+        "steps_per_s",
+        "workers",
+        "seed",
+        "config",
+        "episodes_by_tasks_completed",
+    )
     out = {k: summary[k] for k in keep if k in summary}
     out["per_task"] = summary["per_task"]
     return out
@@ -129,7 +142,9 @@ def _md_full(s: dict) -> str:
         rate = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f}%"
         steps = "-" if row["mean_steps"] is None else f"{row['mean_steps']:.0f}"
         lines.append(f"| {task} | {row['attempts']} | {row['successes']} | {rate} | {steps} |")
-    lines.append(f"\nEpisodes by number of tasks completed (0..n): {s['episodes_by_tasks_completed']}; failed attempts: {s['failures']}.\n")
+    lines.append(
+        f"\nEpisodes by number of tasks completed (0..n): {s['episodes_by_tasks_completed']}; failed attempts: {s['failures']}.\n"
+    )
     cfg = s.get("config", {})
     if cfg:
         lines.append(

@@ -47,9 +47,12 @@ def run_ours(model: DirichletProcessMixture, X: np.ndarray, y: np.ndarray, warm:
     t = time.perf_counter()
     model.partial_fit(X) if warm else model.fit(X)
     seconds = time.perf_counter() - t
-    return {"time_s": seconds, "components": int(model.n_components_),
-            "clusters_w>1%": int((model.weights_ > 0.01).sum()),
-            "ari": float(adjusted_rand_score(y, model.predict(X)))}
+    return {
+        "time_s": seconds,
+        "components": int(model.n_components_),
+        "clusters_w>1%": int((model.weights_ > 0.01).sum()),
+        "ari": float(adjusted_rand_score(y, model.predict(X))),
+    }
 
 
 def run_sklearn(model: BayesianGaussianMixture, X: np.ndarray, y: np.ndarray) -> dict:
@@ -58,10 +61,14 @@ def run_sklearn(model: BayesianGaussianMixture, X: np.ndarray, y: np.ndarray) ->
         warnings.simplefilter("ignore", ConvergenceWarning)
         model.fit(X)
     seconds = time.perf_counter() - t
-    return {"time_s": seconds, "components": int(model.n_components),
-            "clusters_w>1%": int((model.weights_ > 0.01).sum()),
-            "ari": float(adjusted_rand_score(y, model.predict(X))),
-            "n_iter": int(model.n_iter_), "converged": bool(model.converged_)}
+    return {
+        "time_s": seconds,
+        "components": int(model.n_components),
+        "clusters_w>1%": int((model.weights_ > 0.01).sum()),
+        "ari": float(adjusted_rand_score(y, model.predict(X))),
+        "n_iter": int(model.n_iter_),
+        "converged": bool(model.converged_),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,22 +89,29 @@ def main(argv: list[str] | None = None) -> int:
         ours = DirichletProcessMixture(random_state=args.seed)
         rows.append(("ours: cold fit from K=1", n, run_ours(ours, X, y, warm=False)))
         if n == n_big:
-            rows.append(("ours: warm refit (partial_fit) from the 500k fit", n_warm,
-                         run_ours(ours, X_warm, y_warm, warm=True)))
-        bgm = BayesianGaussianMixture(n_components=20, covariance_type="diag",
-                                      weight_concentration_prior_type="dirichlet_process",
-                                      random_state=args.seed)
+            rows.append(
+                ("ours: warm refit (partial_fit) from the 500k fit", n_warm, run_ours(ours, X_warm, y_warm, warm=True))
+            )
+        bgm = BayesianGaussianMixture(
+            n_components=20,
+            covariance_type="diag",
+            weight_concentration_prior_type="dirichlet_process",
+            random_state=args.seed,
+        )
         rows.append(("sklearn BGM (DP, 20 comps, diag): cold fit", n, run_sklearn(bgm, X, y)))
         if n == n_big:
             bgm.set_params(warm_start=True)
-            rows.append(("sklearn BGM: warm_start refit from the 500k fit", n_warm,
-                         run_sklearn(bgm, X_warm, y_warm)))
-        for name, size, r in rows[-2 if n == n_small else -4:]:
-            print(f"{name:52s} n={size:>7d}  {r['time_s']:7.2f} s  K={r['components']:>2d}  "
-                  f"w>1%={r['clusters_w>1%']:>2d}  ARI={r['ari']:.4f}", flush=True)
+            rows.append(("sklearn BGM: warm_start refit from the 500k fit", n_warm, run_sklearn(bgm, X_warm, y_warm)))
+        for name, size, r in rows[-2 if n == n_small else -4 :]:
+            print(
+                f"{name:52s} n={size:>7d}  {r['time_s']:7.2f} s  K={r['components']:>2d}  "
+                f"w>1%={r['clusters_w>1%']:>2d}  ARI={r['ari']:.4f}",
+                flush=True,
+            )
 
-    command = "nice python bench/dpm_bench.py" + (" --quick" if args.quick else "") + (
-        f" --seed {args.seed}" if args.seed else "")
+    command = (
+        "nice python bench/dpm_bench.py" + (" --quick" if args.quick else "") + (f" --seed {args.seed}" if args.seed else "")
+    )
     lines = [
         "# DPM benchmark: memoized VB (ours) vs sklearn BayesianGaussianMixture",
         "",
@@ -121,16 +135,18 @@ def main(argv: list[str] | None = None) -> int:
         note = ""
         if "n_iter" in r:
             note = f"{r['n_iter']} EM iters, converged={r['converged']}"
-        lines.append(f"| {name} | {size:,} | {r['time_s']:.2f} | {r['components']} | "
-                     f"{r['clusters_w>1%']} | {r['ari']:.4f} | {note} |")
+        lines.append(
+            f"| {name} | {size:,} | {r['time_s']:.2f} | {r['components']} | {r['clusters_w>1%']} | {r['ari']:.4f} | {note} |"
+        )
     lines.append("")
     text = "\n".join(lines)
     print("\n" + text)
     suffix = "_quick" if args.quick else ""
     atomic_write_text(text, args.out / f"dpm_bench{suffix}.md")
-    atomic_write_text(json.dumps({"command": command, "rows": [
-        {"method": name, "n": size, **r} for name, size, r in rows]}, indent=2),
-        args.out / f"dpm_bench{suffix}.json")
+    atomic_write_text(
+        json.dumps({"command": command, "rows": [{"method": name, "n": size, **r} for name, size, r in rows]}, indent=2),
+        args.out / f"dpm_bench{suffix}.json",
+    )
     return 0
 
 

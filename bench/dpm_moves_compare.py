@@ -33,8 +33,14 @@ from sb3_helios.common.io import atomic_path, atomic_write_text  # noqa: E402
 from sb3_helios.skills.pretrain import CONFIG_NAME, METRICS_NAME, MODEL_NAME  # noqa: E402
 
 #: The config entries the table names for each run (what these experiments vary).
-SHOWN_SETTINGS = (("optim", "steps_per_epoch"), ("dpm", "sF_later"), ("dpm", "n_laps"), ("dpm", "samples"),
-                  ("dpm", "windows_per_epoch"), ("dpm", "extra_kwargs"))
+SHOWN_SETTINGS = (
+    ("optim", "steps_per_epoch"),
+    ("dpm", "sF_later"),
+    ("dpm", "n_laps"),
+    ("dpm", "samples"),
+    ("dpm", "windows_per_epoch"),
+    ("dpm", "extra_kwargs"),
+)
 FINAL_COLUMNS = ("rec_loss", "val_rec_loss", "kl_prior", "kl_dpm")
 
 
@@ -45,7 +51,9 @@ def parse_run(text: str) -> tuple[str, Path]:
         raise SystemExit(f"error: run {text!r} is not label=folder")
     path = Path(folder)
     if not all((path / name).is_file() for name in (METRICS_NAME, CONFIG_NAME, MODEL_NAME)):
-        raise SystemExit(f"error: {folder!r} lacks metrics.csv, config.yml or skill_model.pt; pass a finished helios-sb3 pretrain --out folder")
+        raise SystemExit(
+            f"error: {folder!r} lacks metrics.csv, config.yml or skill_model.pt; pass a finished helios-sb3 pretrain --out folder"
+        )
     return label, path
 
 
@@ -77,12 +85,19 @@ def report(runs: dict[str, Path], out: Path) -> str:
     for label, rows in metrics.items():
         weights = sorted(mixture_weights(runs[label]), reverse=True)
         finals = " | ".join(f"{float(rows[-1][c]):.4g}" for c in FINAL_COLUMNS)
-        lines.append(f"| {label} | {settings(configs[label])} | {len(rows)} | {sum(int(r['steps']) for r in rows):,} | "
-                     f"{rows[-1]['num_clusters']} | {sum(w > 0.01 for w in weights)} | "
-                     f"{', '.join(f'{w:.2f}' for w in weights[:4])} | {finals} |")
+        lines.append(
+            f"| {label} | {settings(configs[label])} | {len(rows)} | {sum(int(r['steps']) for r in rows):,} | "
+            f"{rows[-1]['num_clusters']} | {sum(w > 0.01 for w in weights)} | "
+            f"{', '.join(f'{w:.2f}' for w in weights[:4])} | {finals} |"
+        )
     shown = sorted({e for e in range(min(12, epochs))} | set(range(19, epochs, 10)) | {epochs - 1})
-    lines += ["", "DPM clusters after each epoch's refit (epochs 0-11, then every 10th):", "",
-              "| epoch | " + " | ".join(metrics) + " |", "|---:|" + "---:|" * len(metrics)]
+    lines += [
+        "",
+        "DPM clusters after each epoch's refit (epochs 0-11, then every 10th):",
+        "",
+        "| epoch | " + " | ".join(metrics) + " |",
+        "|---:|" + "---:|" * len(metrics),
+    ]
     for epoch in shown:
         cells = [str(rows[epoch]["num_clusters"]) if epoch < len(rows) else "" for rows in metrics.values()]
         lines.append(f"| {epoch} | " + " | ".join(cells) + " |")

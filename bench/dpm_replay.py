@@ -42,7 +42,7 @@ def encode_all(model: SkillModel, windows: SkillWindows) -> tuple[np.ndarray, np
     episode, start = windows.locate(torch.arange(len(windows)))
     mus, stds = [], []
     for i in range(0, len(episode), 4096):
-        states, actions = windows.gather(episode[i:i + 4096], start[i:i + 4096])
+        states, actions = windows.gather(episode[i : i + 4096], start[i : i + 4096])
         mu, log_std = model.encode(states, actions)
         mus.append(mu.numpy())
         stds.append(np.exp(log_std.numpy()))
@@ -52,21 +52,20 @@ def encode_all(model: SkillModel, windows: SkillWindows) -> tuple[np.ndarray, np
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="bench/results/learning/priors/helios/skill_model.pt")
-    parser.add_argument("--data", default="helios/kitchen-scripted-v1",
-                        help="Minari id or dataset directory")
+    parser.add_argument("--data", default="helios/kitchen-scripted-v1", help="Minari id or dataset directory")
     parser.add_argument("--samples", type=int, default=100_000, help="z samples per refit")
     parser.add_argument("--old-rev", default=OLD_REV, help="git revision of the old DPM")
     parser.add_argument("--data-note", default="", help="where the data came from (for the table)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
-    parser.add_argument("--margins", type=float, nargs="*", default=[],
-                        help="also replay the new rules with these component_margin values")
+    parser.add_argument(
+        "--margins", type=float, nargs="*", default=[], help="also replay the new rules with these component_margin values"
+    )
     parser.add_argument("--no-old", action="store_true", help="skip the old rules")
     parser.add_argument("--name", default="dpm_replay", help="output file stem")
     args = parser.parse_args(argv)
 
-    model = SkillModel.load(ROOT / args.model if not Path(args.model).is_absolute()
-                            else args.model)
+    model = SkillModel.load(ROOT / args.model if not Path(args.model).is_absolute() else args.model)
     model.eval()
     episodes = load_episodes(args.data, "observation", model.horizon)
     windows = SkillWindows(episodes, model.horizon)
@@ -74,8 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     # window index = window_offsets[episode] + start: sample like training
     n_starts = windows.n_starts.numpy()
     offsets = windows.window_offsets.numpy()[:-1]
-    print(f"{len(episodes)} episodes, {len(mu)} windows, schedule {len(SCHEDULE)} refits",
-          flush=True)
+    print(f"{len(episodes)} episodes, {len(mu)} windows, schedule {len(SCHEDULE)} refits", flush=True)
 
     versions: dict[str, tuple[type, dict]] = {} if args.no_old else {"old": (load_dpm_class(args.old_rev), {})}
     versions["new"] = (DirichletProcessMixture, {})
@@ -91,20 +89,27 @@ def main(argv: list[str] | None = None) -> int:
             z = mu[idx] + std[idx] * rng.normal(size=mu[idx].shape)
             t = time.perf_counter()
             if dpm is None:
-                dpm = cls(gamma0=5.0, sF=0.1, n_laps=2, min_birth_atoms=800,
-                          random_state=args.seed, **extra).fit(z)
+                dpm = cls(gamma0=5.0, sF=0.1, n_laps=2, min_birth_atoms=800, random_state=args.seed, **extra).fit(z)
             else:
                 dpm.set_params(sF=0.01).partial_fit(z)
-            rows[name].append({"epoch": epoch, "components": int(dpm.n_components_),
-                               "used_w>1%": int((dpm.weights_ > 0.01).sum()),
-                               "time_s": time.perf_counter() - t})
+            rows[name].append(
+                {
+                    "epoch": epoch,
+                    "components": int(dpm.n_components_),
+                    "used_w>1%": int((dpm.weights_ > 0.01).sum()),
+                    "time_s": time.perf_counter() - t,
+                }
+            )
             print(name, rows[name][-1], flush=True)
 
-    command = (f"nice python bench/dpm_replay.py --data {args.data} --samples {args.samples}"
-               + (f" --model {args.model}" if args.model != parser.get_default("model") else "")
-               + (f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else "")
-               + (" --margins " + " ".join(f"{m:g}" for m in args.margins) if args.margins else "")
-               + (" --no-old" if args.no_old else "") + (f" --name {args.name}" if args.name != "dpm_replay" else ""))
+    command = (
+        f"nice python bench/dpm_replay.py --data {args.data} --samples {args.samples}"
+        + (f" --model {args.model}" if args.model != parser.get_default("model") else "")
+        + (f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else "")
+        + (" --margins " + " ".join(f"{m:g}" for m in args.margins) if args.margins else "")
+        + (" --no-old" if args.no_old else "")
+        + (f" --name {args.name}" if args.name != "dpm_replay" else "")
+    )
     margin = DirichletProcessMixture().component_margin
     lines = [
         "# DPM replay: the reference's 33 refits on a frozen encoder, old vs new rules",
@@ -121,16 +126,31 @@ def main(argv: list[str] | None = None) -> int:
         "|---:|---:|" + "---:|---:|---:|" * len(rows),
     ]
     for i, epoch in enumerate(SCHEDULE):
-        lines.append(f"| {i} | {epoch} | " + " | ".join(
-            f"{r[i]['components']} | {r[i]['used_w>1%']} | {r[i]['time_s']:.1f}" for r in rows.values()) + " |")
+        lines.append(
+            f"| {i} | {epoch} | "
+            + " | ".join(f"{r[i]['components']} | {r[i]['used_w>1%']} | {r[i]['time_s']:.1f}" for r in rows.values())
+            + " |"
+        )
     lines += ["", f"Command: `{command}`", ""]
     text = "\n".join(lines)
     print("\n" + text)
     atomic_write_text(text, args.out / f"{args.name}.md")
-    atomic_write_text(json.dumps({"command": command, "model": args.model, "data": args.data,
-                                  "samples": args.samples, "component_margin": margin, "margins": args.margins,
-                                  "schedule": SCHEDULE, "rows": rows}, indent=2),
-                      args.out / f"{args.name}.json")
+    atomic_write_text(
+        json.dumps(
+            {
+                "command": command,
+                "model": args.model,
+                "data": args.data,
+                "samples": args.samples,
+                "component_margin": margin,
+                "margins": args.margins,
+                "schedule": SCHEDULE,
+                "rows": rows,
+            },
+            indent=2,
+        ),
+        args.out / f"{args.name}.json",
+    )
     return 0
 
 

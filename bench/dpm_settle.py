@@ -52,8 +52,9 @@ BNPY = {  # from issue 16 (bnpy memoVB as HELIOS calls it); not run here
 
 def load_dpm_class(rev: str) -> type:
     """DirichletProcessMixture as of git revision ``rev`` (a throw-away module)."""
-    src = subprocess.run(["git", "show", f"{rev}:sb3_helios/skills/dpm.py"], cwd=ROOT,
-                         check=True, capture_output=True, text=True).stdout
+    src = subprocess.run(
+        ["git", "show", f"{rev}:sb3_helios/skills/dpm.py"], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
     path = Path(tempfile.mkdtemp()) / f"dpm_{rev.replace('/', '_')}.py"
     path.write_text(src)
     spec = importlib.util.spec_from_file_location(path.stem, path)
@@ -80,8 +81,17 @@ def curve_and_sheet(n: int, seed: int) -> np.ndarray:
     B = layout.normal(0, 1, (6, 10)) / np.sqrt(6)
     rng = np.random.default_rng(seed)
     t = rng.uniform(0, 1, n // 2)
-    fc = np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t), np.cos(4 * np.pi * t),
-                   np.sin(4 * np.pi * t), 2 * t - 1, (2 * t - 1) ** 2], 1)
+    fc = np.stack(
+        [
+            np.cos(2 * np.pi * t),
+            np.sin(2 * np.pi * t),
+            np.cos(4 * np.pi * t),
+            np.sin(4 * np.pi * t),
+            2 * t - 1,
+            (2 * t - 1) ** 2,
+        ],
+        1,
+    )
     u, v = rng.uniform(-1, 1, (2, n - n // 2))
     fs = np.stack([u, v, u * v, np.sin(np.pi * u), np.cos(np.pi * v), u * u - v], 1)
     X = np.concatenate([fc @ A, fs @ B + 0.5], 0) + 0.03 * rng.normal(size=(n, 10))
@@ -96,8 +106,11 @@ def run_clustered(cls: type, n: int) -> dict:
     X, y = clustered(n, seed=1)
     t = time.perf_counter()
     model = make(cls).fit(X)
-    return {"components": int(model.n_components_), "time_s": time.perf_counter() - t,
-            "ari": float(adjusted_rand_score(y, model.predict(X)))}
+    return {
+        "components": int(model.n_components_),
+        "time_s": time.perf_counter() - t,
+        "ari": float(adjusted_rand_score(y, model.predict(X))),
+    }
 
 
 def run_unclustered(cls: type, n: int, refits: int) -> dict:
@@ -110,8 +123,7 @@ def run_unclustered(cls: type, n: int, refits: int) -> dict:
         model.partial_fit(curve_and_sheet(n, seed=r + 1))
         counts.append(int(model.n_components_))
         times.append(time.perf_counter() - t)
-    return {"counts": counts, "times_s": times,
-            "used_w>1%": int((model.weights_ > 0.01).sum())}
+    return {"counts": counts, "times_s": times, "used_w>1%": int((model.weights_ > 0.01).sum())}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,19 +141,23 @@ def main(argv: list[str] | None = None) -> int:
         for name, cls in versions.items():
             r = run_clustered(cls, n)
             rows.append({"case": "clustered", "n": n, "dpm": name, **r})
-            print(f"clustered n={n} {name}: K={r['components']} ARI={r['ari']:.3f} "
-                  f"{r['time_s']:.1f} s", flush=True)
+            print(f"clustered n={n} {name}: K={r['components']} ARI={r['ari']:.3f} {r['time_s']:.1f} s", flush=True)
     for n in (100_000 // scale, 600_000 // scale):
         for name, cls in versions.items():
             r = run_unclustered(cls, n, refits)
             rows.append({"case": "unclustered", "n": n, "dpm": name, **r})
-            print(f"unclustered n={n} {name}: counts {r['counts']} refit s "
-                  f"{np.round(r['times_s'][1:], 1).tolist()}", flush=True)
+            print(
+                f"unclustered n={n} {name}: counts {r['counts']} refit s {np.round(r['times_s'][1:], 1).tolist()}", flush=True
+            )
 
-    command = "nice python bench/dpm_settle.py" + (" --quick" if args.quick else "") + (
-        f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else "")
-    old_desc = subprocess.run(["git", "log", "-1", "--format=%h %s", args.old_rev], cwd=ROOT,
-                              capture_output=True, text=True).stdout.strip()
+    command = (
+        "nice python bench/dpm_settle.py"
+        + (" --quick" if args.quick else "")
+        + (f" --old-rev {args.old_rev}" if args.old_rev != OLD_REV else "")
+    )
+    old_desc = subprocess.run(
+        ["git", "log", "-1", "--format=%h %s", args.old_rev], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     lines = [
         "# DPM count settling (issue 16): old vs new rules on synthetic data",
         "",
@@ -157,16 +173,16 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## Clustered: 9 well-separated unequal Gaussians, 12-D (weights 0.25 .. 0.04)",
         "",
-        "| n | bnpy (from the issue) | old: K | old: ARI | old: time (s) | new: K | new: ARI "
-        "| new: time (s) |",
+        "| n | bnpy (from the issue) | old: K | old: ARI | old: time (s) | new: K | new: ARI | new: time (s) |",
         "|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for n in (60_000 // scale, 600_000 // scale):
-        o, w = (next(r for r in rows if r["case"] == "clustered" and r["n"] == n
-                     and r["dpm"] == v) for v in ("old", "new"))
-        lines.append(f"| {n:,} | {BNPY.get(('clustered', n), '-')} | {o['components']} | "
-                     f"{o['ari']:.3f} | {o['time_s']:.1f} | {w['components']} | "
-                     f"{w['ari']:.3f} | {w['time_s']:.1f} |")
+        o, w = (next(r for r in rows if r["case"] == "clustered" and r["n"] == n and r["dpm"] == v) for v in ("old", "new"))
+        lines.append(
+            f"| {n:,} | {BNPY.get(('clustered', n), '-')} | {o['components']} | "
+            f"{o['ari']:.3f} | {o['time_s']:.1f} | {w['components']} | "
+            f"{w['ari']:.3f} | {w['time_s']:.1f} |"
+        )
     lines += [
         "",
         "## Unclustered: curve + sheet in 10-D; cold fit, then warm refits on fresh draws",
@@ -178,22 +194,23 @@ def main(argv: list[str] | None = None) -> int:
         "|---:|---|---|---:|---:|---:|",
     ]
     for n in (100_000 // scale, 600_000 // scale):
-        lines.append(f"| {n:,} | bnpy (from the issue) | {BNPY.get(('unclustered', n), '-')} "
-                     "| | | |")
+        lines.append(f"| {n:,} | bnpy (from the issue) | {BNPY.get(('unclustered', n), '-')} | | | |")
         for v in ("old", "new"):
-            r = next(r for r in rows if r["case"] == "unclustered" and r["n"] == n
-                     and r["dpm"] == v)
-            lines.append(f"| {n:,} | {v} | {', '.join(map(str, r['counts']))} | "
-                         f"{r['used_w>1%']} | {r['times_s'][0]:.1f} | "
-                         f"{np.mean(r['times_s'][1:]):.1f} |")
+            r = next(r for r in rows if r["case"] == "unclustered" and r["n"] == n and r["dpm"] == v)
+            lines.append(
+                f"| {n:,} | {v} | {', '.join(map(str, r['counts']))} | "
+                f"{r['used_w>1%']} | {r['times_s'][0]:.1f} | "
+                f"{np.mean(r['times_s'][1:]):.1f} |"
+            )
     lines += ["", f"Command: `{command}`", ""]
     text = "\n".join(lines)
     print("\n" + text)
     suffix = "_quick" if args.quick else ""
     atomic_write_text(text, args.out / f"dpm_settle{suffix}.md")
-    atomic_write_text(json.dumps({"command": command, "old_rev": old_desc,
-                                  "component_margin": margin, "rows": rows}, indent=2),
-                      args.out / f"dpm_settle{suffix}.json")
+    atomic_write_text(
+        json.dumps({"command": command, "old_rev": old_desc, "component_margin": margin, "rows": rows}, indent=2),
+        args.out / f"dpm_settle{suffix}.json",
+    )
     return 0
 
 

@@ -30,23 +30,35 @@ def main() -> int:
     parser.add_argument("--refits", type=int, default=6)
     parser.add_argument("--out", type=Path, default=dpm_settle.RESULTS / "dpm_settle_margins.md")
     args = parser.parse_args()
-    lines = ["# DPM settling at other component margins (issue 16)", "",
-             "Data and DPM settings as `bench/dpm_settle.py` (gamma0 5, sF 0.1 then 0.01, 2 laps, "
-             "min_birth_atoms 800, cap 50). `merge` = merge_margin (nats per datum a merge or delete may lose).", "",
-             "| margin | merge | clustered 60 k: K | ARI | curve + sheet 100 k: cold, then warm refits |",
-             "|---:|---:|---:|---:|---|"]
+    lines = [
+        "# DPM settling at other component margins (issue 16)",
+        "",
+        "Data and DPM settings as `bench/dpm_settle.py` (gamma0 5, sF 0.1 then 0.01, 2 laps, "
+        "min_birth_atoms 800, cap 50). `merge` = merge_margin (nats per datum a merge or delete may lose).",
+        "",
+        "| margin | merge | clustered 60 k: K | ARI | curve + sheet 100 k: cold, then warm refits |",
+        "|---:|---:|---:|---:|---|",
+    ]
     start = time.time()
     for item in args.settings:
         margin, _, merge = item.partition(":")
-        cls = functools.partial(DirichletProcessMixture, component_margin=float(margin),
-                                merge_margin=float(merge) if merge else None)
+        cls = functools.partial(
+            DirichletProcessMixture, component_margin=float(margin), merge_margin=float(merge) if merge else None
+        )
         clustered = dpm_settle.run_clustered(cls, 60_000)
         counts = dpm_settle.run_unclustered(cls, 100_000, args.refits)["counts"]
-        lines.append(f"| {float(margin):g} | {merge or margin} | {clustered['components']} | {clustered['ari']:.3f} | "
-                     + ", ".join(map(str, counts)) + " |")
+        lines.append(
+            f"| {float(margin):g} | {merge or margin} | {clustered['components']} | {clustered['ari']:.3f} | "
+            + ", ".join(map(str, counts))
+            + " |"
+        )
         print(lines[-1], flush=True)
-    lines += ["", f"Wall {time.time() - start:.0f} s (2 shared cores). Command: "
-              f"`OMP_NUM_THREADS=1 python bench/dpm_settle_margins.py --settings {' '.join(args.settings)} --refits {args.refits}`", ""]
+    lines += [
+        "",
+        f"Wall {time.time() - start:.0f} s (2 shared cores). Command: "
+        f"`OMP_NUM_THREADS=1 python bench/dpm_settle_margins.py --settings {' '.join(args.settings)} --refits {args.refits}`",
+        "",
+    ]
     atomic_write_text("\n".join(lines), args.out)
     return 0
 

@@ -20,7 +20,14 @@ from sb3_helios import DirichletProcessMixture, SkillModel, SkillWindows, load_e
 
 def command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> str:
     """The command line that reproduces this output (the fit options spelled out unless all are defaults)."""
-    words = ["python bench/latent_structure.py", str(args.skill_model), "--dataset", args.dataset, "--windows", str(args.windows)]
+    words = [
+        "python bench/latent_structure.py",
+        str(args.skill_model),
+        "--dataset",
+        args.dataset,
+        "--windows",
+        str(args.windows),
+    ]
     if any(getattr(args, key) != parser.get_default(key) for key in ("sF", "max_components", "gmm_k")):
         words += ["--sF", *map(str, args.sF), "--max-components", str(args.max_components), "--gmm-k", *map(str, args.gmm_k)]
     if args.warm_refits:
@@ -36,8 +43,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench/results/latent_structure.md"))
     parser.add_argument("--sF", type=float, nargs="+", default=[0.1], help="prior covariance scales of the cold DPM fits")
     parser.add_argument("--max-components", type=int, default=50, help="truncation cap of the cold DPM fits")
-    parser.add_argument("--warm-refits", type=int, default=0,
-                        help="refit the model's own DPM warm this many times on the samples, with its moves and with stronger ones")
+    parser.add_argument(
+        "--warm-refits",
+        type=int,
+        default=0,
+        help="refit the model's own DPM warm this many times on the samples, with its moves and with stronger ones",
+    )
     parser.add_argument("--gmm-k", type=int, nargs="+", default=[1, 2, 4, 8, 12], help="GMM sizes scored by BIC")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -59,12 +70,16 @@ def main() -> None:
         f"- mean posterior std per latent dim: {np.round(std.mean(0), 3).tolist()}",
     ]
     if model.dpm is not None:
-        lines.append(f"- the model's DPM: K = {model.dpm.n_components_}, weights {np.round(np.sort(model.dpm.weights_)[::-1], 3).tolist()}")
+        lines.append(
+            f"- the model's DPM: K = {model.dpm.n_components_}, weights {np.round(np.sort(model.dpm.weights_)[::-1], 3).tolist()}"
+        )
     for sF in args.sF:
         for data, name in ((mu, "posterior means"), (z, "posterior samples")):
             dpm = DirichletProcessMixture(random_state=0, sF=sF, max_components=args.max_components).fit(data)
-            lines.append(f"- cold DPM fit (sF = {sF}, cap {args.max_components}) on {name}: K = {dpm.n_components_}, "
-                         f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}")
+            lines.append(
+                f"- cold DPM fit (sF = {sF}, cap {args.max_components}) on {name}: K = {dpm.n_components_}, "
+                f"weights {np.round(np.sort(dpm.weights_)[::-1], 3).tolist()}"
+            )
     if model.dpm is not None and args.warm_refits > 0:
         for label, params in (("its own moves", {}),
                               ("stronger moves (50 merge pairs, 10 deletes per lap, 4 laps)",

@@ -50,8 +50,14 @@ def main() -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     ax = axes[0]
     ax.plot(steps[window - 1 :], smooth, label=f"training episodes (mean of {window})")
-    ax.errorbar(evals["timesteps"] * args.horizon, evals["subtasks"].mean(1), yerr=evals["subtasks"].std(1),
-                fmt="o-", capsize=3, label=f"deterministic eval ({evals['subtasks'].shape[1]} episodes)")
+    ax.errorbar(
+        evals["timesteps"] * args.horizon,
+        evals["subtasks"].mean(1),
+        yerr=evals["subtasks"].std(1),
+        fmt="o-",
+        capsize=3,
+        label=f"deterministic eval ({evals['subtasks'].shape[1]} episodes)",
+    )
     ax.set(xlabel="env steps", ylabel="subtasks completed (of 4)", title="subtasks")
     ax.grid(alpha=0.3)
     ax.legend()

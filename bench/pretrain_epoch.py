@@ -54,8 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset", default=None, help=f"Minari id or path (default: {SCRIPTED_ID} if present)")
     parser.add_argument("--epochs", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--samples", choices=("training", "windows"), default="training",
-                        help="DPM posterior samples: the training steps' z (reference) or a fresh pass")
+    parser.add_argument(
+        "--samples",
+        choices=("training", "windows"),
+        default="training",
+        help="DPM posterior samples: the training steps' z (reference) or a fresh pass",
+    )
     parser.add_argument("--steps", type=int, default=None, help="gradient steps per epoch (default: train steps // 128)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-save", action="store_true")
@@ -80,9 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     model = SkillModel(episodes.obs_dim, episodes.action_dim, cfg.net)
     model.set_obs_normalization(*train_eps.obs_stats())
     trainer = _Trainer(cfg, train, None, model.to(device), device, seed=0)
-    print(f"data: {episodes.dataset_id}: {len(episodes)} episodes, {episodes.n_steps} steps "
-          f"({len(train)} train windows), loaded in {load_s:.1f} s; {trainer.steps_per_epoch} steps/epoch, "
-          f"{args.threads} thread(s), device {args.device}")
+    print(
+        f"data: {episodes.dataset_id}: {len(episodes)} episodes, {episodes.n_steps} steps "
+        f"({len(train)} train windows), loaded in {load_s:.1f} s; {trainer.steps_per_epoch} steps/epoch, "
+        f"{args.threads} thread(s), device {args.device}"
+    )
 
     rows = []
     for epoch in range(args.epochs):
@@ -96,14 +102,23 @@ def main(argv: list[str] | None = None) -> int:
         t2 = time.perf_counter()
         trainer.set_dpm(_fit_dpm(trainer.dpm, z, cfg.dpm, seed=0))
         t3 = time.perf_counter()
-        row = dict(epoch=epoch, train_s=t1 - t0, ms_per_step=1000 * (t1 - t0) / trainer.steps_per_epoch,
-                   sample_s=t2 - t1, n_samples=len(z), fit_s=t3 - t2, k=trainer.dpm.n_components_,
-                   total_s=t3 - t0)
+        row = dict(
+            epoch=epoch,
+            train_s=t1 - t0,
+            ms_per_step=1000 * (t1 - t0) / trainer.steps_per_epoch,
+            sample_s=t2 - t1,
+            n_samples=len(z),
+            fit_s=t3 - t2,
+            k=trainer.dpm.n_components_,
+            total_s=t3 - t0,
+        )
         row["dpm_share"] = (row["sample_s"] + row["fit_s"]) / row["total_s"]
         rows.append(row)
-        print(f"epoch {epoch}: train {row['train_s']:.1f} s ({row['ms_per_step']:.1f} ms/step), posterior samples "
-              f"{row['sample_s']:.1f} s ({len(z)}), DPM {'fit' if epoch == 0 else 'refit'} {row['fit_s']:.1f} s "
-              f"-> K={row['k']}; epoch {row['total_s']:.1f} s, DPM share {100 * row['dpm_share']:.0f} %")
+        print(
+            f"epoch {epoch}: train {row['train_s']:.1f} s ({row['ms_per_step']:.1f} ms/step), posterior samples "
+            f"{row['sample_s']:.1f} s ({len(z)}), DPM {'fit' if epoch == 0 else 'refit'} {row['fit_s']:.1f} s "
+            f"-> K={row['k']}; epoch {row['total_s']:.1f} s, DPM share {100 * row['dpm_share']:.0f} %"
+        )
 
     if not args.no_save:
         command = "python bench/pretrain_epoch.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))

@@ -80,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(args.steps):
                 plain_pretrain_step(trainer, plain_opt, generator)
 
-    variants = [(kind, kl, threads) for threads in args.threads for kl in ("normal", "dpm")
-                for kind in ("plain", "library")]
+    variants = [(kind, kl, threads) for threads in args.threads for kl in ("normal", "dpm") for kind in ("plain", "library")]
     times: dict[tuple[str, str, int], dict[str, list[float]]] = {v: {"cpu": [], "wall": []} for v in variants}
     load = [os.getloadavg()[0]]
     t_start = time.perf_counter()
@@ -97,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     total_s = time.perf_counter() - t_start
     med = {v: {m: float(np.median(t[m])) for m in ("cpu", "wall")} for v, t in times.items()}
 
-    command = "python bench/pretrain_throughput.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    command = "python bench/pretrain_throughput.py " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
     lines = [
         "# Phase I: gradient steps per second",
         "",

@@ -82,6 +82,8 @@ class TaskProgress(gym.Wrapper):
         for task, value in self._progress().items():
             self.best[task] = max(self.best[task], value)
         return out
+
+
 LATENT_BOUND = 2.0
 
 
@@ -120,27 +122,46 @@ def report_lines(rows: list[dict[str, Any]], args: argparse.Namespace, wall: flo
     """The markdown report: completions per task, then touches and progress on the tasks the data never does."""
     episodes, steps = rows[0]["episodes"], args.max_episode_steps
     header = "| prior | mode | benchmark subtasks (of 4) | " + " | ".join(ZERO_SHOT_TASKS) + " |"
-    lines = ["# Prior rollouts: every skill drawn from the frozen prior p(z|s), no RL", "",
-             f"{episodes} episodes per row, {steps}-step episodes, episode i seeded "
-             f"{args.seed} + i; the cells give the fraction of episodes in which each task got done. "
-             "Modes: sample z ~ p(z|s); mean z = mu(s); narrow z ~ N(mu, (sigma/2)^2); wide z ~ N(mu, (2 sigma)^2); "
-             "box: actions uniform on the latent box; components: z from a uniformly chosen DPM component."
-             + ("" if wall is None else f" Wall {wall:.0f} s."),
-             "", header, "|---|---|---:|" + "---:|" * len(ZERO_SHOT_TASKS)]
+    lines = [
+        "# Prior rollouts: every skill drawn from the frozen prior p(z|s), no RL",
+        "",
+        f"{episodes} episodes per row, {steps}-step episodes, episode i seeded "
+        f"{args.seed} + i; the cells give the fraction of episodes in which each task got done. "
+        "Modes: sample z ~ p(z|s); mean z = mu(s); narrow z ~ N(mu, (sigma/2)^2); wide z ~ N(mu, (2 sigma)^2); "
+        "box: actions uniform on the latent box; components: z from a uniformly chosen DPM component."
+        + ("" if wall is None else f" Wall {wall:.0f} s."),
+        "",
+        header,
+        "|---|---|---:|" + "---:|" * len(ZERO_SHOT_TASKS),
+    ]
     for r in rows:
-        lines.append(f"| {r['prior']} | {r['mode']} | {r['mean_benchmark_subtasks']:.2f} ± {r['std_benchmark_subtasks']:.2f} | "
-                     + " | ".join(f"{r['task_rate'][t]:.0%}" for t in ZERO_SHOT_TASKS) + " |")
+        lines.append(
+            f"| {r['prior']} | {r['mode']} | {r['mean_benchmark_subtasks']:.2f} ± {r['std_benchmark_subtasks']:.2f} | "
+            + " | ".join(f"{r['task_rate'][t]:.0%}" for t in ZERO_SHOT_TASKS)
+            + " |"
+        )
     if all("touch_rate" in r for r in rows):
-        lines += ["", f"Touched (the task's object moved at least {TOUCH:.0%} of the way to its goal at some env step) "
-                  "and the mean over episodes of the furthest progress 1 - |q - goal| / |q_0 - goal|:", "",
-                  "| prior | mode | " + " | ".join(ZERO_SHOT_TASKS) + " |", "|---|---|" + "---:|" * len(ZERO_SHOT_TASKS)]
+        lines += [
+            "",
+            f"Touched (the task's object moved at least {TOUCH:.0%} of the way to its goal at some env step) "
+            "and the mean over episodes of the furthest progress 1 - |q - goal| / |q_0 - goal|:",
+            "",
+            "| prior | mode | " + " | ".join(ZERO_SHOT_TASKS) + " |",
+            "|---|---|" + "---:|" * len(ZERO_SHOT_TASKS),
+        ]
         for r in rows:
-            lines.append(f"| {r['prior']} | {r['mode']} | "
-                         + " | ".join(f"{r['touch_rate'][t]:.0%} ({r['mean_progress'][t]:.2f})" for t in ZERO_SHOT_TASKS) + " |")
+            lines.append(
+                f"| {r['prior']} | {r['mode']} | "
+                + " | ".join(f"{r['touch_rate'][t]:.0%} ({r['mean_progress'][t]:.2f})" for t in ZERO_SHOT_TASKS)
+                + " |"
+            )
     modes = list(dict.fromkeys(r["mode"] for r in rows))
     priors = {r["prior"]: r["path"] for r in rows}
-    command = "python bench/prior_rollouts.py " + " ".join(f"{n}={p}" for n, p in priors.items()) + (
-        f" --episodes {episodes} --modes {' '.join(modes)} --max-episode-steps {steps} --out {args.out}")
+    command = (
+        "python bench/prior_rollouts.py "
+        + " ".join(f"{n}={p}" for n, p in priors.items())
+        + (f" --episodes {episodes} --modes {' '.join(modes)} --max-episode-steps {steps} --out {args.out}")
+    )
     lines += ["", "Priors: " + ", ".join(f"{n} = `{p}`" for n, p in priors.items()), "", f"Command: `{command}`", ""]
     return lines
 
@@ -181,15 +202,26 @@ def main() -> None:
                     touched[task] += value >= TOUCH
                     furthest[task].append(value)
                 bench_done.append(len(done & set(DEFAULT_TASKS)))
-            rows.append({"prior": name, "path": path, "mode": mode, "episodes": args.episodes,
-                         "mean_benchmark_subtasks": float(np.mean(bench_done)),
-                         "std_benchmark_subtasks": float(np.std(bench_done)),
-                         "task_rate": {t: c / args.episodes for t, c in counts.items()},
-                         "touch_rate": {t: c / args.episodes for t, c in touched.items()},
-                         "mean_progress": {t: float(np.mean(v)) for t, v in furthest.items()}})
-            print(f"{name:>10} {mode:>10}: {np.mean(bench_done):.2f} of 4; "
-                  + ", ".join(f"{t} {c / args.episodes:.0%}" for t, c in counts.items() if c)
-                  + "; touched " + ", ".join(f"{t} {c / args.episodes:.0%}" for t, c in touched.items() if c), flush=True)
+            rows.append(
+                {
+                    "prior": name,
+                    "path": path,
+                    "mode": mode,
+                    "episodes": args.episodes,
+                    "mean_benchmark_subtasks": float(np.mean(bench_done)),
+                    "std_benchmark_subtasks": float(np.std(bench_done)),
+                    "task_rate": {t: c / args.episodes for t, c in counts.items()},
+                    "touch_rate": {t: c / args.episodes for t, c in touched.items()},
+                    "mean_progress": {t: float(np.mean(v)) for t, v in furthest.items()},
+                }
+            )
+            print(
+                f"{name:>10} {mode:>10}: {np.mean(bench_done):.2f} of 4; "
+                + ", ".join(f"{t} {c / args.episodes:.0%}" for t, c in counts.items() if c)
+                + "; touched "
+                + ", ".join(f"{t} {c / args.episodes:.0%}" for t, c in touched.items() if c),
+                flush=True,
+            )
         wrapper.close()
 
     lines = report_lines(rows, args, None if args.render_only else time.time() - start)

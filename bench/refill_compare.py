@@ -83,13 +83,18 @@ def main() -> None:
             values = [points[refill, seed][s] for s in grid]
             late = [points[refill, seed][s] for s in grid if s > refill_end]
             during = [v for s, v in curves[refill, seed] if s <= refill_end]
-            lines.append(f"| {refill} | {seed} | " + " | ".join(f"{v:.1f}" for v in values)
-                         + f" | {sum(late) / max(len(late), 1):.2f} | {sum(during) / max(len(during), 1):.2f} |")
+            lines.append(
+                f"| {refill} | {seed} | "
+                + " | ".join(f"{v:.1f}" for v in values)
+                + f" | {sum(late) / max(len(late), 1):.2f} | {sum(during) / max(len(during), 1):.2f} |"
+            )
             csv_rows += [f"{refill},{seed},{s},{points[refill, seed][s]}" for s in grid]
-    text = (f"# Refill of an extension without its replay buffer: {args.method}, {args.mode} subtasks of 4\n\n"
-            f"Extended from the same {args.start // 1000} k zips; training resumes at about {refill_end // 1000} k env "
-            f"steps.\n`warmup`: {args.warmup}; `policy`: {args.policy}.\n\n" + "\n".join(lines) + "\n\n"
-            "The last column is the mean of SB3's 100-episode training window over the refill.\n")
+    text = (
+        f"# Refill of an extension without its replay buffer: {args.method}, {args.mode} subtasks of 4\n\n"
+        f"Extended from the same {args.start // 1000} k zips; training resumes at about {refill_end // 1000} k env "
+        f"steps.\n`warmup`: {args.warmup}; `policy`: {args.policy}.\n\n" + "\n".join(lines) + "\n\n"
+        "The last column is the mean of SB3's 100-episode training window over the refill.\n"
+    )
     atomic_write_text(text, args.out / "refill.md")
     atomic_write_text("refill,seed,env_steps,mean_subtasks\n" + "\n".join(csv_rows) + "\n", args.out / "refill.csv")
 
@@ -97,10 +102,18 @@ def main() -> None:
     for refill, colour in zip(REFILLS, ("tab:red", "tab:blue")):
         for seed, style in zip(args.seeds, ("-", "--", ":")):
             xs = sorted(points[refill, seed])
-            left.plot([x / 1000 for x in xs], [points[refill, seed][x] for x in xs], style, marker="o",
-                      color=colour, label=f"{refill}, seed {seed}")
+            left.plot(
+                [x / 1000 for x in xs],
+                [points[refill, seed][x] for x in xs],
+                style,
+                marker="o",
+                color=colour,
+                label=f"{refill}, seed {seed}",
+            )
             curve = curves[refill, seed]
-            right.plot([s / 1000 for s, _ in curve], [v for _, v in curve], style, color=colour, label=f"{refill}, seed {seed}")
+            right.plot(
+                [s / 1000 for s, _ in curve], [v for _, v in curve], style, color=colour, label=f"{refill}, seed {seed}"
+            )
     for axis, title in ((left, f"evaluation ({args.mode}, 10 episodes)"), (right, "training episodes (100-episode window)")):
         axis.axvspan(args.start / 1000, refill_end / 1000, color="0.9", label="refill (no updates)")
         axis.set(xlabel="env steps (k)", ylabel="subtasks of 4", title=title, ylim=(0, 4.2))

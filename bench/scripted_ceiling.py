@@ -140,13 +140,18 @@ def main() -> None:
             "action noise, explore motion), each a full chain of the 4 tasks in a random order.",
             "",
             "| episode steps | episodes | all 4 done | mean subtasks | mean / max steps when all 4 done | "
-            + " | ".join(f"{t} attempt success" for t in DEFAULT_TASKS) + " |",
+            + " | ".join(f"{t} attempt success" for t in DEFAULT_TASKS)
+            + " |",
             "|---:|---:|---:|---:|---:|" + "---:|" * len(DEFAULT_TASKS),
         ]
         for n in noisy:
             s4 = "-" if n["mean_steps_for_4"] is None else f"{n['mean_steps_for_4']:.0f} / {n['max_steps_for_4']}"
-            rates = " | ".join("-" if n["attempt_success"][t] is None else f"{100 * n['attempt_success'][t]:.1f}%" for t in DEFAULT_TASKS)
-            lines.append(f"| {n['horizon']} | {n['episodes']} | {100 * n['all_done_rate']:.1f}% | {n['mean_subtasks']:.2f} | {s4} | {rates} |")
+            rates = " | ".join(
+                "-" if n["attempt_success"][t] is None else f"{100 * n['attempt_success'][t]:.1f}%" for t in DEFAULT_TASKS
+            )
+            lines.append(
+                f"| {n['horizon']} | {n['episodes']} | {100 * n['all_done_rate']:.1f}% | {n['mean_subtasks']:.2f} | {s4} | {rates} |"
+            )
     cmd = " ".join(
         f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
         for k, v in vars(args).items() if k != "out" and v is not None

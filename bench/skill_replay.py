@@ -30,8 +30,7 @@ from sb3_helios.skills.skill_model import SkillModel
 MODES = ("data", "posterior", "prior")
 
 
-def drive(model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int, mode: str,
-          max_episode_steps: int) -> int:
+def drive(model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int, mode: str, max_episode_steps: int) -> int:
     """Subtasks completed when the env is driven in ``mode`` over the episode's length."""
     env = make_kitchen_env(tasks=DEFAULT_TASKS, max_episode_steps=max_episode_steps)
     obs, _ = env.reset(seed=seed)
@@ -45,7 +44,7 @@ def drive(model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int,
                     if mode == "posterior":
                         end = min(t + horizon, len(actions))
                         if end - t == horizon:  # the last, short window re-uses the previous skill
-                            s = torch.as_tensor(states[None, t:end + 1])
+                            s = torch.as_tensor(states[None, t : end + 1])
                             a = torch.as_tensor(actions[None, t:end])
                             z = model.encode(s, a)[0][0].numpy()
                     else:
@@ -74,8 +73,9 @@ def main() -> None:
     train, val = split_episodes(episodes)
     dataset = minari.load_dataset(args.dataset)
     seeds = {m["id"]: int(m["seed"]) for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
-    chosen = [(part.observations[i], part.actions[i], seeds[part.episode_ids[i]])
-              for part in (val, train) for i in range(len(part))][: args.episodes]
+    chosen = [
+        (part.observations[i], part.actions[i], seeds[part.episode_ids[i]]) for part in (val, train) for i in range(len(part))
+    ][: args.episodes]
     start = time.time()
     table = {}
     data_scores: list[int] | None = None
@@ -99,8 +99,12 @@ def main() -> None:
     for path, scores in table.items():
         cells = " | ".join(f"{np.mean(scores[m]):.2f} ± {np.std(scores[m]):.2f}" for m in MODES)
         lines.append(f"| `{path}` | {cells} |")
-    lines += ["", "Command: `python bench/skill_replay.py " + " ".join(map(str, args.models))
-              + f" --episodes {args.episodes} --seed {args.seed}`"]
+    lines += [
+        "",
+        "Command: `python bench/skill_replay.py "
+        + " ".join(map(str, args.models))
+        + f" --episodes {args.episodes} --seed {args.seed}`",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

@@ -203,8 +203,9 @@ class AfterWarmupTimer(BaseCallback):
         self.env_steps = self._env_steps() - self.steps0
 
 
-def train_rate(algo: str, tmp: Path, warmup: int, steps: int, device: str, overlap: bool,
-               extra: dict[str, Any] | None = None) -> AfterWarmupTimer:
+def train_rate(
+    algo: str, tmp: Path, warmup: int, steps: int, device: str, overlap: bool, extra: dict[str, Any] | None = None
+) -> AfterWarmupTimer:
     """One `train` run; returns its timer (env steps/s after learning_starts = env_steps / elapsed)."""
     timer = AfterWarmupTimer()
     kwargs: dict[str, Any] = {}
@@ -255,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-steps", type=int, default=3000, help="helios env steps timed after learning starts")
     parser.add_argument("--sac-steps", type=int, default=600, help="flat sac env steps timed after learning starts")
     parser.add_argument("--update-reps", type=int, default=6, help="alternating blocks of 20 updates, before/after")
-    parser.add_argument("--sleep-ms", type=float, default=60.0,
-                        help="update replaced by this sleep in the mechanism check (0: skip it)")
+    parser.add_argument(
+        "--sleep-ms", type=float, default=60.0, help="update replaced by this sleep in the mechanism check (0: skip it)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device of the agent (default cpu)")
     parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (default 1, as `helios-sb3 train`)")
     parser.add_argument("--no-save", action="store_true", help="print only")
@@ -274,17 +276,23 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp_dir)
         for overlap in (False, True):
             rates[f"helios/{'overlap' if overlap else 'exact'}"] = train_rate(
-                "helios", tmp, args.warmup_steps, args.train_steps, args.device, overlap)
+                "helios", tmp, args.warmup_steps, args.train_steps, args.device, overlap
+            )
             load.append(os.getloadavg()[0])
         arch = "[256, 256, 256, 256, 256, 256]"
-        fused = {"policy_kwargs": f"dict(net_arch=dict(pi={arch}, qf={arch}), activation_fn=nn.LeakyReLU, "
-                                  "optimizer_kwargs=dict(fused=True))"}
+        fused = {
+            "policy_kwargs": f"dict(net_arch=dict(pi={arch}, qf={arch}), activation_fn=nn.LeakyReLU, "
+            "optimizer_kwargs=dict(fused=True))"
+        }
         sac_warmup = max(300, args.warmup_steps // 2)
         rates["sac/exact"] = train_rate("sac", tmp, sac_warmup, args.sac_steps, args.device, False)
         rates["sac/overlap+fused"] = train_rate("sac", tmp, sac_warmup, args.sac_steps, args.device, True, fused)
         load.append(os.getloadavg()[0])
-        sleeping = sleep_check(tmp, min(args.warmup_steps, 500), min(args.train_steps, 800), args.sleep_ms) \
-            if args.sleep_ms > 0 else {}
+        sleeping = (
+            sleep_check(tmp, min(args.warmup_steps, 500), min(args.train_steps, 800), args.sleep_ms)
+            if args.sleep_ms > 0
+            else {}
+        )
     raw_after = raw_env_rate(args.raw_steps)
     load.append(os.getloadavg()[0])
     total_s = time.perf_counter() - t_start
@@ -297,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     rate = {k: t.env_steps / t.elapsed for k, t in rates.items()}
     upd_in_run = {k: 1000 * t.train_s / max(t.train_calls, 1) for k, t in rates.items()}
 
-    command = "python bench/train_throughput.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    command = "python bench/train_throughput.py " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
     lines = [
         "# `helios-sb3 train` throughput vs the raw env; one HeliosSAC update before / after issue 17",
         "",

@@ -117,7 +117,9 @@ def main() -> None:
     for method in args.methods:
         mine = [r for r in rows if r["method"] == method and r["mode"] == "deterministic"]
         if mine:
-            lines.append(f"| {method} | " + " | ".join(f"{np.mean([r['rate:' + t] for r in mine]):.0%}" for t in args.tasks) + " |")
+            lines.append(
+                f"| {method} | " + " | ".join(f"{np.mean([r['rate:' + t] for r in mine]):.0%}" for t in args.tasks) + " |"
+            )
     lines += ["", f"Wall time: {time.perf_counter() - start:.0f} s.", ""]
     atomic_write_text("\n".join(lines), args.out / "zero_shot_eval.md")
     print(f"wrote {args.out / 'zero_shot_eval.md'}")

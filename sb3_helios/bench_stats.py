@@ -97,8 +97,9 @@ def method_gaps(rows: Sequence[Mapping[str, object]], first: str, second: str, m
     gaps = []
     for step in sorted(set(a) & set(b)):
         diff, low, high = welch_interval(a[step], b[step])
-        gaps.append(Gap(step, mode, float(np.mean(a[step])), float(np.mean(b[step])), len(a[step]), len(b[step]),
-                        diff, low, high))
+        gaps.append(
+            Gap(step, mode, float(np.mean(a[step])), float(np.mean(b[step])), len(a[step]), len(b[step]), diff, low, high)
+        )
     return gaps
 
 
@@ -111,13 +112,17 @@ def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000
     if len(budgets) > max_points:
         budgets = [b for b in budgets if b % every == 0 or b == budgets[-1]]
     shown = [g for g in gaps if g.env_steps in set(budgets)]
-    lines = [f"| env steps | mode | {first} | {second} (seeds) | published SPIRL | {first} − {second} [95 % CI] | {first} is |",
-             "|---:|---|---:|---:|---:|---|---|"]
+    lines = [
+        f"| env steps | mode | {first} | {second} (seeds) | published SPIRL | {first} − {second} [95 % CI] | {first} is |",
+        "|---:|---|---:|---:|---:|---|---|",
+    ]
     for g in shown:
         published = published_spirl(g.env_steps)
         ci = "–" if not np.isfinite(g.low) else f"[{g.low:+.2f}, {g.high:+.2f}]"
-        lines.append(f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) | "
-                     f"{'–' if published is None else f'{published:.2f}'} | {g.difference:+.2f} {ci} | {g.verdict} |")
+        lines.append(
+            f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) | "
+            f"{'–' if published is None else f'{published:.2f}'} | {g.difference:+.2f} {ci} | {g.verdict} |"
+        )
     return lines
 
 
@@ -200,7 +205,8 @@ def iqm_intervals(scores: Mapping[str, Sequence[float]], level: float = 0.95, re
     matrices = _score_matrices(scores)
     with _bootstrap_seed(seed):
         points, intervals = library.get_interval_estimates(
-            matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=level)
+            matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=level
+        )
     return {name: IQMEstimate(len(m), float(points[name][0]), float(intervals[name][0, 0]), float(intervals[name][1, 0]))
             for name, m in matrices.items()}  # fmt: skip
 
@@ -225,6 +231,7 @@ def performance_profiles(scores: Mapping[str, Sequence[float]], taus: Sequence[f
     taus = np.asarray(taus, dtype=np.float64)
     with _bootstrap_seed(seed):
         profiles, cis = library.create_performance_profile(
-            _score_matrices(scores), taus, custom_profile_func=_fraction_above, reps=reps, confidence_interval_size=level)
+            _score_matrices(scores), taus, custom_profile_func=_fraction_above, reps=reps, confidence_interval_size=level
+        )
     return ({k: np.asarray(v, dtype=np.float64) for k, v in profiles.items()},
             {k: np.asarray(v, dtype=np.float64) for k, v in cis.items()})  # fmt: skip

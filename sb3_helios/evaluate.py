@@ -101,7 +101,12 @@ class EvaluationReport:
             "n_skills": self.n_skills,
             "skill_usage": usage,
             "episodes": [
-                {"return": e.episode_return, "env_steps": e.env_steps, "tasks_completed": e.tasks_completed, "success": e.success}
+                {
+                    "return": e.episode_return,
+                    "env_steps": e.env_steps,
+                    "tasks_completed": e.tasks_completed,
+                    "success": e.success,
+                }
                 for e in self.episodes
             ],
             "notes": list(self.notes),
@@ -172,7 +177,9 @@ def evaluate_model(
         result = evaluate_episodes(model, env, episodes, len(kwargs["tasks"]), deterministic, seed=seed, skills=skills)
     finally:
         env.close()
-    report = EvaluationReport(model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), result.episodes)
+    report = EvaluationReport(
+        model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), result.episodes
+    )
     if skills is not None:
         report.n_skills = len(skills)
         dpm = model.skill_model.dpm
@@ -186,7 +193,8 @@ def evaluate_model(
 
                 anchor = Path(json_path) if json_path is not None else model_path
                 report.pie_chart = plot_skill_usage(
-                    report.skill_counts, anchor.with_name(f"{anchor.stem}_skill_usage.png"),
+                    report.skill_counts,
+                    anchor.with_name(f"{anchor.stem}_skill_usage.png"),
                     title=f"{run_algo}: skills chosen, by DPM component",
                 )
     if json_path is not None:
@@ -316,7 +324,9 @@ def record_video(
     except HeliosError:
         raise
     except Exception as exc:  # a GL failure surfaces as many exception types
-        raise HeliosError(f"rendering with MUJOCO_GL={backend} failed ({type(exc).__name__}: {exc}); try another backend") from None
+        raise HeliosError(
+            f"rendering with MUJOCO_GL={backend} failed ({type(exc).__name__}: {exc}); try another backend"
+        ) from None
     _write_video(frames, video_path, fps)
     return video_path
 

@@ -226,7 +226,13 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
                 colour = colours.get(method, "k")
                 ax.plot(steps, mean, style, color=colour, marker="." if len(steps) < 30 else None,
                         label=f"{method} ({mode})")  # fmt: skip
-                ax.fill_between(steps, np.clip(mean - std, 0, top), np.clip(mean + std, 0, top), color=colour, alpha=0.12 if mode == modes[0] else 0.06)
+                ax.fill_between(
+                    steps,
+                    np.clip(mean - std, 0, top),
+                    np.clip(mean + std, 0, top),
+                    color=colour,
+                    alpha=0.12 if mode == modes[0] else 0.06,
+                )
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -261,9 +267,19 @@ def _draw_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis:
     from rliable import plot_utils
 
     plot_utils.plot_performance_profiles(
-        dict(profiles), taus, performance_profile_cis=dict(cis), ax=ax, colors={k: colours.get(k, "k") for k in profiles},
-        xticks=list(range(n_tasks + 1)), xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
-        ylabel=r"fraction of runs with score $> \tau$", labelsize="medium", ticklabelsize="medium", wrect=5, hrect=5)
+        dict(profiles),
+        taus,
+        performance_profile_cis=dict(cis),
+        ax=ax,
+        colors={k: colours.get(k, "k") for k in profiles},
+        xticks=list(range(n_tasks + 1)),
+        xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
+        ylabel=r"fraction of runs with score $> \tau$",
+        labelsize="medium",
+        ticklabelsize="medium",
+        wrect=5,
+        hrect=5,
+    )
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="upper right", frameon=False)

@@ -62,16 +62,24 @@ def write_minari_dataset(
         steps = len(actions)
         buffers.append(
             EpisodeBuffer(
-                id=i, observations=obs, actions=np.asarray(actions),
-                rewards=[0.0] * steps, terminations=[False] * steps,
+                id=i,
+                observations=obs,
+                actions=np.asarray(actions),
+                rewards=[0.0] * steps,
+                terminations=[False] * steps,
                 truncations=[False] * (steps - 1) + [True],
             )
         )
     with minari_env(root), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # minari warns about missing authors etc.
-        kwargs = {"env": env} if env is not None else {
-            "observation_space": observation_space, "action_space": action_space,
-        }
+        kwargs = (
+            {"env": env}
+            if env is not None
+            else {
+                "observation_space": observation_space,
+                "action_space": action_space,
+            }
+        )
         minari.create_dataset_from_buffers(dataset_id, buffers, algorithm_name="tests", **kwargs)
     return MinariFixture(Path(root), dataset_id)
 
@@ -158,9 +166,13 @@ def make_minari_dataset(tmp_path: Path) -> Any:
     """
     root = tmp_path / "minari"
 
-    def make(dataset_id: str, episodes: Sequence[tuple[Any, np.ndarray]], env: gym.Env | None = None,
-             observation_space: gym.spaces.Space | None = None,
-             action_space: gym.spaces.Space | None = None) -> MinariFixture:
+    def make(
+        dataset_id: str,
+        episodes: Sequence[tuple[Any, np.ndarray]],
+        env: gym.Env | None = None,
+        observation_space: gym.spaces.Space | None = None,
+        action_space: gym.spaces.Space | None = None,
+    ) -> MinariFixture:
         if env is None and observation_space is None:
             observation_space, default_actions = synthetic_spaces(
                 np.asarray(episodes[0][0]).shape[1], np.asarray(episodes[0][1]).shape[1]
@@ -184,8 +196,14 @@ class ToySkillEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, terminate_at: int | None = None, task_steps: dict[int, str] | None = None,
-                 obs_dim: int = 4, action_dim: int = 2, action_bound: float = 1.0) -> None:
+    def __init__(
+        self,
+        terminate_at: int | None = None,
+        task_steps: dict[int, str] | None = None,
+        obs_dim: int = 4,
+        action_dim: int = 2,
+        action_bound: float = 1.0,
+    ) -> None:
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(-action_bound, action_bound, (action_dim,), np.float32)
         self.terminate_at = terminate_at
@@ -216,16 +234,18 @@ class ToySkillEnv(gym.Env):
         return self._obs(), reward, terminated, False, info
 
 
-def make_tiny_skill_model(obs_dim: int = 59, action_dim: int = 9, latent_dim: int = 4, horizon: int = 3,
-                          seed: int = 0, squash_actions: bool = True) -> Any:
+def make_tiny_skill_model(
+    obs_dim: int = 59, action_dim: int = 9, latent_dim: int = 4, horizon: int = 3, seed: int = 0, squash_actions: bool = True
+) -> Any:
     """A tiny SkillModel with non-trivial weights, BatchNorm statistics and observation normalisation."""
     import torch
 
     from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 
     torch.manual_seed(seed)
-    cfg = SkillNetConfig(hidden_size=16, latent_dim=latent_dim, horizon=horizon, decoder_layers=1,
-                         prior_layers=1, squash_actions=squash_actions)
+    cfg = SkillNetConfig(
+        hidden_size=16, latent_dim=latent_dim, horizon=horizon, decoder_layers=1, prior_layers=1, squash_actions=squash_actions
+    )
     model = SkillModel(obs_dim, action_dim, cfg)
     gen = torch.Generator().manual_seed(seed)
     model.set_obs_normalization(torch.rand(obs_dim, generator=gen) * 0.1, 0.5 + torch.rand(obs_dim, generator=gen))

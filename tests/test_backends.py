@@ -77,7 +77,8 @@ def assert_same_grid(out: Path, reference: Path) -> None:
     rows = deterministic_rows(out)
     assert rows == deterministic_rows(reference)
     assert sorted({(r["method"], r["seed"], r["env_steps"]) for r in rows}) == sorted(
-        (m, s, k) for m in METHODS for s in SEEDS for k in (0, EVAL_FREQ, BUDGET))
+        (m, s, k) for m in METHODS for s in SEEDS for k in (0, EVAL_FREQ, BUDGET)
+    )
     assert all(r["wall_time_s"] >= 0 for r in read_rows(out / "evaluations.csv"))
     for method in METHODS:
         for seed in SEEDS:  # the same training, not only the same (often zero) subtask counts
@@ -152,8 +153,9 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
     stamps = {r: final_zip(out, *r).stat().st_mtime_ns for r in done_before}
     rows_before = {r: read_rows(out / "runs" / r[0] / f"seed_{r[1]}" / "evaluations.csv") for r in runs}
 
-    result = run_learning_benchmark(**grid(out, kitchen_dataset.path, n_timesteps=budget, eval_freq=freq,
-                                           checkpoint_freq=freq, backend="ray"))  # the same settings as the command's
+    result = run_learning_benchmark(
+        **grid(out, kitchen_dataset.path, n_timesteps=budget, eval_freq=freq, checkpoint_freq=freq, backend="ray")
+    )  # the same settings as the command's
     statuses = {(o.method, o.seed): o.status for o in result.runs}
     assert statuses == {r: "done" if r in done_before else "resumed" if r in saved else "trained" for r in runs}
     for r in runs:

@@ -33,8 +33,11 @@ th.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 SMALL = dict(batch_size=16, learning_starts=10, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
-TINY_PRETRAIN = {"data": {"obs_dim": None, "action_dim": None},
-                 "net": {"hidden_size": 16, "prior_layers": 2}, "optim": {"epochs": 3, "batch_size": 64}}
+TINY_PRETRAIN = {
+    "data": {"obs_dim": None, "action_dim": None},
+    "net": {"hidden_size": 16, "prior_layers": 2},
+    "optim": {"epochs": 3, "batch_size": 64},
+}
 
 
 def _tiny_prior(obs_dim: int = 4, action_dim: int = 2, seed: int = 0) -> FlatActionPrior:
@@ -68,8 +71,9 @@ def test_fit_recovers_a_known_action_distribution():
     th.manual_seed(0)
     prior = FlatActionPrior(3, 2, hidden_size=32, n_hidden=2)
     untrained = evaluate_nll(prior, val_obs, val_act)
-    history = fit_flat_prior(prior, obs, act, epochs=25, batch_size=128, lr=3e-3, seed=0,
-                             val_observations=val_obs, val_actions=val_act)
+    history = fit_flat_prior(
+        prior, obs, act, epochs=25, batch_size=128, lr=3e-3, seed=0, val_observations=val_obs, val_actions=val_act
+    )
     assert history[-1]["nll"] < history[0]["nll"] - 0.3 and history[-1]["val_nll"] < untrained - 1.0
     # The best achievable NLL is the entropy of the true Gaussians: sum(log sigma + 0.5 log(2 pi e)).
     assert history[-1]["val_nll"] == pytest.approx(np.sum(np.log(sigma) + 0.5 * np.log(2 * np.pi * np.e)), abs=0.1)
@@ -109,9 +113,14 @@ def test_loader_refuses_foreign_and_damaged_files(tmp_path, tiny_skill_model):
     payload = th.load(good, weights_only=False)
     th.save({**payload, "format_version": 99}, tmp_path / "future.pt")
     th.save({**payload, "state_dict": {}}, tmp_path / "empty.pt")
-    for name, match in [("missing.pt", "does not exist"), ("truncated.pt", "not a readable flat prior"),
-                        ("text.pt", "not a readable flat prior"), ("skill.pt", "it is a skill model"),
-                        ("future.pt", "format version 99"), ("empty.pt", "damaged flat prior")]:
+    for name, match in [
+        ("missing.pt", "does not exist"),
+        ("truncated.pt", "not a readable flat prior"),
+        ("text.pt", "not a readable flat prior"),
+        ("skill.pt", "it is a skill model"),
+        ("future.pt", "format version 99"),
+        ("empty.pt", "damaged flat prior"),
+    ]:
         with pytest.raises(HeliosError, match=match):
             FlatActionPrior.load(tmp_path / name)
 
@@ -147,8 +156,9 @@ def test_actor_starts_as_the_prior_and_the_divergence_is_the_kl(make_toy_env):
         for p in model.actor.parameters():
             p.add_(0.3 * th.randn_like(p))
     mean, log_std, _ = model.actor.get_action_dist_params(obs)
-    expected = kl_divergence(Independent(Normal(mean, log_std.exp()), 1),
-                             Independent(Normal(prior_mean, prior_log_std.exp()), 1)).clamp(max=100.0)
+    expected = kl_divergence(
+        Independent(Normal(mean, log_std.exp()), 1), Independent(Normal(prior_mean, prior_log_std.exp()), 1)
+    ).clamp(max=100.0)
     _, reg = model._actions_and_regularizer(obs)
     th.testing.assert_close(reg.ravel(), expected, rtol=1e-5, atol=1e-5)
     assert reg.mean() > 0.1
@@ -156,13 +166,20 @@ def test_actor_starts_as_the_prior_and_the_divergence_is_the_kl(make_toy_env):
 
 def test_flat_transitions_are_discounted_by_gamma(make_toy_env, monkeypatch):
     gamma, alpha, q_const = 0.9, 0.5, 2.0
-    model = FlatPriorSAC("MlpPolicy", _toy(make_toy_env), prior=_tiny_prior(), gamma=gamma, ent_coef=alpha,
-                         **{**SMALL, "learning_starts": 1000})
+    model = FlatPriorSAC(
+        "MlpPolicy", _toy(make_toy_env), prior=_tiny_prior(), gamma=gamma, ent_coef=alpha, **{**SMALL, "learning_starts": 1000}
+    )
     assert type(model.replay_buffer) is ReplayBuffer  # SB3's own buffer: no skill steps on a flat env
     rng = np.random.default_rng(0)
     for i in range(32):
-        model.replay_buffer.add(rng.normal(size=(1, 4)), rng.normal(size=(1, 4)), rng.uniform(-1, 1, (1, 2)),
-                                np.array([rng.normal()]), np.array([i % 4 == 0]), [{}])
+        model.replay_buffer.add(
+            rng.normal(size=(1, 4)),
+            rng.normal(size=(1, 4)),
+            rng.uniform(-1, 1, (1, 2)),
+            np.array([rng.normal()]),
+            np.array([i % 4 == 0]),
+            [{}],
+        )
     model.critic_target.forward = lambda obs, actions: (th.full((len(obs), 1), q_const),) * 2
     samples, targets = [], []
     sample = model.replay_buffer.sample
@@ -176,8 +193,9 @@ def test_flat_transitions_are_discounted_by_gamma(make_toy_env, monkeypatch):
     with th.no_grad():
         mean, log_std, _ = actor_before.get_action_dist_params(data.next_observations)
         p_mean, p_log_std = model.flat_prior(data.next_observations)
-        next_kl = kl_divergence(Independent(Normal(mean, log_std.exp()), 1),
-                                Independent(Normal(p_mean, p_log_std.exp()), 1)).reshape(-1, 1)
+        next_kl = kl_divergence(
+            Independent(Normal(mean, log_std.exp()), 1), Independent(Normal(p_mean, p_log_std.exp()), 1)
+        ).reshape(-1, 1)
     expected = data.rewards + (1 - data.dones) * gamma * (q_const - alpha * next_kl)
     th.testing.assert_close(targets[0], expected)
     assert data.discounts is None and 0 < data.dones.sum() < len(data.dones)
@@ -263,8 +281,9 @@ def test_bc_actor_matches_the_data(make_toy_env, loss):
 
 def test_bc_model_warms_up_with_its_policy_then_learns(synthetic_dataset, make_toy_env, tmp_path):
     env = _toy(make_toy_env, 20, obs_dim=6)
-    model = make_bc_model(env, synthetic_dataset.path, bc_epochs=10, bc_batch_size=64, bc_learning_rate=3e-3,
-                          **{**SMALL, "learning_starts": 30})
+    model = make_bc_model(
+        env, synthetic_dataset.path, bc_epochs=10, bc_batch_size=64, bc_learning_rate=3e-3, **{**SMALL, "learning_starts": 30}
+    )
     info = model.bc_info
     assert info["n_steps"] == 720 and info["loss_history"][-1] < info["loss_history"][0]
     with th.no_grad():  # a policy with a known output: u ~ N((1, -0.5), e^-3) whatever the state
@@ -279,8 +298,7 @@ def test_bc_model_warms_up_with_its_policy_then_learns(synthetic_dataset, make_t
     obs = np.random.default_rng(0).normal(size=(16, 6)).astype(np.float32)
     for cls in (SAC, BCSAC):  # an ordinary SAC zip
         loaded = cls.load(tmp_path / "bc.zip")
-        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0],
-                                      model.predict(obs, deterministic=True)[0])
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     assert BCSAC.load(tmp_path / "bc.zip").bc_info["dataset_id"] == "tests/synthetic-v0"
 
 

@@ -127,7 +127,11 @@ def test_performance_profile_is_the_fraction_of_runs_above_tau() -> None:
     for name, values in scores.items():  # rliable's own score distribution
         assert np.allclose(profiles[name], library.score_distributions(np.array(values).reshape(-1, 1), taus))
         low, high = cis[name]
-        assert cis[name].shape == (2, len(taus)) and np.all(low <= profiles[name] + 1e-12) and np.all(profiles[name] <= high + 1e-12)
+        assert (
+            cis[name].shape == (2, len(taus))
+            and np.all(low <= profiles[name] + 1e-12)
+            and np.all(profiles[name] <= high + 1e-12)
+        )
     assert cis["a"][0, at[2.0]] < 0.5 < cis["a"][1, at[2.0]]  # 4 runs: the band is wide
 
 
@@ -156,7 +160,9 @@ def test_the_report_has_the_rliable_section_and_the_profile(tmp_path: Path) -> N
     write_rows([r for r in read_rows(curve) if r["env_steps"] < 200_000], curve)
     assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
     md = (out / "results.md").read_text()
-    assert "## IQM and 95 % stratified-bootstrap CIs (rliable)" in md and "![performance profiles](performance_profile.png)" in md
+    assert (
+        "## IQM and 95 % stratified-bootstrap CIs (rliable)" in md and "![performance profiles](performance_profile.png)" in md
+    )
     section = md.split("## IQM")[1].split("\n## ")[0]
     assert "| helios | 4 | 3.25 [" in section  # IQM of 1, 3, 3.5, 4: mean of 3 and 3.5; the mean would be 2.88
     assert "| spirl | 1 | 1.00 | 1.00 |" in section  # seed 1 unfinished: one run, no interval
@@ -177,5 +183,5 @@ def test_the_report_says_so_when_rliable_does_not_import(tmp_path: Path, monkeyp
     _published_bench(out, {"helios": [3.0, 2.0]})
     assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
     md = (out / "results.md").read_text()
-    assert "Not computed: rliable does not import here (TypeError: deprecate_kwarg()" in md and '.[report]' in md
+    assert "Not computed: rliable does not import here (TypeError: deprecate_kwarg()" in md and ".[report]" in md
     assert "| helios | 2 | 200,000 | 2.50 ± 0.50 |" in md and not (out / "performance_profile.png").exists()

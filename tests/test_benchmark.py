@@ -14,13 +14,13 @@ import yaml
 
 from sb3_helios.benchmark import (
     CSV_COLUMNS,
+    METHODS,
     WALL_TIME_ATTR,
+    RunSpec,
     bench_env_kwargs,
     curve_callback,
-    METHODS,
-    parse_method_params,
-    RunSpec,
     late_means,
+    parse_method_params,
     parse_pretrain_params,
     prior_overrides,
     read_rows,
@@ -93,7 +93,9 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
         assert zip_data(final_zip(out, method))["num_timesteps"] == (6 if method in ("helios", "spirl", "ssp") else 60)
         assert (out / "logs" / f"{method}_seed0.log").stat().st_size > 0
         # A finished run keeps no intermediate checkpoints or replay buffers.
-        assert not list(final_zip(out, method).parent.glob("rl_model_*")) and not list(final_zip(out, method).parent.glob("*.pkl"))
+        assert not list(final_zip(out, method).parent.glob("rl_model_*")) and not list(
+            final_zip(out, method).parent.glob("*.pkl")
+        )
     for name, artifact in (("helios", "skill_model.pt"), ("spirl", "skill_model.pt"), ("flat_prior", "flat_prior.pt")):
         assert (out / "priors" / name / artifact).is_file() and (out / "logs" / f"pretrain_{name}.log").is_file()
         assert (out / "phase1" / f"{name}_metrics.csv").is_file()
@@ -110,7 +112,12 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
     assert "Kitchen settings: `max_episode_steps: 30` (not the paper's" in md
     assert "Hyperparameters changed from the zoo configs (`-params`): helios: `batch_size: 16`" in md
     assert "bc: `batch_size: 16`, `bc_epochs: 1`," in md  # each method's own overrides
-    assert "| helios | helios |" in md and "(cap 50) |" in md and "| spirl | spirl, ssp |" in md and "| flat_prior | flat_prior |" in md
+    assert (
+        "| helios | helios |" in md
+        and "(cap 50) |" in md
+        and "| spirl | spirl, ssp |" in md
+        and "| flat_prior | flat_prior |" in md
+    )
     settings = yaml.safe_load((out / "bench.yml").read_text())
     assert settings["eval_tasks"] == settings["tasks"] and settings["hyperparams"]["bc"]["bc_epochs"] == 1
 
@@ -207,7 +214,7 @@ def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) ->
     assert "so the table has no paper column" in md and "> 3.7" not in md and "paper (1.5M" not in md
     lines = md.splitlines()
     start = lines.index(next(line for line in lines if line.startswith("| method | seeds |")))
-    table = lines[start:start + 3]  # header, separator, the sac row
+    table = lines[start : start + 3]  # header, separator, the sac row
     assert table[2].startswith("| sac | 1 | 30 |") and len({line.count("|") for line in table}) == 1
     assert all(r["mean_subtasks"] <= 1 for r in read_rows(out / "evaluations.csv"))
     run_args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())

@@ -85,7 +85,13 @@ def test_dataset_versions_map_to_profiles():
     assert set(DATASET_PROFILES.values()) <= set(PLAY_PROFILES) and set(PLAY_PROFILES) <= set(PACES)
     v1, v2 = play_config("v1"), play_config("v2")
     # v1: the original scripts and 450-step episodes, exactly as helios/kitchen-scripted-v1 was made.
-    assert (v1.pace, v1.episode_steps, v1.explore_prob, v1.speed_range, v1.explore_steps) == ("v1", 450, 0.5, (0.85, 1.2), (6, 20))
+    assert (v1.pace, v1.episode_steps, v1.explore_prob, v1.speed_range, v1.explore_steps) == (
+        "v1",
+        450,
+        0.5,
+        (0.85, 1.2),
+        (6, 20),
+    )
     assert get_pace("v1").typical_steps["kettle"] == 140 and get_pace("v1").knob_stop == (0.12, 0.2)
     assert v2.pace == "v2" and v2.episode_steps == DEFAULT_EPISODE_STEPS == 280
     assert play_config("v1", tasks=["kettle"], episode_steps=300).episode_steps == 300

@@ -67,16 +67,20 @@ def test_single_component_elbo_is_the_exact_log_marginal_likelihood():
     rng = np.random.default_rng(5)
     X = rng.normal(0.3, 0.4, size=(60, 2))
     gamma0, sF, kappa = 5.0, 0.1, 1e-2
-    model = DirichletProcessMixture(gamma0=gamma0, sF=sF, kappa=kappa, birth=False,
-                                    random_state=0).fit(X)
+    model = DirichletProcessMixture(gamma0=gamma0, sF=sF, kappa=kappa, birth=False, random_state=0).fit(X)
     n, D = X.shape
     a, b, k, m = (D + 2) / 2, np.full(D, sF * D / 2), kappa, np.zeros(D)
     logp = 0.0
     for x in X:  # Student-t posterior predictive of the Normal-Gamma, dimension by dimension
         dof, scale2 = 2 * a, b * (k + 1) / (a * k)
-        logp += float((gammaln((dof + 1) / 2) - gammaln(dof / 2)
-                       - 0.5 * np.log(dof * np.pi * scale2)
-                       - (dof + 1) / 2 * np.log1p((x - m) ** 2 / (dof * scale2))).sum())
+        logp += float(
+            (
+                gammaln((dof + 1) / 2)
+                - gammaln(dof / 2)
+                - 0.5 * np.log(dof * np.pi * scale2)
+                - (dof + 1) / 2 * np.log1p((x - m) ** 2 / (dof * scale2))
+            ).sum()
+        )
         m_new = (k * m + x) / (k + 1)
         b = b + 0.5 * k * (x - m) ** 2 / (k + 1)
         m, k, a = m_new, k + 1, a + 0.5
@@ -157,8 +161,7 @@ def test_overlapping_clusters_are_not_merged():
     X = rng.normal(0.0, 0.5, size=(6000, 2))
     X[:, 0] += np.where(y == 0, -0.75, 0.75)
     for seed in range(3):
-        model = DirichletProcessMixture(n_batches=2, component_margin=0.0,
-                                        random_state=seed).fit(X)
+        model = DirichletProcessMixture(n_batches=2, component_margin=0.0, random_state=seed).fit(X)
         assert model.n_components_ == 2
         assert adjusted_rand_score(y, model.predict(X)) > 0.65
 
@@ -311,7 +314,8 @@ def test_every_batch_step_uses_the_posterior_of_the_summed_statistics(fitted):
     posterior of the sum over batches of each batch's LATEST statistics (old ones replaced)."""
     model, _, _ = fitted
     warm = DirichletProcessMixture.from_state(model.get_state()).set_params(
-        birth=False, merge=False, delete=False, shuffle=False, n_batches=3, n_laps=2)
+        birth=False, merge=False, delete=False, shuffle=False, n_batches=3, n_laps=2
+    )
     calls = []
     local = warm._local
 
@@ -354,15 +358,13 @@ def test_warm_start_from_a_saved_state_is_the_saved_posterior(fitted):
 
     model, X, _ = fitted
     state = model.get_state()
-    for restored in (DirichletProcessMixture.from_state(state),
-                     pickle.loads(pickle.dumps(model))):
+    for restored in (DirichletProcessMixture.from_state(state), pickle.loads(pickle.dumps(model))):
         for attr in ("means_", "covariances_", "weights_", "counts_", "component_ids_"):
             assert np.array_equal(getattr(restored, attr), getattr(model, attr)), attr
         assert np.array_equal(restored.predict_proba(X), model.predict_proba(X))
         calls = []
         local = restored._local
-        restored._local = lambda XX, post, elogpi, pairs=None: (
-            calls.append((post, elogpi)) or local(XX, post, elogpi, pairs))
+        restored._local = lambda XX, post, elogpi, pairs=None: calls.append((post, elogpi)) or local(XX, post, elogpi, pairs)
         restored.partial_fit(seven_clusters(6)[0])
         post, elogpi = calls[0]
         assert np.array_equal(post.m, model.means_)
@@ -381,8 +383,17 @@ def curve_and_sheet(n: int, seed: int) -> np.ndarray:
     B = layout.normal(0, 1, (6, 10)) / np.sqrt(6)
     rng = np.random.default_rng(seed)
     t = rng.uniform(0, 1, n // 2)
-    fc = np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t), np.cos(4 * np.pi * t),
-                   np.sin(4 * np.pi * t), 2 * t - 1, (2 * t - 1) ** 2], 1)
+    fc = np.stack(
+        [
+            np.cos(2 * np.pi * t),
+            np.sin(2 * np.pi * t),
+            np.cos(4 * np.pi * t),
+            np.sin(4 * np.pi * t),
+            2 * t - 1,
+            (2 * t - 1) ** 2,
+        ],
+        1,
+    )
     u, v = rng.uniform(-1, 1, (2, n - n // 2))
     fs = np.stack([u, v, u * v, np.sin(np.pi * u), np.cos(np.pi * v), u * u - v], 1)
     X = np.concatenate([fc @ A, fs @ B + 0.5], 0) + 0.03 * rng.normal(size=(n, 10))
@@ -410,8 +421,7 @@ def test_small_nonempty_component_is_deleted():
     means = np.random.default_rng(1234).normal(0.0, 1.5, (len(SIZES), 10))
     stds = np.random.default_rng(99).uniform(0.1, 0.25, (len(SIZES), 10))
     rng = np.random.default_rng(5)
-    sat = (means[6] + stds[6] * np.sign(rng.normal(size=10))
-           + 0.5 * stds[6] * rng.normal(size=(300, 10)))
+    sat = means[6] + stds[6] * np.sign(rng.normal(size=10)) + 0.5 * stds[6] * rng.normal(size=(300, 10))
     X = np.concatenate([X, sat])
     exact = DirichletProcessMixture(n_batches=2, component_margin=0.0, random_state=0).fit(X)
     assert exact.n_components_ == 8
@@ -419,7 +429,8 @@ def test_small_nonempty_component_is_deleted():
     assert 250 < exact.counts_[small] < 0.05 * len(X)
     for delete in (False, True):
         model = DirichletProcessMixture.from_state(exact.get_state()).set_params(
-            birth=False, merge=False, delete=delete, component_margin=0.2, n_laps=3)
+            birth=False, merge=False, delete=delete, component_margin=0.2, n_laps=3
+        )
         # (one delete per lap, rotating over the small components: the satellite's turn
         # comes by the third lap)
         model.partial_fit(X)

@@ -70,11 +70,15 @@ def flat_runs(tmp_path_factory: pytest.TempPathFactory, kitchen_dataset) -> dict
     common = ["-n", "30", "-f", str(root / "logs"), "--seed", "0", "--verbose", "0", "--eval-freq", "0",
               "--env-kwargs", f"max_episode_steps:{EPISODE}"]  # fmt: skip
     assert main(["train", "--algo", "flat_prior", "--prior", str(prior), *common, "-params", *TINY]) == 0
-    assert main(["train", "--algo", "bc", "--dataset", str(kitchen_dataset.path), *common, "-params", *TINY, "bc_epochs:1"]) == 0
+    assert (
+        main(["train", "--algo", "bc", "--dataset", str(kitchen_dataset.path), *common, "-params", *TINY, "bc_epochs:1"]) == 0
+    )
     return {algo: root / "logs" / algo / f"{ENV}_1" / f"{ENV}.zip" for algo in ("flat_prior", "bc")}
 
 
-def test_flat_baselines_evaluate_on_the_raw_env(flat_runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_flat_baselines_evaluate_on_the_raw_env(
+    flat_runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from sb3_helios.baselines import FlatPriorSAC
 
     for algo, path in flat_runs.items():
@@ -92,9 +96,11 @@ def test_flat_baselines_evaluate_on_the_raw_env(flat_runs: dict[str, Path], tmp_
     # A BC zip is an SB3 SAC zip: it evaluates as flat SAC too; a flat-prior zip is neither SAC nor HeliosSAC.
     assert evaluate_module.load_for_evaluation(flat_runs["bc"], algo="sac")[1] == "sac"
     capsys.readouterr()
-    for argv, message in [(["evaluate", str(flat_runs["flat_prior"]), "--algo", "helios"], "is a FlatPriorSAC"),
-                          (["evaluate", str(flat_runs["flat_prior"]), "--algo", "sac"], "use --algo flat_prior"),
-                          (["evaluate", str(flat_runs["bc"]), "--algo", "flat_prior"], "is a flat SAC model")]:
+    for argv, message in [
+        (["evaluate", str(flat_runs["flat_prior"]), "--algo", "helios"], "is a FlatPriorSAC"),
+        (["evaluate", str(flat_runs["flat_prior"]), "--algo", "sac"], "use --algo flat_prior"),
+        (["evaluate", str(flat_runs["bc"]), "--algo", "flat_prior"], "is a flat SAC model"),
+    ]:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], (argv, err)
@@ -207,7 +213,9 @@ def test_video_without_a_gl_backend_says_how_to_get_one(
 
 
 @pytest.mark.slow  # software GL renders a frame in about a second
-def test_video_is_rendered_when_a_gl_backend_works(runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_video_is_rendered_when_a_gl_backend_works(
+    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     try:
         backend = find_gl_backend()
     except HeliosError:
@@ -216,7 +224,9 @@ def test_video_is_rendered_when_a_gl_backend_works(runs: dict[str, Path], tmp_pa
 
     monkeypatch.setenv("MUJOCO_GL", backend)  # record_video sets it for this process; restored after the test
     monkeypatch.setenv("PYOPENGL_PLATFORM", backend)
-    path = evaluate_module.record_video(runs["helios"], tmp_path / "rollout.gif", env_kwargs={"max_episode_steps": 3}, backend=backend)
+    path = evaluate_module.record_video(
+        runs["helios"], tmp_path / "rollout.gif", env_kwargs={"max_episode_steps": 3}, backend=backend
+    )
     frames = imageio.mimread(path)
     assert len(frames) == 1 + 3  # the reset frame and one per env step (inside the skill wrapper)
     assert frames[0].ndim == 3 and frames[0].std() > 0

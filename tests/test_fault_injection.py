@@ -231,7 +231,9 @@ def test_pretrain_killed_at_random_resumes_to_the_uninterrupted_result(pretrain_
     # timings included (an epoch trained again would have other timings).
     rows = metrics_rows(out, timings=True)
     for i, row in enumerate(kept):
-        assert all(same_value(row[k], rows[i][k]) for k in row if k in rows[i]), f"epoch {i} of the checkpoint was redone\n{context}"
+        assert all(same_value(row[k], rows[i][k]) for k in row if k in rows[i]), (
+            f"epoch {i} of the checkpoint was redone\n{context}"
+        )
 
 
 def same_value(a: Any, b: str) -> bool:

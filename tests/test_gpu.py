@@ -40,15 +40,24 @@ def test_pretrain_on_cuda(synthetic_dataset, tmp_path: Path):
     for key, value in loaded.state_dict().items():
         th.testing.assert_close(value, model.state_dict()[key].cpu())
     assert np.isfinite(loaded.metadata["final_metrics"]["loss"])
-    resumed = pretrain(synthetic_dataset.path, tmp_path / "run", None, epochs=3, resume=True, device="cuda",
-                       progress=False)  # a GPU checkpoint resumes on the GPU
+    resumed = pretrain(
+        synthetic_dataset.path, tmp_path / "run", None, epochs=3, resume=True, device="cuda", progress=False
+    )  # a GPU checkpoint resumes on the GPU
     assert all(np.isfinite(p.detach().cpu().numpy()).all() for p in resumed.parameters())
 
 
 def test_helios_sac_trains_on_cuda(toy_skill_model, make_toy_env, tmp_path: Path):
     env = SkillActionWrapper(TimeLimit(make_toy_env(), 12), toy_skill_model)
-    model = HeliosSAC("MlpPolicy", env, skill_model=toy_skill_model, batch_size=16, learning_starts=10,
-                      policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cuda")
+    model = HeliosSAC(
+        "MlpPolicy",
+        env,
+        skill_model=toy_skill_model,
+        batch_size=16,
+        learning_starts=10,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+        device="cuda",
+    )
     assert model.device.type == "cuda"
     model.learn(40)
     assert model._n_updates > 0
@@ -60,8 +69,9 @@ def test_helios_sac_trains_on_cuda(toy_skill_model, make_toy_env, tmp_path: Path
     model.save(tmp_path / "agent.zip")
     loaded = HeliosSAC.load(tmp_path / "agent.zip", device="cpu")  # trained on the GPU, acts on the CPU
     obs = np.random.default_rng(0).normal(size=(8, 4)).astype(np.float32)
-    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0],
-                               rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-4, atol=1e-5
+    )
 
 
 def test_train_cli_on_cuda(tmp_path: Path):
@@ -71,9 +81,18 @@ def test_train_cli_on_cuda(tmp_path: Path):
     from sb3_helios.train import train
 
     prior = make_tiny_skill_model().save(tmp_path / "skill_model.pt")  # kitchen-sized: 59-D obs, 9-D actions
-    hyperparams = {"learning_starts": 30, "batch_size": 16, "buffer_size": 2000,
-                   "policy_kwargs": "dict(net_arch=[32, 32])"}
-    result = train("helios", prior=prior, n_timesteps=120, seed=0, hyperparams=hyperparams, eval_freq=0,
-                   log_folder=tmp_path / "logs", env_kwargs={"max_episode_steps": 30}, device="cuda", verbose=0)
+    hyperparams = {"learning_starts": 30, "batch_size": 16, "buffer_size": 2000, "policy_kwargs": "dict(net_arch=[32, 32])"}
+    result = train(
+        "helios",
+        prior=prior,
+        n_timesteps=120,
+        seed=0,
+        hyperparams=hyperparams,
+        eval_freq=0,
+        log_folder=tmp_path / "logs",
+        env_kwargs={"max_episode_steps": 30},
+        device="cuda",
+        verbose=0,
+    )
     assert result.env_steps >= 120
     assert HeliosSAC.load(result.model_path, device="cpu").num_timesteps == result.num_timesteps

@@ -12,8 +12,7 @@ from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
-from torch.distributions import AffineTransform, Independent, Normal, TanhTransform, TransformedDistribution
-from torch.distributions import kl_divergence
+from torch.distributions import AffineTransform, Independent, Normal, TanhTransform, TransformedDistribution, kl_divergence
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
@@ -58,8 +57,12 @@ def _toy(make_toy_env, skill_model, limit: int = 12, **env_kwargs):
 
 def _gaussians(batch: int = 6, dim: int = 4, seed: int = 0):
     gen = th.Generator().manual_seed(seed)
-    return (th.randn(batch, dim, generator=gen), 0.5 * th.randn(batch, dim, generator=gen),
-            th.randn(batch, dim, generator=gen), 0.5 * th.randn(batch, dim, generator=gen))
+    return (
+        th.randn(batch, dim, generator=gen),
+        0.5 * th.randn(batch, dim, generator=gen),
+        th.randn(batch, dim, generator=gen),
+        0.5 * th.randn(batch, dim, generator=gen),
+    )
 
 
 # ---------------------------------------------------------------------------- KL estimators
@@ -116,11 +119,16 @@ def test_actor_starts_as_the_prior_and_skill_model_is_frozen(toy_skill_model, ma
     assert model.skill_model is policy.skill_model and policy.skill_model is not toy_skill_model
     assert not any(p.requires_grad for p in policy.skill_model.parameters())
     assert not policy.skill_model.training and not any(
-        m.training for m in model.actor.modules() if isinstance(m, th.nn.BatchNorm1d))
+        m.training for m in model.actor.modules() if isinstance(m, th.nn.BatchNorm1d)
+    )
 
     skill_ids = {id(p) for p in policy.skill_model.parameters()}
-    optimised = [p for opt in (model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer)
-                 for group in opt.param_groups for p in group["params"]]
+    optimised = [
+        p
+        for opt in (model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer)
+        for group in opt.param_groups
+        for p in group["params"]
+    ]
     assert skill_ids.isdisjoint(id(p) for p in optimised)
     assert {id(p) for p in model.actor.parameters()} <= {id(p) for p in optimised}
 
@@ -149,8 +157,9 @@ def _latent_moments(buffer_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
-    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
-                      **{**SMALL, "learning_starts": 1000})
+    model = HeliosSAC(
+        "MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model, **{**SMALL, "learning_starts": 1000}
+    )
     obs = np.array([0.3, -0.7, 0.2, 1.0], np.float32)
     n = 6000
     model._last_obs = np.repeat(obs[None], n, axis=0)
@@ -163,8 +172,13 @@ def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
     np.testing.assert_allclose(latent_std, std, rtol=0.05)
 
     # without the prior (SSP baseline) the warm-up is SB3's uniform box sampling
-    ssp = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
-                    regularization="entropy", **{**SMALL, "learning_starts": 1000})
+    ssp = HeliosSAC(
+        "MlpPolicy",
+        _toy(make_toy_env, toy_skill_model),
+        skill_model=toy_skill_model,
+        regularization="entropy",
+        **{**SMALL, "learning_starts": 1000},
+    )
     ssp._last_obs = model._last_obs
     _, uniform = ssp._sample_action(ssp.learning_starts, n_envs=n)
     np.testing.assert_allclose(uniform.var(0), 1 / 3, rtol=0.08)  # U(-1, 1) has variance 1/3
@@ -173,8 +187,9 @@ def test_warmup_skills_come_from_the_prior(toy_skill_model, make_toy_env):
 def test_a_policy_refill_acts_with_the_trained_policy(toy_skill_model, make_toy_env):
     """With ``policy_refill``, a trained model's warm-up (an extension's refill) samples its actor;
     a new run's warm-up, or one without the flag, still samples the prior."""
-    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
-                      **{**SMALL, "learning_starts": 1000})
+    model = HeliosSAC(
+        "MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model, **{**SMALL, "learning_starts": 1000}
+    )
     latent_dim = model.action_space.shape[0]
     with th.no_grad():  # move the actor's mean away from the prior's: 0.5 per latent dim
         head = [m for m in model.actor.prior_net.modules() if isinstance(m, th.nn.Linear)][-1]
@@ -201,12 +216,14 @@ def test_a_policy_refill_acts_with_the_trained_policy(toy_skill_model, make_toy_
 def test_buffer_discounts_are_gamma_to_the_skill_steps():
     from gymnasium import spaces
 
-    buf = SkillReplayBuffer(16, spaces.Box(-1, 1, (2,), np.float32), spaces.Box(-1, 1, (3,), np.float32),
-                            device="cpu", n_envs=2, gamma=0.9)
+    buf = SkillReplayBuffer(
+        16, spaces.Box(-1, 1, (2,), np.float32), spaces.Box(-1, 1, (3,), np.float32), device="cpu", n_envs=2, gamma=0.9
+    )
     for i in range(8):
         infos = [{"skill_steps": 3}, {"skill_steps": 1, "TimeLimit.truncated": True}]
-        buf.add(np.full((2, 2), i), np.full((2, 2), i + 1), np.zeros((2, 3)), np.array([3.0, 1.0]),
-                np.array([False, True]), infos)
+        buf.add(
+            np.full((2, 2), i), np.full((2, 2), i + 1), np.zeros((2, 3)), np.array([3.0, 1.0]), np.array([False, True]), infos
+        )
     data = buf.sample(256)
     k = data.rewards.numpy().ravel()  # the reward was set to k
     np.testing.assert_allclose(data.discounts.numpy().ravel(), 0.9**k, rtol=1e-6)
@@ -218,8 +235,12 @@ def test_buffer_discounts_are_gamma_to_the_skill_steps():
 
 def test_wrapper_steps_reach_the_buffer(toy_skill_model, make_toy_env):
     # TimeLimit 4 with L = 3: every episode is a full skill (k = 3) and a cut one (k = 1).
-    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model, limit=4), skill_model=toy_skill_model,
-                      **{**SMALL, "learning_starts": 100})
+    model = HeliosSAC(
+        "MlpPolicy",
+        _toy(make_toy_env, toy_skill_model, limit=4),
+        skill_model=toy_skill_model,
+        **{**SMALL, "learning_starts": 100},
+    )
     model.learn(6)
     buf = model.replay_buffer
     np.testing.assert_array_equal(buf.skill_steps[:6, 0], [3, 1, 3, 1, 3, 1])
@@ -229,13 +250,25 @@ def test_wrapper_steps_reach_the_buffer(toy_skill_model, make_toy_env):
 
 def test_discounts_reach_the_critic_target(toy_skill_model, make_toy_env, monkeypatch):
     gamma, alpha, q_const = 0.9, 0.5, 2.0
-    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model, gamma=gamma,
-                      ent_coef=alpha, **{**SMALL, "learning_starts": 1000})
+    model = HeliosSAC(
+        "MlpPolicy",
+        _toy(make_toy_env, toy_skill_model),
+        skill_model=toy_skill_model,
+        gamma=gamma,
+        ent_coef=alpha,
+        **{**SMALL, "learning_starts": 1000},
+    )
     rng = np.random.default_rng(0)
     for i in range(32):
         k = 3 if i % 2 else 1
-        model.replay_buffer.add(rng.normal(size=(1, 4)), rng.normal(size=(1, 4)), rng.uniform(-1, 1, (1, 3)),
-                                np.array([float(k)]), np.array([i % 4 == 0]), [{"skill_steps": k}])
+        model.replay_buffer.add(
+            rng.normal(size=(1, 4)),
+            rng.normal(size=(1, 4)),
+            rng.uniform(-1, 1, (1, 3)),
+            np.array([float(k)]),
+            np.array([i % 4 == 0]),
+            [{"skill_steps": k}],
+        )
     # constant target critics: the target is r + (1 - d) * gamma**k * (q_const - alpha * D(s'))
     model.critic_target.forward = lambda obs, actions: (th.full((len(obs), 1), q_const),) * 2
     samples, targets = [], []
@@ -287,8 +320,13 @@ def _params(model: HeliosSAC) -> dict[str, th.Tensor]:
 def test_same_seed_same_updates(toy_skill_model, make_toy_env, kl_estimator):
     runs = []
     for seed in (0, 0, 1):
-        model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
-                          kl_estimator=kl_estimator, **{**SMALL, "seed": seed})
+        model = HeliosSAC(
+            "MlpPolicy",
+            _toy(make_toy_env, toy_skill_model),
+            skill_model=toy_skill_model,
+            kl_estimator=kl_estimator,
+            **{**SMALL, "seed": seed},
+        )
         model.learn(25)
         assert model._n_updates == 15
         runs.append(_params(model))
@@ -334,8 +372,7 @@ def test_the_reference_mc_estimator_is_the_default_of_helios_and_spirl():
 
 def test_kitchen_run_with_mc_estimator(tiny_skill_model):
     env = SkillActionWrapper(make_kitchen_env(max_episode_steps=30), tiny_skill_model)
-    model = HeliosSAC("MlpPolicy", env, skill_model=tiny_skill_model, n_kl_samples=4,
-                      **{**SMALL, "learning_starts": 20})
+    model = HeliosSAC("MlpPolicy", env, skill_model=tiny_skill_model, n_kl_samples=4, **{**SMALL, "learning_starts": 20})
     assert model.kl_estimator == "mc"
     writer = _capture(model)
     model.learn(60, log_interval=1)  # 180 env steps
@@ -359,8 +396,9 @@ def test_several_envs(toy_skill_model, make_toy_env, vec_cls):
 
 
 def test_entropy_regularisation_is_plain_sac_in_skill_space(toy_skill_model, make_toy_env):
-    model = HeliosSAC("MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model,
-                      regularization="entropy", **SMALL)
+    model = HeliosSAC(
+        "MlpPolicy", _toy(make_toy_env, toy_skill_model), skill_model=toy_skill_model, regularization="entropy", **SMALL
+    )
     assert not model.prior_warmup and model.target_entropy == -3.0  # SAC's "auto": -nz
     obs = th.randn(8, 4)
     mean, _, _ = model.actor.get_action_dist_params(obs)
@@ -402,8 +440,13 @@ def test_refuses_envs_that_do_not_fit(toy_skill_model, make_skill_model, make_to
     with pytest.raises(HeliosError, match="latent box"):
         HeliosSAC("MlpPolicy", _toy(make_toy_env, other), skill_model=toy_skill_model)
     with pytest.raises(HeliosError, match="norm_obs=False"):
-        HeliosSAC("MlpPolicy", VecNormalize(DummyVecEnv([lambda: _toy(make_toy_env, toy_skill_model)])),
-                  skill_model=toy_skill_model)
+        HeliosSAC(
+            "MlpPolicy", VecNormalize(DummyVecEnv([lambda: _toy(make_toy_env, toy_skill_model)])), skill_model=toy_skill_model
+        )
     # reward-only normalisation is fine
-    HeliosSAC("MlpPolicy", VecNormalize(DummyVecEnv([lambda: _toy(make_toy_env, toy_skill_model)]), norm_obs=False),
-              skill_model=toy_skill_model, **SMALL)
+    HeliosSAC(
+        "MlpPolicy",
+        VecNormalize(DummyVecEnv([lambda: _toy(make_toy_env, toy_skill_model)]), norm_obs=False),
+        skill_model=toy_skill_model,
+        **SMALL,
+    )

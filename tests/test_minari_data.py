@@ -103,8 +103,10 @@ def test_obs_stats():
 
 def _flat_episode(steps: int, obs_dim: int = 3, action_dim: int = 2, seed: int = 0):
     rng = np.random.default_rng(seed)
-    return (rng.normal(size=(steps + 1, obs_dim)).astype(np.float32),
-            rng.uniform(-1, 1, (steps, action_dim)).astype(np.float32))
+    return (
+        rng.normal(size=(steps + 1, obs_dim)).astype(np.float32),
+        rng.uniform(-1, 1, (steps, action_dim)).astype(np.float32),
+    )
 
 
 def test_short_episodes_are_skipped_with_a_warning(make_minari_dataset):

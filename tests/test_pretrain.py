@@ -15,7 +15,12 @@ from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.skills.losses import HALF_LOG_2PI, LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
 from sb3_helios.skills.pretrain import (
-    CONFIG_DIR, METRIC_COLUMNS, PretrainConfig, config_kind, load_config, pretrain,
+    CONFIG_DIR,
+    METRIC_COLUMNS,
+    PretrainConfig,
+    config_kind,
+    load_config,
+    pretrain,
 )
 from sb3_helios.skills.skill_model import SkillModel, gaussian_kl
 
@@ -73,8 +78,7 @@ def test_mixture_kl_is_the_responsibility_weighted_sum():
     torch.testing.assert_close(value, expected)
     # one-hot responsibilities pick a single component's KL
     one_hot = torch.nn.functional.one_hot(torch.tensor([2] * batch), k).float()
-    torch.testing.assert_close(kl_mixture(mu, log_std, means, variances, one_hot),
-                               per_component[:, 2].mean())
+    torch.testing.assert_close(kl_mixture(mu, log_std, means, variances, one_hot), per_component[:, 2].mean())
     # DPM parameters and responsibilities are constants: gradients reach the posterior only
     value.backward()
     assert mu.grad is not None and log_std.grad is not None and mu.grad.abs().sum() > 0
@@ -136,8 +140,12 @@ def test_config_defaults_schedule_and_packaged_files():
     with pytest.raises(HeliosError, match="refit_schedule must be one of"):
         load_config({"dpm": {"refit_schedule": "sometimes"}})
     kitchen = yaml.safe_load((CONFIG_DIR / "kitchen.yml").read_text())
-    assert load_config("kitchen").to_dict() == PretrainConfig.from_dict(
-        {"data": {"obs_dim": 59, "action_dim": 9}, "net": {"obs_features": "kitchen_positions"}}).to_dict()
+    assert (
+        load_config("kitchen").to_dict()
+        == PretrainConfig.from_dict(
+            {"data": {"obs_dim": 59, "action_dim": 9}, "net": {"obs_features": "kitchen_positions"}}
+        ).to_dict()
+    )
     assert load_config("kitchen").net.obs_features == tuple(range(9)) + tuple(range(18, 39))
     assert kitchen["dpm"]["gamma0"] == 5.0
     spirl = load_config("spirl")
@@ -155,8 +163,9 @@ def test_config_defaults_schedule_and_packaged_files():
 
 
 def test_position_only_networks_ignore_velocities_and_round_trip(tmp_path):
-    cfg = load_config({"net": {"obs_features": "kitchen_positions", "hidden_size": 16, "decoder_layers": 1,
-                               "prior_layers": 1}}).net
+    cfg = load_config(
+        {"net": {"obs_features": "kitchen_positions", "hidden_size": 16, "decoder_layers": 1, "prior_layers": 1}}
+    ).net
     model = SkillModel(59, 9, cfg).eval()
     assert model.decoder.net[0].in_features == 30 + cfg.latent_dim and model.prior.net[0].in_features == 30
     obs, z = torch.randn(8, 59), torch.randn(8, cfg.latent_dim)
@@ -191,17 +200,39 @@ def test_config_errors_name_the_valid_keys(tmp_path):
         load_config({"net": {"width": 3}})
     with pytest.raises(HeliosError, match="optim.batch_size=.*wrong type"):
         load_config({"optim": {"batch_size": "big"}})
-    with pytest.raises(HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, kitchen_reference_epochs, spirl"):
+    with pytest.raises(
+        HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, kitchen_reference_epochs, spirl"
+    ):
         load_config(tmp_path / "missing.yml")
 
 
 # --------------------------------------------------------------------------- the loop
 def test_cli_end_to_end_on_kitchen_data(kitchen_dataset, tmp_path, capsys):
     out = tmp_path / "run"
-    cfg = _config(tmp_path, {"plots": {"enabled": True, "tsne_samples": 60}, "dpm": {"samples": "windows"},
-                             "data": {"obs_dim": 59, "action_dim": 9}})
-    code = main(["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--config", str(cfg),
-                 "--epochs", "2", "--seed", "1", "--no-progress"])
+    cfg = _config(
+        tmp_path,
+        {
+            "plots": {"enabled": True, "tsne_samples": 60},
+            "dpm": {"samples": "windows"},
+            "data": {"obs_dim": 59, "action_dim": 9},
+        },
+    )
+    code = main(
+        [
+            "pretrain",
+            "--dataset",
+            str(kitchen_dataset.path),
+            "--out",
+            str(out),
+            "--config",
+            str(cfg),
+            "--epochs",
+            "2",
+            "--seed",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert "skill_model.pt" in capsys.readouterr().out
     rows = _rows(out)
@@ -234,25 +265,77 @@ def test_cli_end_to_end_on_kitchen_data(kitchen_dataset, tmp_path, capsys):
 def test_existing_run_is_refused_without_resume_or_force(synthetic_dataset, tmp_path, capsys):
     out = tmp_path / "run"
     cfg = str(_config(tmp_path))
-    args = ["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", cfg,
-            "--epochs", "1", "--no-progress"]
+    args = [
+        "pretrain",
+        "--dataset",
+        str(synthetic_dataset.path),
+        "--out",
+        str(out),
+        "--config",
+        cfg,
+        "--epochs",
+        "1",
+        "--no-progress",
+    ]
     assert main(args) == 0
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "--resume" in err and "--force" in err and err.count("\n") == 1
     assert main(args + ["--force"]) == 0
-    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(tmp_path / "none"),
-                 "--resume", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "pretrain",
+                "--dataset",
+                str(synthetic_dataset.path),
+                "--out",
+                str(tmp_path / "none"),
+                "--resume",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "nothing to resume" in capsys.readouterr().err
     other = str(_config(tmp_path, {"optim": {"lr": 3e-4}}, "other.yml"))
-    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", other,
-                 "--epochs", "2", "--resume", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "pretrain",
+                "--dataset",
+                str(synthetic_dataset.path),
+                "--out",
+                str(out),
+                "--config",
+                other,
+                "--epochs",
+                "2",
+                "--resume",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "optim.lr" in capsys.readouterr().err
     # --force with a bad config leaves the old run in place
     bad = str(_config(tmp_path, {"optim": {"lr_rate": 1.0}}, "bad.yml"))
-    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", bad,
-                 "--force", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "pretrain",
+                "--dataset",
+                str(synthetic_dataset.path),
+                "--out",
+                str(out),
+                "--config",
+                bad,
+                "--force",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "lr_rate" in capsys.readouterr().err and (out / "skill_model.pt").is_file()
     if not torch.cuda.is_available():
         assert main(args + ["--force", "--device", "cuda"]) == 2
@@ -318,8 +401,20 @@ def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monke
 
     collect = pytest.importorskip("sb3_helios.data.collect")
     monkeypatch.setattr(collect, "ensure_default_dataset", ensure_default_dataset)
-    code = main(["pretrain", "--out", str(tmp_path / "run"), "--config", str(_config(tmp_path)),
-                 "--epochs", "1", "--no-progress", "--threads", "1"])
+    code = main(
+        [
+            "pretrain",
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            str(_config(tmp_path)),
+            "--epochs",
+            "1",
+            "--no-progress",
+            "--threads",
+            "1",
+        ]
+    )
     assert code == 0 and calls == [1]
     assert SkillModel.load(tmp_path / "run" / "skill_model.pt").metadata["dataset_id"] == "tests/synthetic-v0"
 
@@ -328,8 +423,23 @@ def test_cli_without_config_uses_the_kitchen_config(kitchen_dataset, synthetic_d
     # The README's `helios-sb3 pretrain --out runs/prior` must train what the benchmark trains:
     # the kitchen config (positions only), not the generic defaults (all 59 entries).
     out = tmp_path / "run"
-    assert main(["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--epochs", "1",
-                 "--no-progress", "--threads", "1"]) == 0, capsys.readouterr().err
+    assert (
+        main(
+            [
+                "pretrain",
+                "--dataset",
+                str(kitchen_dataset.path),
+                "--out",
+                str(out),
+                "--epochs",
+                "1",
+                "--no-progress",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
     written = yaml.safe_load((out / "config.yml").read_text())
     assert written == load_config("kitchen").to_dict() | {"optim": written["optim"]}
     assert len(written["net"]["obs_features"]) == 30 and SkillModel.load(out / "skill_model.pt").obs_dim == 59
@@ -350,11 +460,28 @@ def test_flat_prior_config_dispatches_to_the_action_prior(kitchen_dataset, tmp_p
     from sb3_helios.baselines import FlatActionPrior
 
     cfg = tmp_path / "flat.yml"
-    cfg.write_text(yaml.safe_dump({"kind": "flat_action_prior", "net": {"hidden_size": 16, "prior_layers": 1},
-                                   "optim": {"batch_size": 32, "steps_per_epoch": 3}}))
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "kind": "flat_action_prior",
+                "net": {"hidden_size": 16, "prior_layers": 1},
+                "optim": {"batch_size": 32, "steps_per_epoch": 3},
+            }
+        )
+    )
     out = tmp_path / "flat"
-    argv = ["pretrain", "--dataset", str(kitchen_dataset.path), "--out", str(out), "--config", str(cfg),
-            "--epochs", "2", "--no-progress"]
+    argv = [
+        "pretrain",
+        "--dataset",
+        str(kitchen_dataset.path),
+        "--out",
+        str(out),
+        "--config",
+        str(cfg),
+        "--epochs",
+        "2",
+        "--no-progress",
+    ]
     assert main(argv) == 0, capsys.readouterr().err
     assert "flat_prior.pt" in capsys.readouterr().out
     prior = FlatActionPrior.load(out / "flat_prior.pt")

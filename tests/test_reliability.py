@@ -89,7 +89,10 @@ def no_gpu() -> bool:
 TRAIN_CASES = {
     "negative seed": (["--seed", "-1"], "--seed must be between 0"),
     "unknown device": (["--device", "gpu"], "unknown --device 'gpu'"),
-    "unknown env kwarg": (["--env-kwargs", "max_episode_steps:30", "episode_steps:30"], "unknown --env-kwargs key(s) ['episode_steps']"),
+    "unknown env kwarg": (
+        ["--env-kwargs", "max_episode_steps:30", "episode_steps:30"],
+        "unknown --env-kwargs key(s) ['episode_steps']",
+    ),
     "negative learning rate": (["-params", *TINY, "learning_rate:-1"], "learning_rate must be a number > 0"),
     "batch_size not a number": (["-params", *TINY, "batch_size:abc"], "batch_size must be a whole number >= 1"),
     "gamma above 1": (["-params", *TINY, "gamma:1.5"], "gamma must be a number in (0, 1]"),
@@ -169,7 +172,7 @@ def test_bad_evaluate_and_bench_input_is_one_line(tmp_path: Path, trained: Path,
 def overwrite_middle(path: Path, count: int = 16) -> None:
     data = bytearray(path.read_bytes())
     middle = len(data) // 2
-    data[middle:middle + count] = bytes((b ^ 0xFF) for b in data[middle:middle + count])
+    data[middle : middle + count] = bytes((b ^ 0xFF) for b in data[middle : middle + count])
     path.write_bytes(bytes(data))
 
 
@@ -183,7 +186,9 @@ def test_a_zip_with_overwritten_bytes_is_refused_by_content(tmp_path: Path, trai
     assert not (tmp_path / "logs").exists()
 
 
-def test_a_truncated_dataset_is_a_one_line_error(tmp_path: Path, synthetic_dataset, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_truncated_dataset_is_a_one_line_error(
+    tmp_path: Path, synthetic_dataset, capsys: pytest.CaptureFixture[str]
+) -> None:
     copy = tmp_path / "ds"
     shutil.copytree(synthetic_dataset.path, copy)
     (h5,) = copy.rglob("*.hdf5")

@@ -102,8 +102,14 @@ def test_position_only_prior_travels_with_the_zip(tmp_path):
     from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 
     th.manual_seed(0)
-    cfg = SkillNetConfig(hidden_size=16, latent_dim=4, horizon=3, decoder_layers=1, prior_layers=1,
-                         obs_features=tuple(range(9)) + tuple(range(18, 39)))
+    cfg = SkillNetConfig(
+        hidden_size=16,
+        latent_dim=4,
+        horizon=3,
+        decoder_layers=1,
+        prior_layers=1,
+        obs_features=tuple(range(9)) + tuple(range(18, 39)),
+    )
     skill_model = SkillModel(59, 9, cfg).eval()
     env = SkillActionWrapper(make_kitchen_env(max_episode_steps=12), skill_model)
     model = HeliosSAC("MlpPolicy", env, skill_model=skill_model, **SMALL)
@@ -116,5 +122,6 @@ def test_position_only_prior_travels_with_the_zip(tmp_path):
     model.save(tmp_path / "m.zip")
     loaded = HeliosSAC.load(tmp_path / "m.zip")
     assert loaded.policy.skill_model.net_config.obs_features == cfg.obs_features
-    np.testing.assert_array_equal(loaded.predict(obs.numpy(), deterministic=True)[0],
-                                  model.predict(obs.numpy(), deterministic=True)[0])
+    np.testing.assert_array_equal(
+        loaded.predict(obs.numpy(), deterministic=True)[0], model.predict(obs.numpy(), deterministic=True)[0]
+    )

@@ -220,7 +220,8 @@ def test_refuses_discrete_actions_and_bad_dict_key(toy_skill_model, tiny_skill_m
 def test_latent_maps_round_trip():
     z = np.array([-3.0, -0.5, 0.0, 0.7, 2.5])
     np.testing.assert_allclose(action_to_latent(latent_to_action(z, 2.0), 2.0), z, atol=1e-5)
-    np.testing.assert_allclose(action_to_latent(latent_to_action(z, 2.0, "identity"), 2.0, "identity"),
-                               np.clip(z, -2, 2), atol=1e-6)
+    np.testing.assert_allclose(
+        action_to_latent(latent_to_action(z, 2.0, "identity"), 2.0, "identity"), np.clip(z, -2, 2), atol=1e-6
+    )
     # a saturated action (|a| == b, as float32 tanh gives) stays finite
     assert np.all(np.isfinite(action_to_latent(np.array([2.0, -2.0]), 2.0)))

@@ -52,15 +52,29 @@ def _trainer(seed: int = 0, kitchen: bool = False, optim: dict | None = None, **
 
     if kitchen:  # the default config's networks and batch on 59-D states and 9-D actions
         rng = np.random.default_rng(seed)
-        episodes = [(np.cumsum(rng.normal(0, 0.05, (41, 59)), 0).astype(np.float32),
-                     np.clip(rng.normal(0, 0.4, (40, 9)), -1, 1).astype(np.float32)) for _ in range(8)]
+        episodes = [
+            (
+                np.cumsum(rng.normal(0, 0.05, (41, 59)), 0).astype(np.float32),
+                np.clip(rng.normal(0, 0.4, (40, 9)), -1, 1).astype(np.float32),
+            )
+            for _ in range(8)
+        ]
         overrides = {"optim": {"steps_per_epoch": 2, **(optim or {})}, "net": dict(net)}
     else:
         episodes = synthetic_episodes(n_episodes=6, length=40)
-        overrides = {"data": {"obs_dim": 6, "action_dim": 2},
-                     "net": {"latent_dim": 3, "horizon": 4, "hidden_size": 32, "decoder_layers": 2,
-                             "prior_layers": 2, "obs_features": None, **net},
-                     "optim": {"batch_size": 16, "steps_per_epoch": 3, **(optim or {})}}
+        overrides = {
+            "data": {"obs_dim": 6, "action_dim": 2},
+            "net": {
+                "latent_dim": 3,
+                "horizon": 4,
+                "hidden_size": 32,
+                "decoder_layers": 2,
+                "prior_layers": 2,
+                "obs_features": None,
+                **net,
+            },
+            "optim": {"batch_size": 16, "steps_per_epoch": 3, **(optim or {})},
+        }
     n = len(episodes)
     eps = Episodes([o for o, _ in episodes], [a for _, a in episodes], list(range(n)), "synthetic")
     cfg = load_config("kitchen", overrides)
@@ -87,8 +101,7 @@ def _run_both(fast, plain, epochs: int = 2) -> tuple[list[float], list[float]]:
         fast_means.append(fast.train_epoch(th.Generator().manual_seed(20 + epoch))["loss"])
         th.manual_seed(10 + epoch)
         gen = th.Generator().manual_seed(20 + epoch)
-        plain_losses.append(float(np.mean([plain_pretrain_step(plain, optimizer, gen)
-                                           for _ in range(plain.steps_per_epoch)])))
+        plain_losses.append(float(np.mean([plain_pretrain_step(plain, optimizer, gen) for _ in range(plain.steps_per_epoch)])))
     return fast_means, plain_losses
 
 
@@ -114,8 +127,11 @@ def test_pretrain_step_matches_the_plain_step(with_dpm):
     _assert_same_state(fast, plain, start)
 
 
-@pytest.mark.parametrize("net", [{}, {"obs_features": None}, {"encoder_uses_states": False, "batch_norm": False}],
-                         ids=["kitchen", "all-features", "actions-only-no-bn"])
+@pytest.mark.parametrize(
+    "net",
+    [{}, {"obs_features": None}, {"encoder_uses_states": False, "batch_norm": False}],
+    ids=["kitchen", "all-features", "actions-only-no-bn"],
+)
 def test_kitchen_sized_step_matches_the_plain_step(net):
     """The default config's sizes (L 10, hidden 128, 5 + 6 layers, batch 128, 30 of 59 features)."""
     fast, plain = _trainer(kitchen=True, **net), _trainer(kitchen=True, **net)
@@ -136,8 +152,11 @@ def test_lstm_encoder_and_weight_decay_match_the_plain_step():
 
 
 @pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
-@pytest.mark.parametrize("net", [{}, {"obs_features": None, "squash_actions": False}, {"batch_norm": False}],
-                         ids=["kitchen", "all-features-unsquashed", "no-bn"])
+@pytest.mark.parametrize(
+    "net",
+    [{}, {"obs_features": None, "squash_actions": False}, {"batch_norm": False}],
+    ids=["kitchen", "all-features-unsquashed", "no-bn"],
+)
 def test_networks_match_their_plain_forward(train, net):
     """encode / decode / reconstruct / prior_params (what training, evaluation and Phase II run)
     against the plain forward passes: the same values and the same gradients."""
@@ -174,8 +193,7 @@ def test_networks_match_their_plain_forward(train, net):
         values = [*enc, rec, dec, *pri]
         loss = sum((v * th.linspace(-1, 1, v.numel()).view_as(v)).sum() for v in values)
         loss.backward()
-        outs.append((values, {k: p.grad for k, p in m.named_parameters()},
-                     {k: b.clone() for k, b in m.named_buffers()}))
+        outs.append((values, {k: p.grad for k, p in m.named_parameters()}, {k: b.clone() for k, b in m.named_buffers()}))
     (values, grads, buffers), (p_values, p_grads, p_buffers) = outs
     for a, b in zip(values, p_values):
         th.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
@@ -227,8 +245,15 @@ def _overlap_model(toy_skill_model, make_toy_env, vec: str = "dummy", seed: int 
         return SkillActionWrapper(TimeLimit(make_toy_env(), 12), toy_skill_model)
 
     env = DummyVecEnv([factory]) if vec == "dummy" else subproc_vec_env([factory], start_method="fork")
-    return HeliosSAC("MlpPolicy", env, skill_model=toy_skill_model, batch_size=16, learning_starts=10,
-                     policy_kwargs=dict(net_arch=[32, 32]), seed=seed)
+    return HeliosSAC(
+        "MlpPolicy",
+        env,
+        skill_model=toy_skill_model,
+        batch_size=16,
+        learning_starts=10,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=seed,
+    )
 
 
 def _updates_at_each_action(model: HeliosSAC) -> list[int]:
@@ -262,7 +287,7 @@ def test_overlapped_actions_lag_the_exact_ones_by_one_update(toy_skill_model, ma
     buf = fast.replay_buffer
     # Stored transitions chain: each next observation is the following observation (within episodes).
     chain = ~buf.dones[: buf.pos - 1, 0].astype(bool)
-    np.testing.assert_array_equal(buf.next_observations[: buf.pos - 1][chain], buf.observations[1: buf.pos][chain])
+    np.testing.assert_array_equal(buf.next_observations[: buf.pos - 1][chain], buf.observations[1 : buf.pos][chain])
 
 
 def test_overlapped_runs_repeat_under_a_seed_and_save_as_plain(toy_skill_model, make_toy_env, tmp_path):
@@ -331,8 +356,16 @@ def test_flat_sac_overlaps_too(make_toy_env):
 
     from sb3_helios.helios_sac.overlap import enable_overlap
 
-    model = enable_overlap(SAC("MlpPolicy", TimeLimit(make_toy_env(), 12), batch_size=16, learning_starts=10,
-                               policy_kwargs=dict(net_arch=[32, 32]), seed=0))
+    model = enable_overlap(
+        SAC(
+            "MlpPolicy",
+            TimeLimit(make_toy_env(), 12),
+            batch_size=16,
+            learning_starts=10,
+            policy_kwargs=dict(net_arch=[32, 32]),
+            seed=0,
+        )
+    )
     seen = _updates_at_each_action(model)
     model.learn(30)
     assert type(model).__name__ == "OverlappedSAC" and model._n_updates == 20

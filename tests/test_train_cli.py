@@ -223,8 +223,9 @@ def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, 
 
 
 @pytest.mark.parametrize("refill", ["warmup", "policy"])
-def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tmp_path: Path, prior: Path,
-                                                                            refill: str) -> None:
+def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(
+    tmp_path: Path, prior: Path, refill: str
+) -> None:
     from sb3_helios.helios_sac import HeliosSAC
 
     assert main(train_args("helios", tmp_path, prior, 60, "--eval-freq", "0")) == 0  # no replay buffer saved
@@ -233,8 +234,10 @@ def test_extending_a_run_without_its_replay_buffer_refills_it_before_training(tm
     # learning_starts:30 env steps = 10 skills; SB3 trains after each skill once num_timesteps > 10.
     assert (before.num_timesteps, before.learning_starts, before._n_updates) == (20, 10, 10)
 
-    assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "120", "--verbose", "0",
-                 "--refill", refill]) == 0
+    assert (
+        main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "120", "--verbose", "0", "--refill", refill])
+        == 0
+    )
     after = HeliosSAC.load(run / f"{ENV}.zip", device="cpu")
     assert after.policy_refill == (refill == "policy")  # which actions refilled it: test_helios_sac.py
     # A warm-up of max(learning_starts, batch_size) = 16 skills refills the empty buffer, so only
@@ -279,7 +282,9 @@ def test_hyperparameter_parsing_and_units() -> None:
 
 def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
     wrong_dims = tmp_path / "wrong.pt"
-    SkillModel(30, 9, SkillNetConfig(hidden_size=8, latent_dim=2, horizon=2, decoder_layers=1, prior_layers=1)).save(wrong_dims)
+    SkillModel(30, 9, SkillNetConfig(hidden_size=8, latent_dim=2, horizon=2, decoder_layers=1, prior_layers=1)).save(
+        wrong_dims
+    )
     not_a_model = tmp_path / "notes.pt"
     not_a_model.write_text("hello")
     bad_conf = tmp_path / "conf.yml"
@@ -298,7 +303,10 @@ def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
         "resume without runs": (base + ["--algo", "sac", "--resume"], "nothing to resume"),
         "-i not a zip": (base + ["--algo", "sac", "-i", str(not_a_model)], "not a Stable-Baselines3 model zip"),
         "missing flat prior": (base + ["--algo", "flat_prior", "-n", "100"], "needs --prior FLAT_PRIOR.pt"),
-        "skill model as flat prior": (base + ["--algo", "flat_prior", "--prior", str(prior), "-n", "100"], "it is a skill model"),
+        "skill model as flat prior": (
+            base + ["--algo", "flat_prior", "--prior", str(prior), "-n", "100"],
+            "it is a skill model",
+        ),
         "bc without dataset": (base + ["--algo", "bc", "-n", "100"], "needs --dataset"),
         "bc key for sac": (base + ["--algo", "sac", "-params", "bc_epochs:3"], "unknown hyperparameter(s) ['bc_epochs']"),
         "prior for sac": (base + ["--algo", "sac", "--prior", str(prior), "-n", "100"], "uses no prior"),

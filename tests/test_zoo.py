@@ -33,7 +33,9 @@ TINY = {"n_timesteps": 30, "policy": "MlpPolicy", "learning_starts": 6, "batch_s
 def prior(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("zoo_prior") / "skill_model.pt"
     torch.manual_seed(0)
-    SkillModel(59, 9, SkillNetConfig(hidden_size=16, latent_dim=4, horizon=HORIZON, decoder_layers=1, prior_layers=1)).save(path)
+    SkillModel(59, 9, SkillNetConfig(hidden_size=16, latent_dim=4, horizon=HORIZON, decoder_layers=1, prior_layers=1)).save(
+        path
+    )
     return path
 
 

@@ -125,7 +125,7 @@ def bc_pretrain_actor(
         order = th.randperm(n, generator=gen).to(device)
         total, count = 0.0, 0
         for start in range(0, n, batch):
-            idx = order[start:start + batch]
+            idx = order[start : start + batch]
             mean, log_std, _ = actor.get_action_dist_params(obs_t[idx])
             if loss == "nll":
                 value = (0.5 * ((u_t[idx] - mean) / log_std.exp()) ** 2 + log_std + 0.5 * math.log(2 * math.pi)).sum(-1).mean()
@@ -183,4 +183,3 @@ def make_bc_model(
         "loss": bc_loss, "loss_history": history,
     }  # fmt: skip
     return model
-

@@ -165,8 +165,12 @@ class FlatActionPrior(nn.Module):
     def load(cls, path: str | os.PathLike, device: str | th.device = "cpu") -> FlatActionPrior:
         """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
         payload = load_artifact(
-            path, ARTIFACT_FORMAT, FORMAT_VERSION, "flat prior",
-            f"pass the {PRIOR_NAME} written by pretrain_flat_prior", title="flat action prior",
+            path,
+            ARTIFACT_FORMAT,
+            FORMAT_VERSION,
+            "flat prior",
+            f"pass the {PRIOR_NAME} written by pretrain_flat_prior",
+            title="flat action prior",
             foreign_hints={SKILL_MODEL_FORMAT: " (it is a skill model: use it with --algo helios/spirl/ssp)"},
         )
         try:
@@ -266,13 +270,14 @@ def evaluate_nll(prior: FlatActionPrior, observations: Any, actions: Any, chunk:
     dev = next(prior.parameters()).device
     total = 0.0
     for i in range(0, len(obs_t), chunk):
-        total += float(-prior.log_prob(obs_t[i:i + chunk].to(dev), act_t[i:i + chunk].to(dev)).sum())
+        total += float(-prior.log_prob(obs_t[i : i + chunk].to(dev), act_t[i : i + chunk].to(dev)).sum())
     prior.train(was_training)
     return total / len(obs_t)
 
 
-def _pairs_to_tensors(observations: Any, actions: Any, obs_dim: int, action_dim: int,
-                      what: str) -> tuple[th.Tensor, th.Tensor]:
+def _pairs_to_tensors(
+    observations: Any, actions: Any, obs_dim: int, action_dim: int, what: str
+) -> tuple[th.Tensor, th.Tensor]:
     """Validated float32 tensors (N, obs_dim), (N, action_dim) of (s, a) pairs with actions in [-1, 1]."""
     obs = np.asarray(observations.cpu() if isinstance(observations, th.Tensor) else observations, dtype=np.float32)
     act = np.asarray(actions.cpu() if isinstance(actions, th.Tensor) else actions, dtype=np.float32)
@@ -426,7 +431,13 @@ class FlatPriorSACPolicy(PriorRegularizedSACPolicy):
         share_features_extractor: bool = False,
     ) -> None:
         super().__init__(
-            observation_space, action_space, lr_schedule, flat_prior_spec, init_actor_from_prior, net_arch, use_sde,
+            observation_space,
+            action_space,
+            lr_schedule,
+            flat_prior_spec,
+            init_actor_from_prior,
+            net_arch,
+            use_sde,
             **sac_policy_kwargs(locals()),
         )
 
@@ -573,8 +584,9 @@ class FlatPriorSAC(PriorRegularizedSAC):
         return [*super()._excluded_save_params(), "_flat_prior"]
 
 
-def make_flat_prior_model(env: GymEnv, prior: FlatActionPrior | str | os.PathLike, policy: str = "MlpPolicy",
-                          **hyperparams: Any) -> FlatPriorSAC:
+def make_flat_prior_model(
+    env: GymEnv, prior: FlatActionPrior | str | os.PathLike, policy: str = "MlpPolicy", **hyperparams: Any
+) -> FlatPriorSAC:
     """A new :class:`FlatPriorSAC` on ``env`` (raw kitchen env) regularised towards ``prior``.
 
     :param hyperparams: FlatPriorSAC / SAC keyword arguments (a ``zoo_configs/flat_prior.yml``

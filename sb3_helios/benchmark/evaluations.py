@@ -120,7 +120,11 @@ class LearningCurveCallback(EvalEnvCallback):
 
     def _on_training_end(self) -> None:
         last = max((r["env_steps"] for r in self.rows), default=-1)
-        if self._env is not None and self.budget is not None and last < self.budget < env_steps_of(self.model) + self.eval_freq:
+        if (
+            self._env is not None
+            and self.budget is not None
+            and last < self.budget < env_steps_of(self.model) + self.eval_freq
+        ):
             self._evaluate(self.budget)  # the final policy (the final zip's), on the grid or between two points
         super()._on_training_end()
 

@@ -63,7 +63,9 @@ def collect_rows(out: Path) -> list[dict[str, Any]]:
     for path in (out / "runs").glob(f"*/seed_*/{RUN_CSV}"):
         rows.extend(read_rows(path))
     order = {m: i for i, m in enumerate(METHODS)}
-    rows.sort(key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"])))
+    rows.sort(
+        key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"]))
+    )
     return rows
 
 
@@ -310,8 +312,14 @@ def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool) 
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
-    paper_text = ("Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
-                  "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. ") if paper_tasks else ""
+    paper_text = (
+        (
+            "Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
+            "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. "
+        )
+        if paper_tasks
+        else ""
+    )
     lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
               f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
@@ -374,7 +382,9 @@ def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]
         if f.max_clusters is not None and f.num_clusters is not None:
             clusters += f" (cap {f.max_clusters})"
         loss = "–" if f.final_loss is None else f"{f.final_loss:.4g}"
-        lines.append(f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{_shown_path(f.path)}`) | {f.epochs or '–'} | {loss} | {clusters} |")
+        lines.append(
+            f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{_shown_path(f.path)}`) | {f.epochs or '–'} | {loss} | {clusters} |"
+        )
     if with_figure:
         lines += ["", "Loss and DPM clusters per epoch (the paper's Fig. 3; the paper reports up to ~12 clusters early, "
                   "settling at 6-8):", "", "![phase 1](phase1/phase1.png)"]  # fmt: skip

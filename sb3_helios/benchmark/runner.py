@@ -104,7 +104,9 @@ def run_learning_benchmark(
     runner = make_backend(backend, **options)  # its options checked too, before anything is written
     config.out.mkdir(parents=True, exist_ok=True)
     check_settings(config.out, config.settings())
-    needs_data = any(METHOD_SPECS[m].needs_dataset for m in config.methods) or any(p not in config.given for p in config.needed)
+    needs_data = any(METHOD_SPECS[m].needs_dataset for m in config.methods) or any(
+        p not in config.given for p in config.needed
+    )
     if needs_data and config.dataset == DEFAULT_DATASET:
         from sb3_helios.data.collect import ensure_default_dataset
 

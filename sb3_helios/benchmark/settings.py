@@ -83,7 +83,9 @@ def parse_method_params(items: Sequence[str] | None, methods: Sequence[str]) -> 
     for item in items or ():
         key, sep, value = str(item).partition(":")
         if not sep or not key:
-            raise HeliosError(f"-params expects [METHOD.]KEY:VALUE pairs (e.g. batch_size:64 or bc.bc_epochs:10); got {item!r}")
+            raise HeliosError(
+                f"-params expects [METHOD.]KEY:VALUE pairs (e.g. batch_size:64 or bc.bc_epochs:10); got {item!r}"
+            )
         method, dot, name = key.strip().rpartition(".")
         if dot and method not in METHODS:
             raise HeliosError(f"-params {key}: unknown method {method!r}; choose one of: {', '.join(METHODS)}")
@@ -332,7 +334,9 @@ def read_settings(out: Path) -> dict[str, Any]:
 def has_results(out: Path) -> bool:
     """Whether the bench folder holds anything made with its recorded settings: a run or a (partial) prior."""
     runs = out / "runs"
-    if runs.is_dir() and (any(runs.glob(f"*/seed_*/{RUN_CSV}")) or any(runs.glob(f"*/seed_*/*/{KITCHEN_ENV_ID}_*/{KITCHEN_ENV_ID}/args.yml"))):
+    if runs.is_dir() and (
+        any(runs.glob(f"*/seed_*/{RUN_CSV}")) or any(runs.glob(f"*/seed_*/*/{KITCHEN_ENV_ID}_*/{KITCHEN_ENV_ID}/args.yml"))
+    ):
         return True
     priors = out / "priors"
     return priors.is_dir() and any(any(priors.glob(f"*/{name}")) for name in ("checkpoint.pt", *set(PRIOR_FILES.values())))

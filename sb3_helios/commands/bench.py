@@ -53,63 +53,129 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), metavar="METHOD",
-                        help=f"methods to run (default all: {' '.join(METHODS)})")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(METHODS),
+        metavar="METHOD",
+        help=f"methods to run (default all: {' '.join(METHODS)})",
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="training seeds (default 0 1 2 3 4)")
-    parser.add_argument("-n", "--n-timesteps", default="1.5e6", metavar="ENV_STEPS", help="env-step budget per run (default 1.5e6)")
-    parser.add_argument("--dataset", default="helios/kitchen-scripted-v2",
-                        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v2, collected if missing)")
+    parser.add_argument(
+        "-n", "--n-timesteps", default="1.5e6", metavar="ENV_STEPS", help="env-step budget per run (default 1.5e6)"
+    )
+    parser.add_argument(
+        "--dataset",
+        default="helios/kitchen-scripted-v2",
+        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v2, collected if missing)",
+    )
     parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="parallel worker processes (default 2); with --backend ray, runs at a time on a local Ray instance")
-    parser.add_argument("--backend", default="local", metavar="{local,ray,slurm}",  # checked by the library
-                        help="where the runs execute: local worker processes (default), Ray tasks, Slurm jobs")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="parallel worker processes (default 2); with --backend ray, runs at a time on a local Ray instance",
+    )
+    parser.add_argument(
+        "--backend",
+        default="local",
+        metavar="{local,ray,slurm}",  # checked by the library
+        help="where the runs execute: local worker processes (default), Ray tasks, Slurm jobs",
+    )
     ray = parser.add_argument_group("--backend ray")
-    ray.add_argument("--ray-address", default=None, help="a running Ray cluster (auto, ray://HOST:10001); default: a local instance")
+    ray.add_argument(
+        "--ray-address", default=None, help="a running Ray cluster (auto, ray://HOST:10001); default: a local instance"
+    )
     ray.add_argument("--ray-num-cpus", type=float, default=None, help="CPUs per run (default 1)")
     ray.add_argument("--ray-num-gpus", type=float, default=None, help="GPUs per run (default 0)")
     slurm = parser.add_argument_group("--backend slurm")
     slurm.add_argument("--slurm-partition", default=None, help="Slurm partition (default: the cluster's)")
-    slurm.add_argument("--slurm-time", type=int, default=None, metavar="MINUTES",
-                       help="time limit per job (default 1440); a run that reaches it is saved and requeued")
+    slurm.add_argument(
+        "--slurm-time",
+        type=int,
+        default=None,
+        metavar="MINUTES",
+        help="time limit per job (default 1440); a run that reaches it is saved and requeued",
+    )
     slurm.add_argument("--slurm-cpus-per-task", type=int, default=None, help="CPUs per job (default 1)")
     slurm.add_argument("--slurm-gpus-per-node", type=int, default=None, help="GPUs per job (default 0)")
     slurm.add_argument("--slurm-mem-gb", type=float, default=None, help="memory per job in GB (default: the cluster's)")
-    slurm.add_argument("--slurm-cluster", default=None, metavar="{slurm,local}",
-                       help="slurm (default) or local: submitit's local executor, the same jobs on this machine")
-    slurm.add_argument("--slurm-max-timeouts", type=int, default=None,
-                       help="requeues of a job that reaches --slurm-time (default 3; preemptions are not counted)")
-    slurm.add_argument("--slurm-params", nargs="+", default=None, metavar="KEY:VALUE",
-                       help="other Slurm parameters of submitit (qos:high account:rl constraint:avx2 ...)")
-    parser.add_argument("--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)")
+    slurm.add_argument(
+        "--slurm-cluster",
+        default=None,
+        metavar="{slurm,local}",
+        help="slurm (default) or local: submitit's local executor, the same jobs on this machine",
+    )
+    slurm.add_argument(
+        "--slurm-max-timeouts",
+        type=int,
+        default=None,
+        help="requeues of a job that reaches --slurm-time (default 3; preemptions are not counted)",
+    )
+    slurm.add_argument(
+        "--slurm-params",
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="other Slurm parameters of submitit (qos:high account:rl constraint:avx2 ...)",
+    )
+    parser.add_argument(
+        "--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)"
+    )
     parser.add_argument(
         "--pretrain-params", nargs="+", default=None, metavar="[PRIOR.]SECTION.KEY:VALUE",
         help="pretraining config overrides for every prior (optim.batch_size:64) or one (helios.dpm.gamma0:2)",
     )  # fmt: skip
-    parser.add_argument("--prior-helios", default=None, metavar="SKILL_MODEL.pt", help="use this helios prior (no pretraining)")
+    parser.add_argument(
+        "--prior-helios", default=None, metavar="SKILL_MODEL.pt", help="use this helios prior (no pretraining)"
+    )
     parser.add_argument("--prior-spirl", default=None, metavar="SKILL_MODEL.pt", help="use this spirl prior (spirl and ssp)")
     parser.add_argument("--prior-flat", default=None, metavar="FLAT_PRIOR.pt", help="use this flat action prior (flat_prior)")
-    parser.add_argument("--eval-freq", type=int, default=25_000, metavar="ENV_STEPS", help="env steps between evaluations (default 25000)")
+    parser.add_argument(
+        "--eval-freq", type=int, default=25_000, metavar="ENV_STEPS", help="env steps between evaluations (default 25000)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation and mode (default 10)")
-    parser.add_argument("--tasks", nargs="+", default=None, help="training tasks (default: microwave kettle 'bottom burner' 'light switch')")
+    parser.add_argument(
+        "--tasks", nargs="+", default=None, help="training tasks (default: microwave kettle 'bottom burner' 'light switch')"
+    )
     parser.add_argument("--eval-tasks", nargs="+", default=None, help="evaluate on these tasks instead (zero-shot transfer)")
-    parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs (default max_episode_steps:280, the env's own and the paper's episode length)")
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="kitchen kwargs (default max_episode_steps:280, the env's own and the paper's episode length)",
+    )
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", default=None, metavar="[METHOD.]KEY:VALUE",
         help="zoo-config overrides for every method (batch_size:64) or one (bc.bc_epochs:10)",
     )  # fmt: skip
-    parser.add_argument("--checkpoint-freq", type=int, default=100_000, metavar="ENV_STEPS",
-                        help="env steps between checkpoints, what an interrupted run resumes from (default 100000)")
-    parser.add_argument("--no-replay-buffer", action="store_true",
-                        help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
-                             "with learning_starts steps before it trains; see --refill)")
-    parser.add_argument("--refill", default="policy", metavar="{policy,warmup}",  # checked by the library
-                        help="an extended run without its replay buffer refills it with the current policy's actions "
-                             "(default) or with a new run's warm-up actions (the prior for the skill methods)")
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=100_000,
+        metavar="ENV_STEPS",
+        help="env steps between checkpoints, what an interrupted run resumes from (default 100000)",
+    )
+    parser.add_argument(
+        "--no-replay-buffer",
+        action="store_true",
+        help="do not save replay buffers with checkpoints (a resumed run refills an empty buffer "
+        "with learning_starts steps before it trains; see --refill)",
+    )
+    parser.add_argument(
+        "--refill",
+        default="policy",
+        metavar="{policy,warmup}",  # checked by the library
+        help="an extended run without its replay buffer refills it with the current policy's actions "
+        "(default) or with a new run's warm-up actions (the prior for the skill methods)",
+    )
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
     parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
-    parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads per worker (default 1; -1: torch's default)")
+    parser.add_argument(
+        "--num-threads", type=int, default=1, help="torch CPU threads per worker (default 1; -1: torch's default)"
+    )
     parser.add_argument("--report-only", action="store_true", help="rebuild the report from the runs on disk; train nothing")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: progress (default 1)")
     return parser

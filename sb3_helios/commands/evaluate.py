@@ -29,18 +29,32 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("model", help="a model zip written by `helios-sb3 train` (<env>.zip, best_model.zip, a checkpoint)")
-    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes (default 10; 0 with --video: video only)")
+    parser.add_argument(
+        "--episodes", type=int, default=10, help="evaluation episodes (default 10; 0 with --video: video only)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
     parser.add_argument("--tasks", nargs="+", default=None, help="kitchen tasks (default: the training run's)")
     mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True, help="mean actions (default)")
+    mode.add_argument(
+        "--deterministic", dest="deterministic", action="store_true", default=True, help="mean actions (default)"
+    )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions from the policy")
-    parser.add_argument("--json", default=None, metavar="OUT.json", help="write the report as JSON (the pie chart goes beside it)")
-    parser.add_argument("--video", default=None, metavar="OUT.mp4", help="render one episode (needs a MuJoCo GL backend: egl / osmesa)")
-    parser.add_argument("--algo", default="auto", metavar="{auto,helios,spirl,ssp,flat_prior,bc,sac}",
-                        help="model kind (default auto: read from the zip)")
+    parser.add_argument(
+        "--json", default=None, metavar="OUT.json", help="write the report as JSON (the pie chart goes beside it)"
+    )
+    parser.add_argument(
+        "--video", default=None, metavar="OUT.mp4", help="render one episode (needs a MuJoCo GL backend: egl / osmesa)"
+    )
+    parser.add_argument(
+        "--algo",
+        default="auto",
+        metavar="{auto,helios,spirl,ssp,flat_prior,bc,sac}",
+        help="model kind (default auto: read from the zip)",
+    )
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    parser.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs, e.g. max_episode_steps:280")
+    parser.add_argument(
+        "--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs, e.g. max_episode_steps:280"
+    )
     parser.add_argument("--no-plot", action="store_true", help="do not write the skill-usage pie chart")
     parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (default 1; -1 keeps torch's default)")
     return parser
@@ -71,7 +85,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         check_output_file(args.json, "--json")
     elif args.episodes > 0 and not args.no_plot and Path(args.model).is_file():
-        check_output_dir(Path(args.model).parent, "the model's folder (where the skill-usage chart goes; or pass --json or --no-plot)")
+        check_output_dir(
+            Path(args.model).parent, "the model's folder (where the skill-usage chart goes; or pass --json or --no-plot)"
+        )
     if args.video is not None:
         check_output_file(args.video, "--video")
     # Check the video writer and find a GL backend before the episodes: no evaluation time is

@@ -23,13 +23,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument(
-        "--dataset", default=None,
+        "--dataset",
+        default=None,
         help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory "
         "(default: the scripted kitchen dataset, collected if missing; on --resume, the run's own)",
     )
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
-        "--config", default=None,
+        "--config",
+        default=None,
         help="a packaged name: kitchen (HELIOS; the default, made for the default data), spirl, "
         "flat_prior (the flat action prior, kind: flat_action_prior); or a YAML file merged onto the "
         "generic defaults (copy zoo_configs/pretrain/kitchen.yml to change the kitchen one). "
@@ -78,8 +80,16 @@ def run(args: argparse.Namespace) -> int:
     if kind == "flat_action_prior":
         return _run_flat_prior(args, dataset)
     model = pretrain(
-        dataset, args.out, config=args.config, epochs=args.epochs, seed=args.seed, device=args.device,
-        resume=args.resume, force=args.force, progress=not args.no_progress, threads=args.threads,
+        dataset,
+        args.out,
+        config=args.config,
+        epochs=args.epochs,
+        seed=args.seed,
+        device=args.device,
+        resume=args.resume,
+        force=args.force,
+        progress=not args.no_progress,
+        threads=args.threads,
     )
     print(
         f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} "
@@ -107,7 +117,6 @@ def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
         raise HeliosError(f"output path {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     from sb3_helios.common.validate import check_device, dataset_read_errors
-
     from sb3_helios.data.minari_data import load_episodes
 
     device = check_device(args.device, allow_auto=False)
@@ -118,6 +127,8 @@ def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
         device=device, force=args.force, threads=args.threads,
     )  # fmt: skip
     last = prior.metadata["metrics"][-1]
-    print(f"flat action prior (NLL {last['nll']:.3f}, validation {last['val_nll']:.3f} nats per step) "
-          f"written to {out / PRIOR_NAME}")
+    print(
+        f"flat action prior (NLL {last['nll']:.3f}, validation {last['val_nll']:.3f} nats per step) "
+        f"written to {out / PRIOR_NAME}"
+    )
     return 0

@@ -43,8 +43,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     # Checked by the library (one-line HeliosError listing the valid ones), not by argparse choices.
-    parser.add_argument("--algo", required=True, metavar="{helios,spirl,ssp,flat_prior,bc,sac}",
-                        help="method: helios, spirl, ssp (skill space) or flat_prior, bc, sac (flat)")
+    parser.add_argument(
+        "--algo",
+        required=True,
+        metavar="{helios,spirl,ssp,flat_prior,bc,sac}",
+        help="method: helios, spirl, ssp (skill space) or flat_prior, bc, sac (flat)",
+    )
     parser.add_argument("--env", default="FrankaKitchen-v1", help="environment id (default FrankaKitchen-v1)")
     parser.add_argument(
         "--prior", default=None,
@@ -56,31 +60,46 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="budget in ENV steps (default: n_timesteps of the config); divided by the skill horizon L",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: drawn and saved in args.yml)")
-    parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter YAML keyed by env id (default zoo_configs/<algo>.yml)")
+    parser.add_argument(
+        "-conf", "--conf-file", default=None, help="hyperparameter YAML keyed by env id (default zoo_configs/<algo>.yml)"
+    )
     parser.add_argument(
         "--eval-freq", type=int, default=None, metavar="ENV_STEPS",
         help="evaluate every this many ENV steps (default 25000; <= 0 disables)",
     )  # fmt: skip
     parser.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation, deterministic (default 5)")
-    parser.add_argument("--save-freq", type=int, default=None, metavar="ENV_STEPS", help="checkpoint every this many ENV steps (default: off)")
+    parser.add_argument(
+        "--save-freq", type=int, default=None, metavar="ENV_STEPS", help="checkpoint every this many ENV steps (default: off)"
+    )
     parser.add_argument("-f", "--log-folder", default="logs", help="root of the run folders (default logs)")
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE",
         help="override config entries, e.g. -params learning_starts:1000 batch_size:64",
     )  # fmt: skip
     parser.add_argument("-P", "--progress", action="store_true", help="show a progress bar (tqdm + rich)")
-    parser.add_argument("-i", "--trained-agent", default=None, help="continue training this zip for -n more env steps, in a new run folder")
+    parser.add_argument(
+        "-i", "--trained-agent", default=None, help="continue training this zip for -n more env steps, in a new run folder"
+    )
     parser.add_argument("--device", default="auto", help="torch device for the agent: auto, cpu, cuda (default auto)")
     parser.add_argument(
         "--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
         help="kitchen kwargs, e.g. max_episode_steps:280 terminate_on_tasks_completed:False",
     )  # fmt: skip
-    parser.add_argument("--tasks", nargs="+", default=None, help="kitchen tasks (default: microwave kettle 'bottom burner' 'light switch')")
-    parser.add_argument("--overlap", action="store_true",
-                        help="step the env in a worker process while the gradient step runs (the policy that picks "
-                             "each rollout's first action lags one update; pays only with a free core; docs/design.md)")
-    parser.add_argument("--save-replay-buffer", action="store_true", help="save the replay buffer with checkpoints and the final model "
-                        "(an interrupted run, Ctrl-C or SIGTERM, always saves it with its zip)")
+    parser.add_argument(
+        "--tasks", nargs="+", default=None, help="kitchen tasks (default: microwave kettle 'bottom burner' 'light switch')"
+    )
+    parser.add_argument(
+        "--overlap",
+        action="store_true",
+        help="step the env in a worker process while the gradient step runs (the policy that picks "
+        "each rollout's first action lags one update; pays only with a free core; docs/design.md)",
+    )
+    parser.add_argument(
+        "--save-replay-buffer",
+        action="store_true",
+        help="save the replay buffer with checkpoints and the final model "
+        "(an interrupted run, Ctrl-C or SIGTERM, always saves it with its zip)",
+    )
     parser.add_argument(
         "--resume", action="store_true",
         help="continue the latest <env>_<N> run of --algo from its newest checkpoint (and replay buffer) to its budget; "

@@ -211,9 +211,7 @@ def _copy_goal(goal: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.array(v, dtype=np.float64, copy=True) for k, v in goal.items()}
 
 
-def play_episode(
-    env: gym.Env, index: int, seed: int, config: PlayConfig, chain: Sequence[str] | None = None
-) -> EpisodeResult:
+def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain: Sequence[str] | None = None) -> EpisodeResult:
     """Generate one play episode in ``env`` (made by :func:`make_play_env`).
 
     :param index: the episode's index (its Minari id).
@@ -346,9 +344,7 @@ def _worker_run(job: tuple[int, int]) -> EpisodeResult:
     return play_episode(_WORKER_ENV, index, seed, _WORKER_CONFIG)
 
 
-def generate_episodes(
-    episodes: int, seed: int, config: PlayConfig, workers: int = 1
-) -> Iterator[EpisodeResult]:
+def generate_episodes(episodes: int, seed: int, config: PlayConfig, workers: int = 1) -> Iterator[EpisodeResult]:
     """Yield ``episodes`` play episodes in index order; the result does not depend on ``workers``."""
     jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
     if workers <= 1:

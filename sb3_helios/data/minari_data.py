@@ -115,7 +115,9 @@ def _flat_array(values: Any, obs_key: str | None, what: str, episode_id: int) ->
             )
         values = values[obs_key]
         if isinstance(values, dict):
-            raise HeliosError(f"episode {episode_id}: {what}[{obs_key!r}] is a nested dict; set data.obs_key to a vector entry")
+            raise HeliosError(
+                f"episode {episode_id}: {what}[{obs_key!r}] is a nested dict; set data.obs_key to a vector entry"
+            )
     array = np.asarray(values)
     if array.ndim == 1:
         array = array[:, None]
@@ -189,9 +191,7 @@ def load_episodes(
     return episodes
 
 
-def split_episodes(
-    episodes: Episodes, val_fraction: float = 0.01, seed: int = 0
-) -> tuple[Episodes, Episodes]:
+def split_episodes(episodes: Episodes, val_fraction: float = 0.01, seed: int = 0) -> tuple[Episodes, Episodes]:
     """Split by episode into (train, validation); at least one validation episode when >= 2.
 
     The split is a seeded permutation, independent of the training seed.

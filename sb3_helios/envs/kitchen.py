@@ -41,9 +41,7 @@ def validate_tasks(tasks: Sequence[str]) -> list[str]:
     tasks = [str(t) for t in tasks]
     unknown = [t for t in tasks if t not in KITCHEN_TASKS]
     if unknown:
-        raise HeliosError(
-            f"unknown kitchen task(s) {unknown}; valid tasks are: {', '.join(KITCHEN_TASKS)}"
-        )
+        raise HeliosError(f"unknown kitchen task(s) {unknown}; valid tasks are: {', '.join(KITCHEN_TASKS)}")
     if len(set(tasks)) != len(tasks):
         raise HeliosError(f"task list {tasks} names a task twice")
     if not tasks:
@@ -63,9 +61,7 @@ class KitchenObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs
         gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Dict) or key not in space.spaces:
-            raise HeliosError(
-                f"KitchenObservation needs a Dict observation space with key {key!r}; got {space}"
-            )
+            raise HeliosError(f"KitchenObservation needs a Dict observation space with key {key!r}; got {space}")
         inner = space[key]
         self.key = key
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=inner.shape, dtype=np.float32)

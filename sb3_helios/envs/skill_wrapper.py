@@ -94,8 +94,12 @@ class SkillActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ) -> None:
         # Recorded so that gymnasium can rebuild the wrapper stack from env.spec.
         gym.utils.RecordConstructorArgs.__init__(
-            self, skill_model=skill_model, latent_bound=latent_bound, obs_key=obs_key,
-            latent_map=latent_map, return_actions=return_actions,
+            self,
+            skill_model=skill_model,
+            latent_bound=latent_bound,
+            obs_key=obs_key,
+            latent_map=latent_map,
+            return_actions=return_actions,
         )
         gym.Wrapper.__init__(self, env)
         if not isinstance(skill_model, SkillModel):

@@ -37,8 +37,13 @@ class SkillReplayBuffer(ReplayBuffer):
         gamma: float = 0.99,
     ) -> None:
         super().__init__(
-            buffer_size, observation_space, action_space, device, n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage, handle_timeout_termination=handle_timeout_termination,
+            buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
         )
         if isinstance(observation_space, spaces.Dict):
             raise HeliosError("SkillReplayBuffer stores flat observations; the skill wrapper's observation is a flat Box")

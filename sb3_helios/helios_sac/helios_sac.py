@@ -132,9 +132,7 @@ class HeliosSAC(PriorRegularizedSAC):
         if self.env is not None:
             self._check_env()
         if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
-            raise HeliosError(
-                "the skill prior normalises observations itself; use VecNormalize(norm_obs=False) (reward only)"
-            )
+            raise HeliosError("the skill prior normalises observations itself; use VecNormalize(norm_obs=False) (reward only)")
         if self.replay_buffer_class is None:
             self.replay_buffer_class = SkillReplayBuffer
         elif not issubclass(self.replay_buffer_class, SkillReplayBuffer):

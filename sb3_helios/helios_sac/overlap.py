@@ -126,8 +126,16 @@ class OverlapCollectionMixin(ABC):  # ABC like BaseAlgorithm: a built model's cl
             return ahead
         return super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
 
-    def collect_rollouts(self, env: VecEnv, callback: Any, train_freq: Any, replay_buffer: Any,
-                         action_noise: Any = None, learning_starts: int = 0, log_interval: int | None = None) -> Any:
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: Any,
+        train_freq: Any,
+        replay_buffer: Any,
+        action_noise: Any = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> Any:
         rollout = super().collect_rollouts(  # type: ignore[misc]
             env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
         )
@@ -151,8 +159,9 @@ def overlapped(cls: type[BaseAlgorithm]) -> type[BaseAlgorithm]:
     if issubclass(cls, OverlapCollectionMixin):
         return cls
     if cls not in _OVERLAPPED:
-        _OVERLAPPED[cls] = type(f"Overlapped{cls.__name__}", (OverlapCollectionMixin, cls),
-                                {"__module__": cls.__module__, "__doc__": cls.__doc__})
+        _OVERLAPPED[cls] = type(
+            f"Overlapped{cls.__name__}", (OverlapCollectionMixin, cls), {"__module__": cls.__module__, "__doc__": cls.__doc__}
+        )
     return _OVERLAPPED[cls]
 
 

@@ -41,9 +41,7 @@ class LeakyReLU02(nn.LeakyReLU):
         super().__init__(negative_slope, inplace)
 
 
-def analytic_kl(
-    mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor, prior_log_std: th.Tensor
-) -> th.Tensor:
+def analytic_kl(mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor, prior_log_std: th.Tensor) -> th.Tensor:
     """KL(N(mean, std) || N(prior_mean, prior_std)) of diagonal Gaussians, summed over the last dim."""
     return gaussian_kl(mean, log_std, prior_mean, prior_log_std).sum(dim=-1)
 
@@ -88,8 +86,16 @@ def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None, actor_sou
 
 #: The SACPolicy arguments a prior-regularised policy passes on unchanged.
 _SAC_POLICY_ARGS = (
-    "activation_fn", "log_std_init", "use_expln", "clip_mean", "features_extractor_class",
-    "features_extractor_kwargs", "normalize_images", "optimizer_class", "optimizer_kwargs", "n_critics",
+    "activation_fn",
+    "log_std_init",
+    "use_expln",
+    "clip_mean",
+    "features_extractor_class",
+    "features_extractor_kwargs",
+    "normalize_images",
+    "optimizer_class",
+    "optimizer_kwargs",
+    "n_critics",
     "share_features_extractor",
 )
 
@@ -147,8 +153,12 @@ class SkillPriorActor(Actor):
     ) -> None:
         # Actor.__init__ would build SB3's MLP head; the prior copy replaces it.
         BasePolicy.__init__(
-            self, observation_space, action_space, features_extractor=features_extractor,
-            normalize_images=normalize_images, squash_output=True,
+            self,
+            observation_space,
+            action_space,
+            features_extractor=features_extractor,
+            normalize_images=normalize_images,
+            squash_output=True,
         )
         self.use_sde = False
         self.sde_features_extractor = None
@@ -233,7 +243,11 @@ class PriorRegularizedSACPolicy(SACPolicy):
         setattr(self, self.spec_name, prior_spec)
         self.init_actor_from_prior = bool(init_actor_from_prior)
         super().__init__(
-            observation_space, action_space, lr_schedule, net_arch=dict(pi=[], qf=critic_arch), use_sde=use_sde,
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=dict(pi=[], qf=critic_arch),
+            use_sde=use_sde,
             **sac_kwargs,
         )
 
@@ -269,8 +283,12 @@ class PriorRegularizedSACPolicy(SACPolicy):
                 "keep the default features extractor (FlattenExtractor)"
             )
         return SkillPriorActor(
-            self.observation_space, self.action_space, self._make_actor_network(), actor_kwargs["features_extractor"],
-            actor_kwargs["features_dim"], normalize_images=self.normalize_images,
+            self.observation_space,
+            self.action_space,
+            self._make_actor_network(),
+            actor_kwargs["features_extractor"],
+            actor_kwargs["features_dim"],
+            normalize_images=self.normalize_images,
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -348,7 +366,13 @@ class HeliosSACPolicy(PriorRegularizedSACPolicy):
         share_features_extractor: bool = False,
     ) -> None:
         super().__init__(
-            observation_space, action_space, lr_schedule, skill_model_spec, init_actor_from_prior, net_arch, use_sde,
+            observation_space,
+            action_space,
+            lr_schedule,
+            skill_model_spec,
+            init_actor_from_prior,
+            net_arch,
+            use_sde,
             **sac_policy_kwargs(locals()),
         )
 
@@ -370,8 +394,13 @@ class HeliosSACPolicy(PriorRegularizedSACPolicy):
     def _make_actor_network(self) -> SkillPrior:
         cfg = self.skill_model.net_config
         return SkillPrior(
-            self.skill_model.obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
-            cfg.log_std_bounds, cfg.obs_features,
+            self.skill_model.obs_dim,
+            cfg.latent_dim,
+            cfg.hidden_size,
+            cfg.prior_layers,
+            cfg.batch_norm,
+            cfg.log_std_bounds,
+            cfg.obs_features,
         )
 
     def _prior_network(self, prior: nn.Module) -> SkillPrior:

@@ -112,7 +112,9 @@ class PriorRegularizedSAC(SAC):
         if use_sde:
             raise HeliosError(f"{type(self).__name__} does not support gSDE (use_sde=True): its actor is the prior's Gaussian")
         if n_steps != 1:
-            raise HeliosError(f"{type(self).__name__} does not combine n-step returns (n_steps > 1) with its transitions; use n_steps=1")
+            raise HeliosError(
+                f"{type(self).__name__} does not combine n-step returns (n_steps > 1) with its transitions; use n_steps=1"
+            )
         self.target_divergence = float(target_divergence)
         self.kl_estimator = kl_estimator
         self.n_kl_samples = int(n_kl_samples)
@@ -129,19 +131,37 @@ class PriorRegularizedSAC(SAC):
         policy_kwargs = dict(policy_kwargs or {})
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
         super().__init__(
-            policy, env, learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
-            batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
-            action_noise=action_noise, replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs, optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps, ent_coef=ent_coef, target_update_interval=target_update_interval,
-            target_entropy=target_entropy, use_sde=use_sde, sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
-            device=device, _init_setup_model=False,
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
         )
         if _init_setup_model:
             self._setup_model()
-
 
     def _setup_model(self) -> None:
         """SAC's setup, with the temperature aiming at the divergence delta (``regularization="prior"``)."""
@@ -165,8 +185,7 @@ class PriorRegularizedSAC(SAC):
         prior_mean, prior_log_std = self.policy.prior_params(obs)
         return actions, self._divergence(mean, log_std, prior_mean, prior_log_std)
 
-    def _divergence(self, mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor,
-                    prior_log_std: th.Tensor) -> th.Tensor:
+    def _divergence(self, mean: th.Tensor, log_std: th.Tensor, prior_mean: th.Tensor, prior_log_std: th.Tensor) -> th.Tensor:
         """D = KL(pi || prior) per state (the configured estimator), clamped to +-100, as a column."""
         if self.kl_estimator == "analytic":
             divergence = analytic_kl(mean, log_std, prior_mean, prior_log_std)
@@ -174,9 +193,7 @@ class PriorRegularizedSAC(SAC):
             divergence = monte_carlo_kl(mean, log_std, prior_mean, prior_log_std, self.n_kl_samples)
         return divergence.clamp(-MAX_DIVERGENCE, MAX_DIVERGENCE).reshape(-1, 1)
 
-    def _regularized_actions(
-        self, obs: th.Tensor, next_obs: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    def _regularized_actions(self, obs: th.Tensor, next_obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """:meth:`_actions_and_regularizer` of ``obs`` (with gradients) and of ``next_obs`` (without).
 
         The same values, and the same draws in the same order, as two calls; the frozen prior
@@ -230,9 +247,7 @@ class PriorRegularizedSAC(SAC):
 
             # 2. The swap: reg(s) is D(s) = KL(pi || prior) (or SAC's log pi for "entropy"); it
             #    stands where SAC has log pi in the temperature, critic-target and actor losses.
-            actions_pi, reg, next_actions, next_reg = self._regularized_actions(
-                data.observations, data.next_observations
-            )
+            actions_pi, reg, next_actions, next_reg = self._regularized_actions(data.observations, data.next_observations)
             step_logs = [reg.detach().mean()]
 
             # 3. Temperature: -log_alpha * (reg + target_entropy), target_entropy = -delta for the prior.
@@ -355,8 +370,9 @@ class PriorRegularizedSAC(SAC):
             callbacks = [ConvertCallback(callback)]
 
         def has_stats(cbs: list[BaseCallback]) -> bool:
-            return any(isinstance(c, SkillStatsCallback) or (isinstance(c, CallbackList) and has_stats(c.callbacks))
-                       for c in cbs)
+            return any(
+                isinstance(c, SkillStatsCallback) or (isinstance(c, CallbackList) and has_stats(c.callbacks)) for c in cbs
+            )
 
         if not has_stats(callbacks):
             callbacks.insert(0, SkillStatsCallback(stats_window_size=self._stats_window_size))

@@ -226,45 +226,63 @@ class DirichletProcessMixture:
         """Change constructor arguments (e.g. ``sF`` between refits, as the reference does)."""
         for name, value in params.items():
             if name not in self._PARAM_NAMES:
-                raise HeliosError(f"DirichletProcessMixture has no parameter {name!r}; "
-                                  f"valid: {', '.join(self._PARAM_NAMES)}")
+                raise HeliosError(f"DirichletProcessMixture has no parameter {name!r}; valid: {', '.join(self._PARAM_NAMES)}")
             setattr(self, name, value)
         self._check_params()
         return self
 
     def _check_params(self) -> None:
         def bad(name: str, rule: str) -> HeliosError:
-            return HeliosError(f"DirichletProcessMixture: {name}={getattr(self, name)!r} must be "
-                               f"{rule}")
+            return HeliosError(f"DirichletProcessMixture: {name}={getattr(self, name)!r} must be {rule}")
 
         for name in ("gamma0", "sF", "kappa", "delete_max_frac"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(v) or v <= 0:
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float, np.integer, np.floating))
+                or not math.isfinite(v)
+                or v <= 0
+            ):
                 raise bad(name, "a finite number > 0")
         v = self.component_margin
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(v) or v < 0:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v) or v < 0:
             raise bad("component_margin", "a finite number >= 0 (nats per datum)")
         v = self.merge_margin
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating))
-                              or not math.isfinite(v) or not 0 <= v <= self.component_margin):
+        if v is not None and (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float, np.integer, np.floating))
+            or not math.isfinite(v)
+            or not 0 <= v <= self.component_margin
+        ):
             raise bad("merge_margin", "None or a finite number between 0 and component_margin (nats per datum)")
-        for name, low in (("n_laps", 1), ("batch_size", 1), ("max_components", 1),
-                          ("birth_max_per_lap", 0), ("birth_n_new", 2), ("min_birth_atoms", 2),
-                          ("birth_max_atoms", 2), ("birth_refine_passes", 1),
-                          ("merge_max_pairs", 0), ("delete_max_per_lap", 0), ("n_batches", 1)):
+        for name, low in (
+            ("n_laps", 1),
+            ("batch_size", 1),
+            ("max_components", 1),
+            ("birth_max_per_lap", 0),
+            ("birth_n_new", 2),
+            ("min_birth_atoms", 2),
+            ("birth_max_atoms", 2),
+            ("birth_refine_passes", 1),
+            ("merge_max_pairs", 0),
+            ("delete_max_per_lap", 0),
+            ("n_batches", 1),
+        ):
             v = getattr(self, name)
             if name == "n_batches" and v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise bad(name, f"an integer >= {low}")
-        if self.nu is not None and (isinstance(self.nu, bool) or not isinstance(
-                self.nu, (int, float, np.integer, np.floating)) or not math.isfinite(self.nu)):
+        if self.nu is not None and (
+            isinstance(self.nu, bool)
+            or not isinstance(self.nu, (int, float, np.integer, np.floating))
+            or not math.isfinite(self.nu)
+        ):
             raise bad("nu", "None or a finite number (values below D + 2 are raised to D + 2)")
         if self.random_state is not None and (
             not isinstance(self.random_state, (int, np.integer))
-            or isinstance(self.random_state, bool) or self.random_state < 0
+            or isinstance(self.random_state, bool)
+            or self.random_state < 0
         ):
             raise bad("random_state", "None or a non-negative integer")
 
@@ -273,37 +291,42 @@ class DirichletProcessMixture:
         try:
             X = np.asarray(X, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise HeliosError(f"DirichletProcessMixture.{what}: X must be a numeric 2-D array "
-                              f"(n_samples, n_features): {exc}") from None
+            raise HeliosError(
+                f"DirichletProcessMixture.{what}: X must be a numeric 2-D array (n_samples, n_features): {exc}"
+            ) from None
         if X.ndim != 2:
-            raise HeliosError(f"DirichletProcessMixture.{what}: X must be 2-D (n_samples, "
-                              f"n_features), got shape {X.shape}; reshape it first")
+            raise HeliosError(
+                f"DirichletProcessMixture.{what}: X must be 2-D (n_samples, n_features), got shape {X.shape}; reshape it first"
+            )
         if X.shape[1] < 1:
-            raise HeliosError(f"DirichletProcessMixture.{what}: X has no features "
-                              f"(shape {X.shape}); pass at least one column")
+            raise HeliosError(f"DirichletProcessMixture.{what}: X has no features (shape {X.shape}); pass at least one column")
         if not np.isfinite(X).all():
             bad = int((~np.isfinite(X)).any(1).sum())
-            raise HeliosError(f"DirichletProcessMixture.{what}: X contains NaN or inf in {bad} "
-                              "row(s); drop or fix those rows first")
+            raise HeliosError(
+                f"DirichletProcessMixture.{what}: X contains NaN or inf in {bad} row(s); drop or fix those rows first"
+            )
         if fitting:
             need = max(2, self.n_batches or 1)
             if X.shape[0] < need:
-                raise HeliosError(f"DirichletProcessMixture.{what}: got {X.shape[0]} point(s), "
-                                  f"need at least {need} (2, and one per batch: n_batches="
-                                  f"{self.n_batches})")
+                raise HeliosError(
+                    f"DirichletProcessMixture.{what}: got {X.shape[0]} point(s), "
+                    f"need at least {need} (2, and one per batch: n_batches="
+                    f"{self.n_batches})"
+                )
         if check_dim and X.shape[1] != self.n_features_in_:
-            raise HeliosError(f"DirichletProcessMixture.{what}: X has {X.shape[1]} features but "
-                              f"the mixture was fitted on {self.n_features_in_}; pass "
-                              f"{self.n_features_in_}-feature rows (another dimension needs a new "
-                              "DirichletProcessMixture)")
+            raise HeliosError(
+                f"DirichletProcessMixture.{what}: X has {X.shape[1]} features but "
+                f"the mixture was fitted on {self.n_features_in_}; pass "
+                f"{self.n_features_in_}-feature rows (another dimension needs a new "
+                "DirichletProcessMixture)"
+            )
         if X.shape[0] == 0:
             raise HeliosError(f"DirichletProcessMixture.{what}: X is empty")
         return X
 
     def _check_fitted(self, what: str) -> None:
         if not self._fitted:
-            raise HeliosError(f"DirichletProcessMixture.{what}: the mixture is not fitted yet; "
-                              "call fit(X) first")
+            raise HeliosError(f"DirichletProcessMixture.{what}: the mixture is not fitted yet; call fit(X) first")
 
     # ------------------------------------------------------------------ model maths
     def _prior(self, D: int) -> tuple[float, np.ndarray, float, float]:
@@ -342,14 +365,17 @@ class DirichletProcessMixture:
         out[order] = elogv + np.concatenate([[0.0], np.cumsum(elog1mv)[:-1]])
         return out
 
-    def _elbo(self, N: np.ndarray, S1: np.ndarray, S2: np.ndarray, H: np.ndarray,
-              order: np.ndarray) -> float:
+    def _elbo(self, N: np.ndarray, S1: np.ndarray, S2: np.ndarray, H: np.ndarray, order: np.ndarray) -> float:
         """Exact ELBO of q(z) (via its statistics) with the optimal global q(v), q(mu, lam)."""
         a0, b0, k0, _ = self._p
         D = S1.shape[1]
         post = self._posterior(N, S1, S2)
-        obs = (D * (gammaln(post.a) - gammaln(a0)) + a0 * np.log(b0).sum()
-               - post.a * np.log(post.b).sum(1) + 0.5 * D * (np.log(k0) - np.log(post.kappa)))
+        obs = (
+            D * (gammaln(post.a) - gammaln(a0))
+            + a0 * np.log(b0).sum()
+            - post.a * np.log(post.b).sum(1)
+            + 0.5 * D * (np.log(k0) - np.log(post.kappa))
+        )
         eta1, eta0 = self._sticks(N, order)
         # log B(1, g)^-1 - log B(eta1, eta0)^-1, the Beta marginal of the stick counts
         alloc = math.log(self.gamma0) - (gammaln(eta1 + eta0) - gammaln(eta1) - gammaln(eta0))
@@ -364,8 +390,7 @@ class DirichletProcessMixture:
         D = XX.shape[1] // 2
         elam = post.a[:, None] / post.b
         elog_lam = digamma(post.a)[:, None] - np.log(post.b)
-        const = (0.5 * elog_lam.sum(1) - 0.5 * D * _LOG_2PI
-                 - 0.5 * ((post.m * post.m * elam).sum(1) + D / post.kappa) + elogpi)
+        const = 0.5 * elog_lam.sum(1) - 0.5 * D * _LOG_2PI - 0.5 * ((post.m * post.m * elam).sum(1) + D / post.kappa) + elogpi
         W = np.ascontiguousarray(np.concatenate([post.m * elam, -0.5 * elam], 1).T)
         L = np.ascontiguousarray((XX @ W).T)
         L += const[:, None]
@@ -378,8 +403,7 @@ class DirichletProcessMixture:
         lse = mx + np.log(np.exp(L - mx).sum(0))
         return lse, L - lse
 
-    def _local(self, XX: np.ndarray, post: _Posterior, elogpi: np.ndarray,
-               pairs: np.ndarray | None = None):
+    def _local(self, XX: np.ndarray, post: _Posterior, elogpi: np.ndarray, pairs: np.ndarray | None = None):
         """Local step on one batch: statistics, entropies (and merge-pair entropies), labels."""
         D = XX.shape[1] // 2
         L = self._log_joint(XX, post, elogpi)
@@ -403,22 +427,25 @@ class DirichletProcessMixture:
         sl = slice(self._bounds[b], self._bounds[b + 1])
         return self._XX[sl], sl
 
-    def _full_pass(self, post: _Posterior, elogpi: np.ndarray, ids: np.ndarray,
-                   order: np.ndarray) -> _Fit:
+    def _full_pass(self, post: _Posterior, elogpi: np.ndarray, ids: np.ndarray, order: np.ndarray) -> _Fit:
         """Local step on every batch with fixed global parameters, then a fresh cache."""
         B, K, D, n = len(self._bounds) - 1, len(ids), self._D, self._XX.shape[0]
-        fit = _Fit(N=np.zeros((B, K)), S1=np.zeros((B, K, D)), S2=np.zeros((B, K, D)),
-                   H=np.zeros((B, K)), labels=np.zeros(n, dtype=np.int64),
-                   order=order.copy(), ids=ids.copy())
+        fit = _Fit(
+            N=np.zeros((B, K)),
+            S1=np.zeros((B, K, D)),
+            S2=np.zeros((B, K, D)),
+            H=np.zeros((B, K)),
+            labels=np.zeros(n, dtype=np.int64),
+            order=order.copy(),
+            ids=ids.copy(),
+        )
         for b in range(B):
             XXb, sl = self._batch(b)
-            fit.N[b], fit.S1[b], fit.S2[b], fit.H[b], _, fit.labels[sl] = self._local(
-                XXb, post, elogpi)
+            fit.N[b], fit.S1[b], fit.S2[b], fit.H[b], _, fit.labels[sl] = self._local(XXb, post, elogpi)
         fit.elbo = self._elbo(*fit.totals(), fit.order)
         return fit
 
-    def _sweep(self, fit: _Fit, pairs: np.ndarray | None = None,
-               history: list[float] | None = None) -> np.ndarray | None:
+    def _sweep(self, fit: _Fit, pairs: np.ndarray | None = None, history: list[float] | None = None) -> np.ndarray | None:
         """One memoized lap: per batch, local step then global step from the summed stats.
 
         Each batch update is coordinate ascent on the full ELBO, so it never decreases.
@@ -432,7 +459,8 @@ class DirichletProcessMixture:
             elogpi = self._elogpi(N, fit.order)
             XXb, sl = self._batch(b)
             fit.N[b], fit.S1[b], fit.S2[b], fit.H[b], Hp, fit.labels[sl] = self._local(
-                XXb, post, elogpi, pairs if Hp_tot is not None else None)
+                XXb, post, elogpi, pairs if Hp_tot is not None else None
+            )
             if Hp_tot is not None:
                 Hp_tot[b] = Hp
             fit.elbo = self._elbo(*fit.totals(), fit.order)
@@ -444,22 +472,23 @@ class DirichletProcessMixture:
         return np.argsort(-N, kind="stable")
 
     # ------------------------------------------------------------------ moves
-    def _fresh_fit(self, Xs: np.ndarray, X2s: np.ndarray, XXs: np.ndarray, k: int,
-                   rng: np.random.Generator):
+    def _fresh_fit(self, Xs: np.ndarray, X2s: np.ndarray, XXs: np.ndarray, k: int, rng: np.random.Generator):
         """k-means++ / Lloyd, then VB: statistics of a fresh k-component mixture, or None."""
         n = Xs.shape[0]
         centres = _kmeans_pp(Xs, k, rng)
         for _ in range(5):
-            d2 = (X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres ** 2).sum(1))
+            d2 = X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres**2).sum(1)
             lab = d2.argmin(1)
             counts = np.bincount(lab, minlength=len(centres))
             keep = counts > 0
-            centres = (np.stack([np.bincount(lab, weights=Xs[:, d], minlength=len(centres))
-                                 for d in range(Xs.shape[1])], 1)[keep] / counts[keep, None])
+            centres = (
+                np.stack([np.bincount(lab, weights=Xs[:, d], minlength=len(centres)) for d in range(Xs.shape[1])], 1)[keep]
+                / counts[keep, None]
+            )
         if len(centres) < 2:
             return None
         R = np.zeros((n, len(centres)))
-        d2 = (X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres ** 2).sum(1))
+        d2 = X2s.sum(1)[:, None] - 2.0 * Xs @ centres.T + (centres**2).sum(1)
         R[np.arange(n), d2.argmin(1)] = 1.0
         N, S1, S2, H = R.sum(0), R.T @ Xs, R.T @ X2s, np.zeros(R.shape[1])
         for _ in range(25):
@@ -490,8 +519,9 @@ class DirichletProcessMixture:
         X2s = Xs * Xs
         XXs = np.concatenate([Xs, X2s], 1)
         cost = self.component_margin * self._n / scale  # per extra component, subsample units
-        best_val = self._elbo(np.array([float(n)]), Xs.sum(0, keepdims=True),
-                              X2s.sum(0, keepdims=True), np.zeros(1), np.zeros(1, dtype=np.int64))
+        best_val = self._elbo(
+            np.array([float(n)]), Xs.sum(0, keepdims=True), X2s.sum(0, keepdims=True), np.zeros(1), np.zeros(1, dtype=np.int64)
+        )
         best = None
         for kk in range(2, k + 1):
             stats = self._fresh_fit(Xs, X2s, XXs, kk, rng)
@@ -517,8 +547,7 @@ class DirichletProcessMixture:
     def _record(self, fit: _Fit, history: list) -> None:
         history.append((fit.elbo / self._n, fit.K))
 
-    def _births(self, fit: _Fit, rng: np.random.Generator, history: list,
-                tried: set[int]) -> _Fit:
+    def _births(self, fit: _Fit, rng: np.random.Generator, history: list, tried: set[int]) -> _Fit:
         """Birth proposals: split a big component with a fresh mixture; keep if it pays.
 
         A proposal that adds m components is kept only if the exact ELBO rises by more than
@@ -530,8 +559,11 @@ class DirichletProcessMixture:
             if fit.K >= self.max_components:
                 break
             counts = np.bincount(fit.labels, minlength=fit.K)
-            cand = [k for k in np.argsort(-counts, kind="stable")
-                    if counts[k] >= self.min_birth_atoms and int(fit.ids[k]) not in tried]
+            cand = [
+                k
+                for k in np.argsort(-counts, kind="stable")
+                if counts[k] >= self.min_birth_atoms and int(fit.ids[k]) not in tried
+            ]
             if not cand:
                 break
             k = int(cand[0])
@@ -598,11 +630,9 @@ class DirichletProcessMixture:
                 if gain > -margin:
                     scores.append((gain, j, k))
         scores.sort(key=lambda t: -t[0])
-        return np.array([(j, k) for _, j, k in scores[: self.merge_max_pairs]],
-                        dtype=np.int64).reshape(-1, 2)
+        return np.array([(j, k) for _, j, k in scores[: self.merge_max_pairs]], dtype=np.int64).reshape(-1, 2)
 
-    def _merges(self, fit: _Fit, pairs: np.ndarray, Hp: np.ndarray,
-                history: list[float]) -> _Fit:
+    def _merges(self, fit: _Fit, pairs: np.ndarray, Hp: np.ndarray, history: list[float]) -> _Fit:
         """Accept merges (greedy, each component at most once) that raise the exact ELBO."""
         N, S1, S2, H = fit.totals()
         Hp_sum = Hp.sum(0)
@@ -647,9 +677,16 @@ class DirichletProcessMixture:
     @staticmethod
     def _compact(fit: _Fit, alive: np.ndarray) -> _Fit:
         new_index = np.cumsum(alive) - 1
-        return _Fit(N=fit.N[:, alive], S1=fit.S1[:, alive], S2=fit.S2[:, alive],
-                    H=fit.H[:, alive], labels=new_index[fit.labels], order=fit.order,
-                    ids=fit.ids[alive], elbo=fit.elbo)
+        return _Fit(
+            N=fit.N[:, alive],
+            S1=fit.S1[:, alive],
+            S2=fit.S2[:, alive],
+            H=fit.H[:, alive],
+            labels=new_index[fit.labels],
+            order=fit.order,
+            ids=fit.ids[alive],
+            elbo=fit.elbo,
+        )
 
     def _deletes(self, fit: _Fit, history: list[float]) -> _Fit:
         """Delete small components: reassign their mass with a full pass; keep if it pays.
@@ -676,8 +713,7 @@ class DirichletProcessMixture:
             N, S1, S2 = N[keep], S1[keep], S2[keep]
             order = self._sorted_order(N)
             mass = float(fit.N[:, where[0]].sum())
-            prop = self._full_pass(self._posterior(N, S1, S2), self._elogpi(N, order),
-                                   fit.ids[keep], order)
+            prop = self._full_pass(self._posterior(N, S1, S2), self._elogpi(N, order), fit.ids[keep], order)
             # An empty component at the end of the sticks adds exactly 0 to the ELBO, so its
             # deletion is a tie up to rounding: break ties towards the smaller model.
             tie = mass < 1.0 and prop.elbo >= fit.elbo - 1e-10 * abs(fit.elbo)
@@ -735,8 +771,7 @@ class DirichletProcessMixture:
             if warm:
                 self._prev_means = dict(zip(self.component_ids_.tolist(), self._m))
                 post = _Posterior(kappa=self._kappa, m=self._m, a=self._a, b=self._b)
-                fit = self._full_pass(post, self._elogpi(self._Nk, self._order),
-                                      self.component_ids_, self._order)
+                fit = self._full_pass(post, self._elogpi(self._Nk, self._order), self.component_ids_, self._order)
                 self._record(fit, history)
                 # Moves are judged against a state whose statistics have seen the new data
                 # as often as a proposal's (a proposal gets full passes before it is judged).
@@ -745,9 +780,15 @@ class DirichletProcessMixture:
                 self._prev_means = {}
                 self._delete_tried, self._delete_clock = {}, 0
                 self._next_id = 1
-                fit = _Fit(N=np.zeros((B, 1)), S1=np.zeros((B, 1, D)), S2=np.zeros((B, 1, D)),
-                           H=np.zeros((B, 1)), labels=np.zeros(n, dtype=np.int64),
-                           order=np.zeros(1, dtype=np.int64), ids=np.zeros(1, dtype=np.int64))
+                fit = _Fit(
+                    N=np.zeros((B, 1)),
+                    S1=np.zeros((B, 1, D)),
+                    S2=np.zeros((B, 1, D)),
+                    H=np.zeros((B, 1)),
+                    labels=np.zeros(n, dtype=np.int64),
+                    order=np.zeros(1, dtype=np.int64),
+                    ids=np.zeros(1, dtype=np.int64),
+                )
                 for b in range(B):
                     XXb, _ = self._batch(b)
                     fit.N[b, 0] = len(XXb)
@@ -844,8 +885,7 @@ class DirichletProcessMixture:
         """(n, K) responsibilities r_nk of the variational local step (rows sum to 1)."""
         self._check_fitted("predict_proba")
         X = self._check_X(X, "predict_proba", fitting=False, check_dim=True)
-        L = self._log_joint(np.concatenate([X, X * X], 1), self._post_now(),
-                            self._elogpi(self._Nk, self._order))
+        L = self._log_joint(np.concatenate([X, X * X], 1), self._post_now(), self._elogpi(self._Nk, self._order))
         _, logR = self._normalise(L)
         return np.ascontiguousarray(np.exp(logR).T)
 
@@ -864,12 +904,13 @@ class DirichletProcessMixture:
         a, b, kappa, m = self._a, self._b, self._kappa, self._m
         dof = 2.0 * a  # (K,)
         scale2 = b * (kappa[:, None] + 1.0) / (a[:, None] * kappa[:, None])  # (K, D)
-        const = (gammaln((dof + 1) / 2) - gammaln(dof / 2) - 0.5 * np.log(dof * math.pi))
+        const = gammaln((dof + 1) / 2) - gammaln(dof / 2) - 0.5 * np.log(dof * math.pi)
         out = np.empty((X.shape[0], len(a)))
         for k in range(len(a)):
             z2 = (X - m[k]) ** 2 / scale2[k]
-            out[:, k] = (X.shape[1] * const[k] - 0.5 * np.log(scale2[k]).sum()
-                         - 0.5 * (dof[k] + 1) * np.log1p(z2 / dof[k]).sum(1))
+            out[:, k] = (
+                X.shape[1] * const[k] - 0.5 * np.log(scale2[k]).sum() - 0.5 * (dof[k] + 1) * np.log1p(z2 / dof[k]).sum(1)
+            )
         out += np.log(self.weights_)
         mx = out.max(1, keepdims=True)
         return (mx + np.log(np.exp(out - mx).sum(1, keepdims=True)))[:, 0]
@@ -881,18 +922,27 @@ class DirichletProcessMixture:
     # ------------------------------------------------------------------ serialisation
     def get_state(self) -> dict[str, Any]:
         """Everything needed to rebuild the model: plain numpy arrays and Python scalars."""
-        state: dict[str, Any] = {"version": _STATE_VERSION, "params": self.get_params(),
-                                 "fitted": self._fitted, "n_refits": int(self.n_refits_),
-                                 "next_id": int(self._next_id)}
+        state: dict[str, Any] = {
+            "version": _STATE_VERSION,
+            "params": self.get_params(),
+            "fitted": self._fitted,
+            "n_refits": int(self.n_refits_),
+            "next_id": int(self._next_id),
+        }
         if self._fitted:
             state.update(
-                kappa=self._kappa.copy(), m=self._m.copy(), a=self._a.copy(), b=self._b.copy(),
-                counts=self._Nk.copy(), order=self._order.copy(),
-                component_ids=self.component_ids_.copy(), n_features_in=int(self.n_features_in_),
-                elbo=float(self.elbo_), elbo_history=self.elbo_history_.copy(),
+                kappa=self._kappa.copy(),
+                m=self._m.copy(),
+                a=self._a.copy(),
+                b=self._b.copy(),
+                counts=self._Nk.copy(),
+                order=self._order.copy(),
+                component_ids=self.component_ids_.copy(),
+                n_features_in=int(self.n_features_in_),
+                elbo=float(self.elbo_),
+                elbo_history=self.elbo_history_.copy(),
                 k_history=self.k_history_.copy(),
-                delete_tried=np.array(sorted(self._delete_tried.items()),
-                                      dtype=np.int64).reshape(-1, 2),
+                delete_tried=np.array(sorted(self._delete_tried.items()), dtype=np.int64).reshape(-1, 2),
                 delete_clock=int(self._delete_clock),
                 n_iter=int(self.n_iter_),
             )
@@ -902,8 +952,9 @@ class DirichletProcessMixture:
     def from_state(cls, state: dict[str, Any]) -> DirichletProcessMixture:
         """Rebuild a model saved with ``get_state`` (predictions and refits are identical)."""
         if not isinstance(state, dict) or state.get("version") != _STATE_VERSION:
-            raise HeliosError("DirichletProcessMixture.from_state: not a DPM state of version "
-                              f"{_STATE_VERSION}; save it with get_state()")
+            raise HeliosError(
+                f"DirichletProcessMixture.from_state: not a DPM state of version {_STATE_VERSION}; save it with get_state()"
+            )
         try:
             model = cls(**state["params"])
             model.n_refits_ = int(state["n_refits"])
@@ -920,9 +971,9 @@ class DirichletProcessMixture:
                 model.elbo_ = float(state["elbo"])
                 model.elbo_history_ = np.array(state["elbo_history"], dtype=np.float64)
                 # states saved before k_history existed: the count is only known at the end
-                model.k_history_ = np.array(state.get(
-                    "k_history", np.full(len(model.elbo_history_), len(model._Nk))),
-                    dtype=np.int64)
+                model.k_history_ = np.array(
+                    state.get("k_history", np.full(len(model.elbo_history_), len(model._Nk))), dtype=np.int64
+                )
                 model.n_iter_ = int(state["n_iter"])
                 # (absent in states saved before issue 16: no delete tried yet)
                 tried = np.asarray(state.get("delete_tried", np.zeros((0, 2))), dtype=np.int64)
@@ -931,11 +982,9 @@ class DirichletProcessMixture:
                 model._p = model._prior(model.n_features_in_)
                 model._fitted = True
         except KeyError as exc:
-            raise HeliosError(f"DirichletProcessMixture.from_state: state lacks {exc}; save it "
-                              "with get_state()") from None
+            raise HeliosError(f"DirichletProcessMixture.from_state: state lacks {exc}; save it with get_state()") from None
         return model
 
     def __repr__(self) -> str:
         fitted = f", n_components_={self.n_components_}" if self._fitted else ""
-        return (f"DirichletProcessMixture(gamma0={self.gamma0}, sF={self.sF}, "
-                f"n_laps={self.n_laps}{fitted})")
+        return f"DirichletProcessMixture(gamma0={self.gamma0}, sF={self.sF}, n_laps={self.n_laps}{fitted})"

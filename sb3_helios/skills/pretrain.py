@@ -51,8 +51,19 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs" / "pretrain"
 CONFIG_KINDS = ("skill_model", "flat_action_prior")
 
 METRIC_COLUMNS = (
-    "epoch", "loss", "rec_loss", "kl_dpm", "kl_prior", "num_clusters", "val_rec_loss",
-    "dpm_refit", "dpm_elbo", "steps", "train_time_s", "dpm_time_s", "time_s",
+    "epoch",
+    "loss",
+    "rec_loss",
+    "kl_dpm",
+    "kl_prior",
+    "num_clusters",
+    "val_rec_loss",
+    "dpm_refit",
+    "dpm_elbo",
+    "steps",
+    "train_time_s",
+    "dpm_time_s",
+    "time_s",
 )
 
 
@@ -244,8 +255,12 @@ class PretrainConfig:
 
 
 _SECTION_TYPES = {
-    "data": DataConfig, "net": SkillNetConfig, "optim": OptimConfig, "loss": LossConfig,
-    "dpm": DPMConfig, "plots": PlotConfig,
+    "data": DataConfig,
+    "net": SkillNetConfig,
+    "optim": OptimConfig,
+    "loss": LossConfig,
+    "dpm": DPMConfig,
+    "plots": PlotConfig,
 }
 
 
@@ -383,9 +398,14 @@ def _fit_dpm(dpm: Any, z: np.ndarray, cfg: DPMConfig, seed: int) -> Any:
     """First fit (K from 1, ``sF``) or a warm refit from ``dpm`` (``sF_later``)."""
     if dpm is None:
         dpm = _dpm_class()(
-            gamma0=cfg.gamma0, sF=cfg.sF, n_laps=cfg.n_laps, min_birth_atoms=cfg.min_birth_atoms,
-            component_margin=cfg.component_margin, merge_margin=cfg.merge_margin,
-            random_state=seed, **cfg.extra_kwargs,
+            gamma0=cfg.gamma0,
+            sF=cfg.sF,
+            n_laps=cfg.n_laps,
+            min_birth_atoms=cfg.min_birth_atoms,
+            component_margin=cfg.component_margin,
+            merge_margin=cfg.merge_margin,
+            random_state=seed,
+            **cfg.extra_kwargs,
         )
         return dpm.fit(z)
     # The reference lowers sF after the first fit; the refit's seed stream is derived from
@@ -490,8 +510,15 @@ def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list
 class _Trainer:
     """State of one pretraining run; :func:`pretrain` is the public entry point."""
 
-    def __init__(self, cfg: PretrainConfig, train: SkillWindows, val: SkillWindows | None,
-                 model: SkillModel, device: torch.device, seed: int) -> None:
+    def __init__(
+        self,
+        cfg: PretrainConfig,
+        train: SkillWindows,
+        val: SkillWindows | None,
+        model: SkillModel,
+        device: torch.device,
+        seed: int,
+    ) -> None:
         self.cfg, self.train, self.val, self.model, self.device, self.seed = cfg, train, val, model, device, seed
         # foreach: one fused update over all tensors (torch picks it only on CUDA by default).
         self.optimizer = torch.optim.RAdam(
@@ -524,8 +551,7 @@ class _Trainer:
         resp = self.dpm.predict_proba(z.detach().cpu().numpy().astype(np.float64))
         return torch.as_tensor(resp, dtype=torch.float32, device=self.device)
 
-    def train_epoch(self, generator: torch.Generator, on_step: Any = None,
-                    keep_samples: bool = False) -> dict[str, float]:
+    def train_epoch(self, generator: torch.Generator, on_step: Any = None, keep_samples: bool = False) -> dict[str, float]:
         """``steps_per_epoch`` gradient steps with the DPM frozen; returns mean loss terms.
 
         :param keep_samples: keep the posterior samples z of every step for the next refit.
@@ -544,7 +570,8 @@ class _Trainer:
             dpm_args = {}
             if self._dpm_tensors is not None:
                 dpm_args = dict(
-                    dpm_means=self._dpm_tensors[0], dpm_variances=self._dpm_tensors[1],
+                    dpm_means=self._dpm_tensors[0],
+                    dpm_variances=self._dpm_tensors[1],
                     responsibilities=self._responsibilities(z),
                 )
             loss = skill_loss(recon, actions, mu, log_std, prior_mu, prior_log_std, cfg.loss, **dpm_args)
@@ -567,8 +594,9 @@ class _Trainer:
         return dict(zip(("loss", "rec_loss", "kl_dpm", "kl_prior"), means))
 
     @torch.no_grad()
-    def posterior_samples(self, windows: SkillWindows, count: int | None, generator: torch.Generator,
-                          chunk: int = 4096) -> np.ndarray:
+    def posterior_samples(
+        self, windows: SkillWindows, count: int | None, generator: torch.Generator, chunk: int = 4096
+    ) -> np.ndarray:
         """z ~ q for every window (count None) or for ``count`` windows sampled like training."""
         self.model.eval()
         if count is None:
@@ -577,7 +605,7 @@ class _Trainer:
             locations = windows.sample_locations(count, generator)
         out = []
         for i in range(0, len(locations[0]), chunk):
-            states, actions = windows.gather(locations[0][i:i + chunk], locations[1][i:i + chunk])
+            states, actions = windows.gather(locations[0][i : i + chunk], locations[1][i : i + chunk])
             mu, log_std = self.model.encode(states.to(self.device), actions.to(self.device))
             noise = torch.randn(mu.shape, generator=generator).to(self.device)
             out.append((mu + torch.exp(log_std) * noise).cpu())
@@ -592,7 +620,7 @@ class _Trainer:
         self.model.eval()
         total, count = 0.0, 0
         for i in range(0, len(self.val_index), 4096):
-            states, actions = self.val.windows(self.val_index[i:i + 4096])
+            states, actions = self.val.windows(self.val_index[i : i + 4096])
             states, actions = states.to(self.device), actions.to(self.device)
             mu, _ = self.model.encode(states, actions)
             recon = self.model.reconstruct(states, mu)
@@ -611,8 +639,9 @@ class _Trainer:
         self.n_fits += 1
 
     # -- checkpointing
-    def state(self, epoch: int, generator: torch.Generator, metrics: list[dict[str, Any]],
-              extra: dict[str, Any]) -> dict[str, Any]:
+    def state(
+        self, epoch: int, generator: torch.Generator, metrics: list[dict[str, Any]], extra: dict[str, Any]
+    ) -> dict[str, Any]:
         return {
             "format": CHECKPOINT_FORMAT,
             "format_version": CHECKPOINT_VERSION,
@@ -638,7 +667,9 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # truncated or foreign files: name the file, not the traceback
-        raise HeliosError(f"cannot read checkpoint {str(path)!r} ({type(exc).__name__}); rerun with --force to start over") from None
+        raise HeliosError(
+            f"cannot read checkpoint {str(path)!r} ({type(exc).__name__}); rerun with --force to start over"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise HeliosError(f"{str(path)!r} is not an sb3-helios pretraining checkpoint; rerun with --force to start over")
     if ckpt.get("format_version") != CHECKPOINT_VERSION:
@@ -652,14 +683,19 @@ def _progress(enabled: bool) -> Any:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
         TextColumn("loss {task.fields[loss]:.4g}  K={task.fields[clusters]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), disable=not enabled,
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        disable=not enabled,
     )
 
 
-def write_plots(out_dir: Path, metrics: list[dict[str, Any]], latents: np.ndarray | None,
-                labels: np.ndarray | None, seed: int = 0) -> list[Path]:
+def write_plots(
+    out_dir: Path, metrics: list[dict[str, Any]], latents: np.ndarray | None, labels: np.ndarray | None, seed: int = 0
+) -> list[Path]:
     """The Phase I figures: loss curves, clusters per epoch, t-SNE of latents by component."""
     from sb3_helios import plots
 
@@ -804,14 +840,20 @@ def pretrain(
     out_dir.mkdir(parents=True, exist_ok=True)
     clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
     atomic_write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False), out_dir / CONFIG_NAME)
-    extra = {"config": cfg.to_dict(), "seed": seed, "dataset_fingerprint": fingerprint,
-             "dataset_id": episodes.dataset_id, "dataset_source": dataset_source(dataset)}
+    extra = {
+        "config": cfg.to_dict(),
+        "seed": seed,
+        "dataset_fingerprint": fingerprint,
+        "dataset_id": episodes.dataset_id,
+        "dataset_source": dataset_source(dataset),
+    }
 
     with _progress(progress) as bar:
         for epoch in range(start, n_epochs):
             t0 = time.perf_counter()
-            task = bar.add_task(f"epoch {epoch + 1}/{n_epochs}", total=trainer.steps_per_epoch,
-                                loss=math.nan, clusters=model.n_components)
+            task = bar.add_task(
+                f"epoch {epoch + 1}/{n_epochs}", total=trainer.steps_per_epoch, loss=math.nan, clusters=model.n_components
+            )
 
             def on_step(step: int, loss: float, task: Any = task) -> None:
                 if step % 20 == 0 or step + 1 == trainer.steps_per_epoch:

@@ -121,16 +121,33 @@ class SkillModel(nn.Module):
                 "fix the list or use null (all)"
             )
         self.encoder = SkillEncoder(
-            obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.encoder_cell,
-            cfg.encoder_uses_states, cfg.log_std_bounds, cfg.obs_features,
+            obs_dim,
+            action_dim,
+            cfg.latent_dim,
+            cfg.hidden_size,
+            cfg.encoder_cell,
+            cfg.encoder_uses_states,
+            cfg.log_std_bounds,
+            cfg.obs_features,
         )
         self.decoder = SkillDecoder(
-            obs_dim, action_dim, cfg.latent_dim, cfg.hidden_size, cfg.decoder_layers,
-            cfg.batch_norm, cfg.squash_actions, cfg.obs_features,
+            obs_dim,
+            action_dim,
+            cfg.latent_dim,
+            cfg.hidden_size,
+            cfg.decoder_layers,
+            cfg.batch_norm,
+            cfg.squash_actions,
+            cfg.obs_features,
         )
         self.prior = SkillPrior(
-            obs_dim, cfg.latent_dim, cfg.hidden_size, cfg.prior_layers, cfg.batch_norm,
-            cfg.log_std_bounds, cfg.obs_features,
+            obs_dim,
+            cfg.latent_dim,
+            cfg.hidden_size,
+            cfg.prior_layers,
+            cfg.batch_norm,
+            cfg.log_std_bounds,
+            cfg.obs_features,
         )
 
     # ----------------------------------------------------------------- dimensions
@@ -212,8 +229,11 @@ class SkillModel(nn.Module):
 
             dpm = DirichletProcessMixture.from_state(spec["dpm"])
         return cls(
-            spec["obs_dim"], spec["action_dim"], SkillNetConfig.from_dict(spec["net_config"]),
-            dpm=dpm, metadata=spec.get("metadata"),
+            spec["obs_dim"],
+            spec["action_dim"],
+            SkillNetConfig.from_dict(spec["net_config"]),
+            dpm=dpm,
+            metadata=spec.get("metadata"),
         )
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -224,7 +244,10 @@ class SkillModel(nn.Module):
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> "SkillModel":
         """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
         payload = load_artifact(
-            path, ARTIFACT_FORMAT, FORMAT_VERSION, "skill model",
+            path,
+            ARTIFACT_FORMAT,
+            FORMAT_VERSION,
+            "skill model",
             "pass the skill_model.pt written by `helios-sb3 pretrain`",
         )
         try:
@@ -235,9 +258,7 @@ class SkillModel(nn.Module):
         return model.to(device).eval()
 
 
-def gaussian_kl(
-    mu_q: torch.Tensor, log_std_q: torch.Tensor, mu_p: torch.Tensor, log_std_p: torch.Tensor
-) -> torch.Tensor:
+def gaussian_kl(mu_q: torch.Tensor, log_std_q: torch.Tensor, mu_p: torch.Tensor, log_std_p: torch.Tensor) -> torch.Tensor:
     """Elementwise KL(N(mu_q, std_q^2) || N(mu_p, std_p^2)) of diagonal Gaussians (sum it yourself)."""
     var_q = torch.exp(2 * log_std_q)
     var_p = torch.exp(2 * log_std_p)

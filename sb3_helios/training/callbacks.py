@@ -23,7 +23,11 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
     def _on_training_start(self) -> None:
         # --resume from a save on the grid whose checkpoint the interruption cut short: write it now.
-        if self.n_calls > 0 and self.n_calls % self.save_freq == 0 and not Path(self._checkpoint_path(extension="zip")).exists():
+        if (
+            self.n_calls > 0
+            and self.n_calls % self.save_freq == 0
+            and not Path(self._checkpoint_path(extension="zip")).exists()
+        ):
             self._on_step()
 
     def _on_step(self) -> bool:

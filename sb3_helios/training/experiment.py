@@ -204,7 +204,9 @@ def plan_run(config: RunConfig) -> RunPlan:
             raise HeliosError(f"{str(save_path)!r} has damaged args.yml/config.yml; start a new run instead")
         snapshot = latest_snapshot(save_path, env_id, on_skip=lambda note: print(note, file=sys.stderr))
         if snapshot is None:
-            raise HeliosError(f"{str(save_path)!r} has no checkpoint to resume from; train with --save-freq to write checkpoints")
+            raise HeliosError(
+                f"{str(save_path)!r} has no checkpoint to resume from; train with --save-freq to write checkpoints"
+            )
         # The run's own settings; only the budget may change (other settings given here are refused).
         check_resume_matches(save_path, saved, config, prior, seed, hyperparams, env_kwargs, tasks, dataset)
         prior, seed, dataset = saved.get("prior"), saved.get("seed"), saved.get("dataset")
@@ -243,14 +245,18 @@ def plan_run(config: RunConfig) -> RunPlan:
         elif kind == "flat":
             spec_dims = model.policy.flat_prior_spec  # type: ignore[attr-defined]
             if (int(spec_dims["obs_dim"]), int(spec_dims["action_dim"])) != (obs_dim, action_dim):
-                raise HeliosError(f"{str(start_from)!r} acts on {spec_dims['obs_dim']}-D observations and "
-                                  f"{spec_dims['action_dim']}-D actions but the env has {obs_dim} and {action_dim}")
+                raise HeliosError(
+                    f"{str(start_from)!r} acts on {spec_dims['obs_dim']}-D observations and "
+                    f"{spec_dims['action_dim']}-D actions but the env has {obs_dim} and {action_dim}"
+                )
     elif kind == "skill":
         skill_model = load_prior(prior, algo, obs_dim, action_dim)
     elif kind == "flat":
         flat_prior = load_flat_prior(prior, obs_dim, action_dim)
     elif spec.needs_dataset and dataset is None:
-        raise HeliosError(f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)")
+        raise HeliosError(
+            f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)"
+        )
     if kind is None and prior is not None and start_from is None:
         with_prior = ", ".join(name for name in METHODS if METHODS[name].prior is not None)
         raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for {with_prior})")
@@ -268,8 +274,14 @@ def plan_run(config: RunConfig) -> RunPlan:
               "-params learning_starts:<fewer env steps>", file=sys.stderr)  # fmt: skip
     eval_calls = env_steps_to_calls(int(eval_freq), horizon, rh.n_envs)
     save_calls = env_steps_to_calls(int(save_freq), horizon, rh.n_envs)
-    if snapshot is not None and remaining <= 0 and not (
-        resume and remaining == 0 and _grid_point_missing(save_path, snapshot.num_timesteps, eval_calls, save_calls, rh.n_envs)
+    if (
+        snapshot is not None
+        and remaining <= 0
+        and not (
+            resume
+            and remaining == 0
+            and _grid_point_missing(save_path, snapshot.num_timesteps, eval_calls, save_calls, rh.n_envs)
+        )
     ):  # (a run stopped in its last step's callbacks resumes with no steps left: its last point is made)
         raise HeliosError(
             f"run {str(save_path)!r} is already at {snapshot.num_timesteps} of {rh.total_timesteps} agent steps "
@@ -448,7 +460,9 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
         # 4. Learn, then save (also on Ctrl-C or SIGTERM, as RL Zoo does on Ctrl-C).
         if verbose >= 1:
             unit = f"skills of L = {plan.horizon} env steps" if plan.horizon > 1 else "env steps"
-            print(f"Training {algo} on {env_id} for {plan.remaining} {unit} (<= {plan.remaining * plan.horizon} env steps) -> {save_path}")
+            print(
+                f"Training {algo} on {env_id} for {plan.remaining} {unit} (<= {plan.remaining * plan.horizon} env steps) -> {save_path}"
+            )
         learn_kwargs: dict[str, Any] = {"callback": CallbackList(callbacks), "progress_bar": config.progress_bar}
         if config.log_interval > 0:
             learn_kwargs["log_interval"] = config.log_interval

@@ -56,7 +56,11 @@ def _grid_point_missing(run_dir: Path | None, num_timesteps: int, eval_calls: in
     if run_dir is None or num_timesteps <= 0:
         return False
     calls = num_timesteps // n_envs
-    if save_calls > 0 and calls % save_calls == 0 and not (run_dir / f"{CHECKPOINT_PREFIX}_{num_timesteps}_steps.zip").is_file():
+    if (
+        save_calls > 0
+        and calls % save_calls == 0
+        and not (run_dir / f"{CHECKPOINT_PREFIX}_{num_timesteps}_steps.zip").is_file()
+    ):
         return True
     if eval_calls > 0 and calls % eval_calls == 0:
         npz = run_dir / "evaluations.npz"
@@ -101,7 +105,9 @@ def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] |
             break
         damaged.append(f"{snapshot.model_path.name} ({problem})")
     if chosen is None and damaged:
-        raise HeliosError(f"every snapshot in {str(run_dir)!r} is damaged ({'; '.join(damaged)}); start a new run without --resume")
+        raise HeliosError(
+            f"every snapshot in {str(run_dir)!r} is damaged ({'; '.join(damaged)}); start a new run without --resume"
+        )
     if damaged and on_skip is not None:
         on_skip(f"warning: skipping damaged snapshot(s) {'; '.join(damaged)} in {str(run_dir)!r}; resuming from "
                 f"{chosen.model_path.name} ({chosen.num_timesteps} agent steps) instead")  # fmt: skip

@@ -46,7 +46,9 @@ def zip_problem(path: str | os.PathLike) -> str | None:
     return None
 
 
-def check_zip(path: str | os.PathLike, fix: str = "pass an intact zip (a truncated or overwritten one cannot be loaded)") -> None:
+def check_zip(
+    path: str | os.PathLike, fix: str = "pass an intact zip (a truncated or overwritten one cannot be loaded)"
+) -> None:
     """Refuse a damaged SB3 zip with a one-line error (:func:`zip_problem`)."""
     problem = zip_problem(path)
     if problem is not None:
