@@ -1,0 +1,33 @@
+dataset: helios/kitchen-scripted-v2
+tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+eval_tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+env_kwargs:
+  max_episode_steps: 280
+eval_freq: 25000
+eval_episodes: 10
+hyperparams:
+  helios:
+    replay_buffer_kwargs:
+      handle_timeout_termination: false
+  spirl:
+    replay_buffer_kwargs:
+      handle_timeout_termination: false
+pretrain_epochs: null
+pretrain_overrides: {}
+priors:
+  helios: /work/main/bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+  spirl: /work/main/bench/results/spirl280_300k/priors/spirl/skill_model.pt
+n_timesteps: 300000
+methods:
+- helios
+- spirl
+seeds:
+- 0
