@@ -1,8 +1,8 @@
 """Evaluate a trained Phase II agent on FrankaKitchen-v1: subtasks, success, and which skills it used.
 
 Loads a HeliosSAC zip (skill space; the env is rebuilt with ``model.wrap_env``), a FlatPriorSAC
-zip (raw env) or an SB3 SAC zip (flat SAC and BC + fine-tune; raw env), the kind detected from
-the stored policy class, runs episodes, and reports the mean / std of the
+zip (raw env) or an SB3 SAC zip (flat SAC and BC + fine-tune; raw env) as the method saved in the
+zip (``helios_method``; an older zip's guessed from its policy class), runs episodes, and reports the mean / std of the
 subtasks completed, the success rate (all tasks of the episode done) and, for skill models with
 a DPM, how often the chosen skills fall in each DPM component (``skill_model.dpm.predict(z)``,
 z being the skill the decoder ran), saved as a pie chart like the paper's skill-ratio figure.

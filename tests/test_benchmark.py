@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -148,6 +149,31 @@ def test_a_larger_budget_resumes_the_run_and_keeps_its_curve(bench: tuple[Path, 
     assert {r["method"] for r in after} == set(METHODS)  # the report still covers every run in the folder
     args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
     assert args["n_timesteps"] == 90
+
+
+def test_every_run_writes_the_evaluations_npz_rl_zoo3_plots(bench: tuple[Path, Any, Path]) -> None:
+    """Each run folder's ``evaluations.npz``: SB3's EvalCallback layout, rebuilt from the run's CSV rows (each point once)."""
+    out, _, _ = bench
+    episode_keys = ("results", "ep_lengths", "successes", "subtasks")
+    for method in METHODS:
+        rows = read_rows(out / "runs" / method / "seed_0" / "evaluations.csv")
+        with np.load(final_zip(out, method).parent / "evaluations.npz") as npz:
+            evals = dict(npz)
+        assert set(evals) == {"timesteps", "env_steps", *(k + s for k in episode_keys for s in ("", "_stochastic"))}
+        for suffix, mode in (("", "deterministic"), ("_stochastic", "stochastic")):
+            mine = [r for r in rows if r["mode"] == mode]
+            points = [r["env_steps"] for r in mine]
+            # The grid once, in order (after the test above, the resumed sac run's 0 to 90: its earlier points kept).
+            assert evals["timesteps"].tolist() == evals["env_steps"].tolist() == points == sorted(set(points))
+            assert points[:3] == [0, 30, 60]
+            for key in episode_keys:
+                assert evals[key + suffix].shape == (len(points), 1), (method, key + suffix)  # (points, episodes)
+            # A kitchen return counts the subtasks completed: results' means are the CSV's.
+            means = [r["mean_subtasks"] for r in mine]
+            assert evals["results" + suffix].mean(axis=1).tolist() == pytest.approx(means)
+            assert evals["subtasks" + suffix].mean(axis=1).tolist() == pytest.approx(means)
+            assert evals["successes" + suffix].mean(axis=1).tolist() == pytest.approx([r["success_rate"] for r in mine])
+            assert ((evals["ep_lengths" + suffix] > 0) & (evals["ep_lengths" + suffix] <= 30)).all()
 
 
 def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[Path, Any, Path], tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""The benchmark's learning curves: both policies of a run on its env-step grid, in ``evaluations.csv``.
+"""The benchmark's learning curves: both policies of a run on its env-step grid, in ``evaluations.csv`` (and ``.npz``).
 
 The evaluation itself is the protocol of :mod:`sb3_helios.training.evaluation` (the same env,
 episodes and seeds as ``train``'s and ``evaluate``'s). What the benchmark adds is when and what it
@@ -6,7 +6,8 @@ records. :class:`LearningCurveCallback` evaluates the deterministic and the stoc
 every multiple of ``eval_freq`` *env* steps (before training too, and at the budget once training
 ends), one row per point and policy, with the run's training wall time; ``train``'s own
 :class:`~sb3_helios.training.callbacks.SubtaskEvalCallback` evaluates one policy on the agent-step
-grid into ``evaluations.npz``, so the benchmark turns that one off (``eval_freq=-1``).
+grid into ``evaluations.npz``, so the benchmark turns that one off (``eval_freq=-1``) and writes the
+run's ``evaluations.npz`` itself, from its CSV rows (:meth:`LearningCurveCallback.write_npz`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,17 @@ from pathlib import Path
 from typing import Any
 
 from sb3_helios.common.io import atomic_write_csv
-from sb3_helios.training.evaluation import EVAL_SEED, MODES, EvalEnvCallback, PolicyEvaluation
+from sb3_helios.training.evaluation import (
+    EPISODE_KEYS,
+    EVAL_SEED,
+    MODES,
+    EvalEnvCallback,
+    PolicyEvaluation,
+    episode_arrays,
+    read_evaluations_npz,
+    stack_points,
+    write_evaluations_npz,
+)
 
 __all__ = ["CSV_COLUMNS", "EVAL_SEED", "MODES", "WALL_TIME_ATTR", "LearningCurveCallback", "curve_row", "env_steps_of",
            "read_rows", "write_rows"]  # fmt: skip
@@ -27,6 +38,8 @@ CSV_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "mean_sub
                                 "episodes", "wall_time_s")  # fmt: skip
 #: Model attribute that carries a run's training wall time (s) into every zip it saves.
 WALL_TIME_ATTR = "bench_train_wall_s"
+#: Suffix of each policy's per-episode arrays in the run's ``evaluations.npz`` (the deterministic ones are SB3's names).
+NPZ_SUFFIXES: dict[str, str] = {"deterministic": "", "stochastic": "_stochastic"}
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
@@ -72,10 +85,19 @@ class LearningCurveCallback(EvalEnvCallback):
     (:data:`WALL_TIME_ATTR`, kept up to date every step, so a checkpoint or a save on Ctrl-C/SIGTERM
     carries the training time since the last point); a zip without it continues from the last row.
 
+    With ``npz_path``, the run's ``evaluations.npz`` is rebuilt from the rows after each point, in
+    the layout of SB3's ``EvalCallback`` (rl_zoo3's plot scripts read it): ``timesteps`` (the env
+    steps of the points, also as ``env_steps``) and, for the deterministic policy (what
+    EvalCallback evaluates), ``results`` (returns), ``ep_lengths`` (env steps), ``successes`` and
+    ``subtasks``, each (points, episodes); the stochastic policy's as ``results_stochastic``, ...
+    The episodes of earlier invocations come from the npz they wrote: a resumed run holds every
+    point of its CSV once (a point whose episodes were never saved, from before the npz, is left out).
+
     :param family: the model's family (:attr:`sb3_helios.methods.MethodSpec.load_family`): how to build its env.
     :param env_kwargs: the evaluation env (tasks, episode length).
     :param eval_freq: env steps between evaluation points.
     :param episodes: episodes per mode and point.
+    :param npz_path: the run's ``evaluations.npz`` (None: none).
     :param budget: the run's env-step budget. Its point is evaluated at the end of training, so it
         is the policy of the final zip. When training ends between two grid points (a skill
         method's episodes can end mid-skill, so its skill budget covers slightly fewer env steps),
@@ -83,9 +105,12 @@ class LearningCurveCallback(EvalEnvCallback):
     """
 
     def __init__(self, method: str, seed: int, csv_path: Path, family: str, env_kwargs: Mapping[str, Any],
-                 eval_freq: int, episodes: int, budget: int | None = None, verbose: int = 0) -> None:  # fmt: skip
+                 eval_freq: int, episodes: int, budget: int | None = None, verbose: int = 0,
+                 npz_path: Path | None = None) -> None:  # fmt: skip
         super().__init__(family, env_kwargs, episodes, verbose)
         self.method, self.seed, self.csv_path = method, int(seed), Path(csv_path)
+        self.npz_path = None if npz_path is None else Path(npz_path)
+        self.episodes: dict[tuple[int, str], dict[str, list]] = {}  # (env steps, mode) -> episode_arrays
         self.budget = None if budget is None else int(budget)
         self.eval_freq = int(eval_freq)
         self.rows: list[dict[str, Any]] = []
@@ -98,6 +123,7 @@ class LearningCurveCallback(EvalEnvCallback):
         super()._init_callback()
         done = env_steps_of(self.model)
         self.rows = [r for r in read_rows(self.csv_path) if r["env_steps"] <= done]
+        self.episodes = self._saved_episodes()
         last = max((r["env_steps"] for r in self.rows), default=-1)
         saved = getattr(self.model, WALL_TIME_ATTR, None)
         self._offset = float(saved) if saved is not None else max((r["wall_time_s"] for r in self.rows), default=0.0)
@@ -144,11 +170,34 @@ class LearningCurveCallback(EvalEnvCallback):
         for mode in MODES:
             result = self.evaluate(deterministic=mode == "deterministic")
             self.rows.append(curve_row(self.method, self.seed, point, result, wall))
+            self.episodes[(point, mode)] = episode_arrays(result)
             self.logger.record(f"bench/{mode}_subtasks", result.mean_subtasks)
         write_rows(self.rows, self.csv_path)
+        self.write_npz()
         self.next_point = point + self.eval_freq
         self._eval_time += time.perf_counter() - t0
         if self.verbose >= 1:
             det, sto = self.rows[-2]["mean_subtasks"], self.rows[-1]["mean_subtasks"]
             print(f"[bench] {self.method} seed {self.seed} @ {point} env steps: subtasks {det:.2f} (deterministic), "
                   f"{sto:.2f} (stochastic)")  # fmt: skip
+
+    def _saved_episodes(self) -> dict[tuple[int, str], dict[str, list]]:
+        """The episodes of the points of :attr:`rows` in the run's ``evaluations.npz`` (earlier invocations)."""
+        old = read_evaluations_npz(self.npz_path)
+        kept = {(r["env_steps"], r["mode"]) for r in self.rows}
+        episodes = {}
+        for i, point in enumerate(old.get("timesteps", [])):
+            for mode, suffix in NPZ_SUFFIXES.items():
+                if (int(point), mode) in kept and all(key + suffix in old for key in EPISODE_KEYS):
+                    episodes[(int(point), mode)] = {key: old[key + suffix][i].tolist() for key in EPISODE_KEYS}
+        return episodes
+
+    def write_npz(self) -> None:
+        """Rebuild the run's ``evaluations.npz`` from :attr:`rows`: each point once, in their order (a no-op without ``npz_path``)."""
+        if self.npz_path is None:
+            return
+        points = [p for p in dict.fromkeys(r["env_steps"] for r in self.rows) if all((p, m) in self.episodes for m in MODES)]
+        arrays: dict[str, Any] = {"timesteps": points, "env_steps": points}
+        for mode, suffix in NPZ_SUFFIXES.items():
+            arrays.update(stack_points([self.episodes[(p, mode)] for p in points], suffix))
+        write_evaluations_npz(self.npz_path, arrays)

@@ -114,9 +114,10 @@ def run_state(spec: RunSpec) -> str:
 
 
 def curve_callback(spec: RunSpec) -> LearningCurveCallback:
-    """The run's evaluation callback (its curve goes to ``spec.csv_path``)."""
+    """The run's evaluation callback (its curve goes to ``spec.csv_path``, its episodes to the run folder's ``evaluations.npz``)."""
     return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, METHOD_SPECS[spec.method].load_family, spec.eval_env_kwargs,
-                                 spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1)  # fmt: skip
+                                 spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1,
+                                 npz_path=spec.run_dir / "evaluations.npz")  # fmt: skip
 
 
 def lacks_final_point(spec: RunSpec) -> bool:

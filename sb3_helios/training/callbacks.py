@@ -10,8 +10,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, configure
 
-from sb3_helios.common.io import atomic_path
-from sb3_helios.training.evaluation import EvalEnvCallback
+from sb3_helios.training.evaluation import EvalEnvCallback, read_evaluations_npz, write_evaluations_npz
 from sb3_helios.training.zips import atomic_save_model, atomic_save_replay_buffer
 
 
@@ -86,14 +85,14 @@ class SubtaskEvalCallback(EvalEnvCallback):
             self._load_previous(previous)
 
     def _load_previous(self, path: Path) -> None:
-        with np.load(path) as old:
-            self.evaluations_timesteps = [int(t) for t in old["timesteps"]]
-            self.evaluations_results = [list(r) for r in old["results"]]
-            self.evaluations_length = [list(r) for r in old["ep_lengths"]]
-            if "successes" in old:
-                self.evaluations_successes = [list(r) for r in old["successes"]]
-            if "subtasks" in old:
-                self.evaluations_subtasks = [list(r) for r in old["subtasks"]]
+        old = read_evaluations_npz(path)
+        self.evaluations_timesteps = [int(t) for t in old["timesteps"]]
+        self.evaluations_results = [list(r) for r in old["results"]]
+        self.evaluations_length = [list(r) for r in old["ep_lengths"]]
+        if "successes" in old:
+            self.evaluations_successes = [list(r) for r in old["successes"]]
+        if "subtasks" in old:
+            self.evaluations_subtasks = [list(r) for r in old["subtasks"]]
         if self.evaluations_results:
             self.best_mean_reward = float(max(np.mean(r) for r in self.evaluations_results))
 
@@ -145,16 +144,14 @@ class SubtaskEvalCallback(EvalEnvCallback):
 
     def _publish(self) -> None:
         arrays: dict[str, Any] = dict(
-            timesteps=np.asarray(self.evaluations_timesteps),
-            results=np.asarray(self.evaluations_results),
-            ep_lengths=np.asarray(self.evaluations_length),
-            subtasks=np.asarray(self.evaluations_subtasks),
+            timesteps=self.evaluations_timesteps,
+            results=self.evaluations_results,
+            ep_lengths=self.evaluations_length,
+            subtasks=self.evaluations_subtasks,
         )
         if self.evaluations_successes:
-            arrays["successes"] = np.asarray(self.evaluations_successes)
-        with atomic_path(self.npz_path) as tmp:
-            with open(tmp, "wb") as handle:
-                np.savez(handle, **arrays)
+            arrays["successes"] = self.evaluations_successes
+        write_evaluations_npz(self.npz_path, arrays)
 
 
 class _ContinuedCSVOutputFormat(CSVOutputFormat):

@@ -13,16 +13,19 @@ training run's random stream as it was.
 
 Its callers: :class:`~sb3_helios.training.callbacks.SubtaskEvalCallback` (``train``:
 ``evaluations.npz`` on the agent-step grid), :class:`~sb3_helios.benchmark.evaluations.LearningCurveCallback`
-(``bench``: both policies on the env-step grid, ``evaluations.csv``) and
+(``bench``: both policies on the env-step grid, ``evaluations.csv`` and an ``evaluations.npz``) and
 :func:`~sb3_helios.evaluate.evaluate_model` (``helios-sb3 evaluate``: the JSON report). Both
 callbacks derive from :class:`EvalEnvCallback`, which owns the env; they decide when to evaluate
-and what to record.
+and what to record. Both write ``evaluations.npz`` by :func:`write_evaluations_npz`, in the layout of
+SB3's ``EvalCallback`` (which rl_zoo3's plot scripts read).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -31,6 +34,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.io import atomic_path
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, make_kitchen_env
 from sb3_helios.training.envs import SubtaskInfo
 
@@ -96,6 +100,37 @@ class PolicyEvaluation:
     def success_rate(self) -> float:
         """Fraction of the episodes that completed every task."""
         return float(np.mean(self.successes))
+
+
+#: The per-episode arrays of one policy's evaluation in ``evaluations.npz``, each (points, episodes):
+#: SB3's ``EvalCallback`` names (returns, lengths in env steps, successes), plus the subtasks completed.
+EPISODE_KEYS: tuple[str, ...] = ("results", "ep_lengths", "successes", "subtasks")
+
+
+def episode_arrays(result: PolicyEvaluation) -> dict[str, list]:
+    """One evaluation's row of each of the :data:`EPISODE_KEYS` arrays."""
+    return {"results": result.returns.tolist(), "ep_lengths": result.lengths.tolist(),
+            "successes": result.successes.tolist(), "subtasks": result.subtasks.tolist()}  # fmt: skip
+
+
+def stack_points(points: Sequence[Mapping[str, Sequence]], suffix: str = "") -> dict[str, np.ndarray]:
+    """The :data:`EPISODE_KEYS` arrays (points, episodes) of per-point rows (:func:`episode_arrays`), named ``key + suffix``."""
+    return {key + suffix: np.asarray([point[key] for point in points]) for key in EPISODE_KEYS}
+
+
+def read_evaluations_npz(path: str | os.PathLike | None) -> dict[str, np.ndarray]:
+    """The arrays of an ``evaluations.npz`` ({} without one)."""
+    if path is None or not Path(path).is_file():
+        return {}
+    with np.load(path) as old:
+        return {key: old[key] for key in old.files}
+
+
+def write_evaluations_npz(path: str | os.PathLike, arrays: Mapping[str, Any]) -> None:
+    """Replace ``evaluations.npz`` atomically: SB3's ``EvalCallback`` layout (``timesteps``, ``results``, ``ep_lengths``, ...)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **{key: np.asarray(value) for key, value in arrays.items()})
 
 
 # --------------------------------------------------------------------------- the env
