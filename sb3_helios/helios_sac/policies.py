@@ -392,16 +392,7 @@ class HeliosSACPolicy(PriorRegularizedSACPolicy):
         return skill_model
 
     def _make_actor_network(self) -> SkillPrior:
-        cfg = self.skill_model.net_config
-        return SkillPrior(
-            self.skill_model.obs_dim,
-            cfg.latent_dim,
-            cfg.hidden_size,
-            cfg.prior_layers,
-            cfg.batch_norm,
-            cfg.log_std_bounds,
-            cfg.obs_features,
-        )
+        return self.skill_model.new_prior_network()
 
     def _prior_network(self, prior: nn.Module) -> SkillPrior:
         return prior.prior  # type: ignore[return-value]

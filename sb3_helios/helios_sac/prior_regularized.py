@@ -230,10 +230,11 @@ class PriorRegularizedSAC(SAC):
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
-        temperature_lr = getattr(self, "temperature_lr", None)  # (absent from zips saved before it existed)
-        if temperature_lr is not None and self.ent_coef_optimizer is not None:
+        # _update_learning_rate set every optimizer to learning_rate; the temperature may have its own.
+        # (A zip saved before temperature_lr existed loads with __init__'s None, so the attribute is always there.)
+        if self.temperature_lr is not None and self.ent_coef_optimizer is not None:
             for group in self.ent_coef_optimizer.param_groups:
-                group["lr"] = temperature_lr
+                group["lr"] = self.temperature_lr
         critic_params = list(self.critic.parameters())
         target_params = list(self.critic_target.parameters())
 

@@ -140,8 +140,13 @@ class SkillModel(nn.Module):
             cfg.squash_actions,
             cfg.obs_features,
         )
-        self.prior = SkillPrior(
-            obs_dim,
+        self.prior = self.new_prior_network()
+
+    def new_prior_network(self) -> SkillPrior:
+        """A freshly initialised network of the prior's architecture (the prior, and Phase II's actor, which copies it)."""
+        cfg = self.net_config
+        return SkillPrior(
+            self.obs_dim,
             cfg.latent_dim,
             cfg.hidden_size,
             cfg.prior_layers,
