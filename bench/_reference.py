@@ -1,8 +1,15 @@
-"""The plain Phase I gradient step: the reference the library's step is measured and tested against.
+"""The plain Phase I gradient step and the plain HeliosSAC update: the references the library is measured and tested against.
 
-One place for it: ``bench/pretrain_throughput.py`` times it as the baseline and
-``tests/test_speed_equivalence.py`` checks the library's step and networks against it (both
-import this file). It is the step as it was before issue 17, written out on the parameters of
+One place for each: ``bench/pretrain_throughput.py`` and ``bench/train_throughput.py`` time them
+as the baselines and ``tests/test_speed_equivalence.py`` checks the library's step, networks and
+update against them (all import this file).
+
+:func:`plain_helios_update` is HeliosSAC's update written the SB3-SAC way, as it was before
+issue 17: two regulariser calls (so two prior forward passes), ``.item()`` per logged value,
+weight gradients of the critic in the actor's backward pass, ``polyak_update``; with
+:func:`plain_sac_optimizers`, torch's for-loop Adam.
+
+:func:`plain_pretrain_step` is the Phase I step as it was before issue 17, written out on the parameters of
 the library's modules (so the same weights), with the networks' forward passes as they were
 then (:func:`plain_encode`, :func:`plain_decode`, :func:`plain_prior`): each observation
 normaliser normalises every entry and then selects its features, the decoder's first layer runs
@@ -23,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3.common.utils import polyak_update
 from torch import nn
 from torch.nn import functional as F
 
@@ -105,3 +113,69 @@ def plain_pretrain_step(trainer: Any, optimizer: torch.optim.Optimizer, generato
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
     optimizer.step()
     return float(loss.total.detach())
+
+
+# ------------------------------------------------------------------------------------ Phase II
+def plain_helios_update(model: Any, gradient_steps: int, batch_size: int) -> dict[str, float]:
+    """``gradient_steps`` of HeliosSAC's update (``model``: a PriorRegularizedSAC) written out; the means it would log."""
+    logs: dict[str, list[float]] = {"alpha": [], "actor_loss": [], "critic_loss": [], "reg": [], "ent_coef_loss": []}
+    model.policy.set_training_mode(True)
+    optimizers = [model.actor.optimizer, model.critic.optimizer]
+    if model.ent_coef_optimizer is not None:
+        optimizers += [model.ent_coef_optimizer]
+    model._update_learning_rate(optimizers)
+    if model.temperature_lr is not None and model.ent_coef_optimizer is not None:
+        for group in model.ent_coef_optimizer.param_groups:
+            group["lr"] = model.temperature_lr
+    for gradient_step in range(gradient_steps):
+        data = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
+        discounts = data.discounts if data.discounts is not None else model.gamma
+        actions_pi, reg = model._actions_and_regularizer(data.observations)
+        with torch.no_grad():
+            next_actions, next_reg = model._actions_and_regularizer(data.next_observations)
+        logs["reg"].append(reg.mean().item())
+        if model.ent_coef_optimizer is not None and model.log_ent_coef is not None:
+            alpha = torch.exp(model.log_ent_coef.detach())
+            alpha_loss = -(model.log_ent_coef * (reg + model.target_entropy).detach()).mean()
+            logs["ent_coef_loss"].append(alpha_loss.item())
+            model.ent_coef_optimizer.zero_grad()
+            alpha_loss.backward()
+            model.ent_coef_optimizer.step()
+        else:
+            alpha = model.ent_coef_tensor
+        logs["alpha"].append(alpha.item())
+        with torch.no_grad():
+            next_q = torch.cat(model.critic_target(data.next_observations, next_actions), dim=1)
+            next_q, _ = torch.min(next_q, dim=1, keepdim=True)
+            target_q = data.rewards + (1 - data.dones) * discounts * (next_q - alpha * next_reg)
+        current_q = model.critic(data.observations, data.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+        logs["critic_loss"].append(critic_loss.item())
+        model.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        model.critic.optimizer.step()
+        q_pi = torch.cat(model.critic(data.observations, actions_pi), dim=1)
+        min_q_pi, _ = torch.min(q_pi, dim=1, keepdim=True)
+        actor_loss = (alpha * reg - min_q_pi).mean()
+        logs["actor_loss"].append(actor_loss.item())
+        model.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        model.actor.optimizer.step()
+        if gradient_step % model.target_update_interval == 0:
+            polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
+            polyak_update(model.batch_norm_stats, model.batch_norm_stats_target, 1.0)
+    model._n_updates += gradient_steps
+    return {k: float(np.mean(v)) for k, v in logs.items() if v}
+
+
+def plain_sac_optimizers(model: Any) -> None:
+    """Replace ``model``'s optimisers by torch's default (for-loop) Adam, with their current state and rates."""
+    owners = ((model.actor, "optimizer", model.actor.parameters()), (model.critic, "optimizer", model.critic.parameters()),
+              (model, "ent_coef_optimizer", [model.log_ent_coef]))  # fmt: skip
+    for owner, name, params in owners:
+        old = getattr(owner, name)
+        if old is None:
+            continue
+        new = torch.optim.Adam(params, lr=old.param_groups[0]["lr"], foreach=False)
+        new.load_state_dict(old.state_dict())
+        setattr(owner, name, new)

@@ -4,7 +4,8 @@ Measures, in one process (interleaved where it compares two versions, since the 
   1. one HeliosSAC update (batch 256, critic 256 x 6, 10-sample MC KL, reference-size skill
      model): the plain implementation before issue 17 (two regulariser calls, a prior forward per
      batch, `.item()` per loss, critic weight gradients in the actor pass, for-loop Adam,
-     `polyak_update`; kept below as `plain_update`) against the library's `HeliosSAC.train`,
+     `polyak_update`: `bench/_reference.py`'s `plain_helios_update`, which the equivalence tests
+     check) against the library's `HeliosSAC.train`,
      `--update-reps` alternating blocks, CPU time (process) and wall time;
   2. raw FrankaKitchen-v1 env steps/s with random actions (before and after the runs);
   3. env steps/s of `sb3_helios.train.train` (the call behind `helios-sb3 train`) for HELIOS
@@ -35,69 +36,21 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
 
-from sb3_helios.common.io import atomic_write_text
-from sb3_helios.envs.kitchen import make_kitchen_env
-from sb3_helios.envs.skill_wrapper import SkillActionWrapper
-from sb3_helios.helios_sac import HeliosSAC
-from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
-from sb3_helios.train import train
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _reference import plain_helios_update  # noqa: E402
+
+from sb3_helios.common.io import atomic_write_text  # noqa: E402
+from sb3_helios.envs.kitchen import make_kitchen_env  # noqa: E402
+from sb3_helios.envs.skill_wrapper import SkillActionWrapper  # noqa: E402
+from sb3_helios.helios_sac import HeliosSAC  # noqa: E402
+from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig  # noqa: E402
+from sb3_helios.train import train  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "train_throughput.md"
 
 
 # ------------------------------------------------------------------ 1. one update, before / after
-def plain_update(model: HeliosSAC, gradient_steps: int, batch_size: int) -> None:
-    """HeliosSAC.train as it was before issue 17 (the same numbers, tests/test_speed_equivalence.py)."""
-    model.policy.set_training_mode(True)
-    optimizers = [model.actor.optimizer, model.critic.optimizer]
-    if model.ent_coef_optimizer is not None:
-        optimizers += [model.ent_coef_optimizer]
-    model._update_learning_rate(optimizers)
-    alpha_losses, alphas, actor_losses, critic_losses, regs = [], [], [], [], []
-    for gradient_step in range(gradient_steps):
-        data = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
-        discounts = data.discounts if data.discounts is not None else model.gamma
-        actions_pi, reg = model._actions_and_regularizer(data.observations)
-        with th.no_grad():
-            next_actions, next_reg = model._actions_and_regularizer(data.next_observations)
-        regs.append(reg.mean().item())
-        if model.ent_coef_optimizer is not None and model.log_ent_coef is not None:
-            alpha = th.exp(model.log_ent_coef.detach())
-            alpha_loss = -(model.log_ent_coef * (reg + model.target_entropy).detach()).mean()
-            alpha_losses.append(alpha_loss.item())
-            model.ent_coef_optimizer.zero_grad()
-            alpha_loss.backward()
-            model.ent_coef_optimizer.step()
-        else:
-            alpha = model.ent_coef_tensor
-        alphas.append(alpha.item())
-        with th.no_grad():
-            next_q = th.cat(model.critic_target(data.next_observations, next_actions), dim=1)
-            next_q, _ = th.min(next_q, dim=1, keepdim=True)
-            target_q = data.rewards + (1 - data.dones) * discounts * (next_q - alpha * next_reg)
-        current_q = model.critic(data.observations, data.actions)
-        critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
-        critic_losses.append(critic_loss.item())
-        model.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        model.critic.optimizer.step()
-        q_pi = th.cat(model.critic(data.observations, actions_pi), dim=1)
-        min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-        actor_loss = (alpha * reg - min_q_pi).mean()
-        actor_losses.append(actor_loss.item())
-        model.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        model.actor.optimizer.step()
-        if gradient_step % model.target_update_interval == 0:
-            polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
-            polyak_update(model.batch_norm_stats, model.batch_norm_stats_target, 1.0)
-    model._n_updates += gradient_steps
-    model.logger.record("train/alpha", np.mean(alphas))
-
-
 def reference_skill_model() -> SkillModel:
     """Reference sizes (nz 10, L 10, width 128, decoder 5 / prior 6 layers, position features); untrained."""
     th.manual_seed(0)
@@ -113,8 +66,11 @@ def update_model(device: str, plain: bool) -> HeliosSAC:
         learning_starts=0, gamma=0.998995, ent_coef="auto_0.01", target_divergence=5.0, seed=0, device=device,
         policy_kwargs=dict(net_arch=dict(qf=[256] * 6), optimizer_kwargs=dict(fused=False) if plain else None),
     )  # fmt: skip
-    if plain:  # torch's default (for-loop) Adam everywhere, as before
+    if plain:  # torch's default (for-loop) Adam everywhere and out-of-place critic activations, as before
         model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef], lr=model.lr_schedule(1))
+        for module in [*model.critic.modules(), *model.critic_target.modules()]:
+            if isinstance(module, th.nn.LeakyReLU):
+                module.inplace = False
     model.set_logger(configure(None, []))
     rb, rng, n = model.replay_buffer, np.random.default_rng(0), 5000
     rb.observations[:n] = rng.normal(size=rb.observations[:n].shape)
@@ -130,7 +86,7 @@ def update_model(device: str, plain: bool) -> HeliosSAC:
 def time_updates(reps: int, per_block: int, device: str) -> dict[str, dict[str, list[float]]]:
     """Alternating blocks of ``per_block`` updates of the plain and the library update; ms per update."""
     models = {"before": update_model(device, plain=True), "after": update_model(device, plain=False)}
-    calls = {"before": lambda m: plain_update(m, 1, 256), "after": lambda m: m.train(1, 256)}
+    calls = {"before": lambda m: plain_helios_update(m, 1, 256), "after": lambda m: m.train(1, 256)}
     out: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "wall": []} for k in models}
     for key, model in models.items():  # warm-up
         for _ in range(5):
@@ -322,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "| update | CPU ms | wall ms | blocks (CPU ms) |",
         "|---|---:|---:|---|",
-        f"| before (plain: 2 prior passes, `.item()` x 5, critic weight grads in the actor pass, for-loop Adam) | "
+        f"| before (plain: 2 prior passes, `.item()` x 5, critic weight grads in the actor pass, for-loop Adam, out-of-place critic LeakyReLU) | "
         f"{upd['before']['cpu']:.1f} | {upd['before']['wall']:.1f} | {', '.join(f'{x:.1f}' for x in updates['before']['cpu'])} |",
         f"| after (`HeliosSAC.train`) | {upd['after']['cpu']:.1f} | {upd['after']['wall']:.1f} | "
         f"{', '.join(f'{x:.1f}' for x in updates['after']['cpu'])} |",

@@ -1,9 +1,10 @@
 """The fast update paths give the numbers of plain, straightforward implementations of the same update.
 
-``plain_helios_update`` is HeliosSAC's update written the SB3-SAC way (two regulariser calls, one
-prior forward per batch, ``.item()`` per loss, weight gradients of the critic in the actor's
-backward pass, for-loop Adam, ``polyak_update``); ``plain_pretrain_step`` (``bench/_reference.py``,
-shared with ``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: the
+``plain_helios_update`` (``bench/_reference.py``, shared with ``bench/train_throughput.py``) is
+HeliosSAC's update written the SB3-SAC way (two regulariser calls, one prior forward per batch,
+``.item()`` per loss, weight gradients of the critic in the actor's backward pass, for-loop Adam,
+``polyak_update``); ``plain_pretrain_step`` (``bench/_reference.py``, shared with
+``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: the
 networks' forward passes as they were then (normalise then select, the decoder on concatenated,
 repeated inputs, out-of-place LeakyReLU), for-loop RAdam. Each test runs the library's path and
 the plain one from the same weights, data and random streams and compares every parameter afterwards.
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium.wrappers import TimeLimit
+from stable_baselines3.common.logger import configure
 
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper
 from sb3_helios.helios_sac import HeliosSAC
@@ -36,10 +38,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from _reference import (  # noqa: E402
     plain_decode,
     plain_encode,
+    plain_helios_update,
     plain_optimizer,
     plain_pretrain_step,
     plain_prior,
     plain_reconstruct,
+    plain_sac_optimizers,
 )
 
 
@@ -233,6 +237,75 @@ def test_pretrain_resumes_a_checkpoint_of_the_foreach_optimizer(tmp_path):
         plain_pretrain_step(plain, old_opt, gen)
     for key, value in plain.model.state_dict().items():
         th.testing.assert_close(fast.model.state_dict()[key], value, **PRETRAIN_TOL)
+
+
+# ------------------------------------------------------------------------------------ Phase II
+def _model(toy_skill_model, make_toy_env, **kwargs) -> HeliosSAC:
+    env = SkillActionWrapper(TimeLimit(make_toy_env(), 12), toy_skill_model)
+    model = HeliosSAC("MlpPolicy", env, skill_model=toy_skill_model, batch_size=32, learning_starts=10_000,
+                      policy_kwargs=dict(net_arch=[64, 64]), seed=0, **kwargs)  # fmt: skip
+    model.learn(80)  # warm-up skills only: fills the buffer, trains nothing
+    model.set_logger(configure(None, []))
+    return model
+
+
+def _state(model: HeliosSAC) -> dict[str, th.Tensor]:
+    out = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    if model.log_ent_coef is not None:
+        out["log_ent_coef"] = model.log_ent_coef.detach().clone()
+    return out
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(kl_estimator="mc"), dict(kl_estimator="analytic"), dict(kl_estimator="mc", ent_coef=0.05),
+    dict(regularization="entropy"), dict(kl_estimator="mc", target_update_interval=2),
+    dict(kl_estimator="mc", temperature_lr=3e-3),
+], ids=["mc", "analytic", "fixed-alpha", "entropy", "target-every-2", "temperature-lr"])  # fmt: skip
+def test_helios_update_matches_the_plain_update(toy_skill_model, make_toy_env, kwargs):
+    """Every parameter after 2 x 3 gradient steps (Adam moments carried over) is the plain update's."""
+    fast = _model(toy_skill_model, make_toy_env, **kwargs)
+    plain = _model(toy_skill_model, make_toy_env, **kwargs)
+    assert fast.policy.optimizer_kwargs.get("fused") is True  # the default this test covers
+    plain_sac_optimizers(plain)
+    start = _state(fast)
+    for key, value in _state(plain).items():
+        assert th.equal(value, start[key]), key
+    for calls in range(2):
+        for model, update in ((fast, fast.train), (plain, lambda g, b: plain_helios_update(plain, g, b))):
+            np.random.seed(100 + calls)  # the replay buffer samples with numpy's global stream
+            th.manual_seed(200 + calls)
+            update(3, 32)
+    after, expected = _state(fast), _state(plain)
+    moved = [k for k in expected if not th.equal(expected[k], start[k])]
+    assert any("actor." in k for k in moved) and any("critic." in k for k in moved)
+    assert any("critic_target." in k for k in moved)
+    for key in expected:
+        th.testing.assert_close(after[key], expected[key], **TOL, msg=lambda m, key=key: f"{key}: {m}")
+    assert fast._n_updates == plain._n_updates == 6
+
+
+@pytest.mark.parametrize("regularization", ["prior", "entropy"])
+def test_helios_update_logs_the_plain_values(toy_skill_model, make_toy_env, regularization):
+    """One host copy after the loop logs the means that the plain update's per-step ``.item()`` calls give."""
+    fast = _model(toy_skill_model, make_toy_env, regularization=regularization)
+    plain = _model(toy_skill_model, make_toy_env, regularization=regularization)
+    plain_sac_optimizers(plain)
+    for model in (fast, plain):
+        np.random.seed(0)
+        th.manual_seed(0)
+        if model is fast:
+            model.train(4, 32)
+        else:
+            expected = plain_helios_update(model, 4, 32)
+    logged = dict(fast.logger.name_to_value)
+    reg_key = "train/kl_prior" if regularization == "prior" else "train/entropy"
+    sign = 1.0 if regularization == "prior" else -1.0
+    pairs = {"train/alpha": expected["alpha"], "train/ent_coef": expected["alpha"],
+             "train/actor_loss": expected["actor_loss"], "train/critic_loss": expected["critic_loss"],
+             reg_key: sign * expected["reg"], "train/ent_coef_loss": expected["ent_coef_loss"]}  # fmt: skip
+    for key, value in pairs.items():
+        assert logged[key] == pytest.approx(value, rel=1e-5, abs=1e-6), key
+    assert logged["train/n_updates"] == 4
 
 
 # ------------------------------------------------------------------------------------ overlap

@@ -35,9 +35,14 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 class LeakyReLU02(nn.LeakyReLU):
-    """LeakyReLU with the reference's slope 0.2 (SB3 builds ``activation_fn()`` without arguments)."""
+    """LeakyReLU with the reference's slope 0.2 (SB3 builds ``activation_fn()`` without arguments), in place.
 
-    def __init__(self, negative_slope: float = 0.2, inplace: bool = False) -> None:
+    In place is safe in SB3's MLPs (each follows a Linear whose output nothing else reads; its
+    backward uses the result) and saves a tensor per layer: ~15 % of a 6 x 256 critic's
+    forward-backward on one core (``bench/profile_steps.py``). The numbers are the same.
+    """
+
+    def __init__(self, negative_slope: float = 0.2, inplace: bool = True) -> None:
         super().__init__(negative_slope, inplace)
 
 
