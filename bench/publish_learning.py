@@ -22,6 +22,7 @@ from sb3_helios.cli import main as cli_main
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
 REPORT_FILES = ("results.md", "evaluations.csv", "learning_curves.png", "bench.yml")
+OPTIONAL_REPORT_FILES = ("task_rates.csv", "performance_profile.png")  # written when the runs have what they need
 PRIOR_FILES = ("skill_model.pt", "flat_prior.pt", "config.yml", "metrics.csv")
 LOG_MARKERS = ("===", "[bench]", "No replay buffer", "Loaded replay buffer")  # run stamps, evaluation points, buffers
 
@@ -53,6 +54,9 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
 
     for name in REPORT_FILES:
         (text if name.endswith((".md", ".csv", ".yml")) else binary)(src / name, dst / name)
+    for name in OPTIONAL_REPORT_FILES:
+        if (src / name).is_file():
+            (text if name.endswith(".csv") else binary)(src / name, dst / name)
     for path in sorted((src / "phase1").glob("*")):
         (text if path.suffix == ".csv" else binary)(path, dst / "phase1" / path.name)
     for prior in sorted(p for p in (src / "priors").glob("*") if p.is_dir()):

@@ -29,10 +29,19 @@ from sb3_helios.benchmark import (
     run_state,
     write_rows,
 )
+from sb3_helios.benchmark.evaluations import task_rates
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.evaluate import load_for_evaluation
 from sb3_helios.train import zip_data
+from sb3_helios.training.evaluation import (
+    EpisodeResult,
+    PolicyEvaluation,
+    episode_arrays,
+    stack_points,
+    write_evaluations_npz,
+)
 
 ENV = "FrankaKitchen-v1"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -159,7 +168,14 @@ def test_every_run_writes_the_evaluations_npz_rl_zoo3_plots(bench: tuple[Path, A
         rows = read_rows(out / "runs" / method / "seed_0" / "evaluations.csv")
         with np.load(final_zip(out, method).parent / "evaluations.npz") as npz:
             evals = dict(npz)
-        assert set(evals) == {"timesteps", "env_steps", *(k + s for k in episode_keys for s in ("", "_stochastic"))}
+        per_episode = (*episode_keys, "tasks_done")
+        assert set(evals) == {
+            "timesteps",
+            "env_steps",
+            "task_names",
+            *(k + s for k in per_episode for s in ("", "_stochastic")),
+        }
+        assert evals["task_names"].tolist() == list(DEFAULT_TASKS)  # the evaluation env's tasks, in order
         for suffix, mode in (("", "deterministic"), ("_stochastic", "stochastic")):
             mine = [r for r in rows if r["mode"] == mode]
             points = [r["env_steps"] for r in mine]
@@ -174,6 +190,38 @@ def test_every_run_writes_the_evaluations_npz_rl_zoo3_plots(bench: tuple[Path, A
             assert evals["subtasks" + suffix].mean(axis=1).tolist() == pytest.approx(means)
             assert evals["successes" + suffix].mean(axis=1).tolist() == pytest.approx([r["success_rate"] for r in mine])
             assert ((evals["ep_lengths" + suffix] > 0) & (evals["ep_lengths" + suffix] <= 30)).all()
+            # Which tasks each episode did: (points, episodes, tasks), 0/1, summing to its subtasks.
+            done = evals["tasks_done" + suffix]
+            assert done.shape == (len(points), 1, len(DEFAULT_TASKS)) and set(np.unique(done)) <= {0, 1}
+            assert (done.sum(axis=2) == evals["subtasks" + suffix]).all()
+    rates = list(csv.DictReader((out / "task_rates.csv").open()))
+    assert {(r["method"], r["mode"], r["task"]) for r in rates} == {
+        (m, mode, t) for m in METHODS for mode in ("deterministic", "stochastic") for t in DEFAULT_TASKS
+    }
+    assert "## Each task along the curve" in (out / "results.md").read_text()
+
+
+def test_task_rates_read_each_tasks_completion_and_skip_unknown_points(tmp_path: Path) -> None:
+    """Per-task rates from the npz arrays; a point recorded before the arrays existed (-1) is left out."""
+    episodes = [EpisodeResult(2.0, 280, ["kettle", "microwave"], False), EpisodeResult(1.0, 280, ["kettle"], False),
+                EpisodeResult(0.0, 280, [], False), EpisodeResult(3.0, 250, ["light switch", "kettle", "microwave"], False)]  # fmt: skip
+    result = PolicyEvaluation(True, episodes)
+    tasks = ["microwave", "kettle", "light switch"]
+    done = result.tasks_done(tasks)
+    assert done.tolist() == [[1, 1, 0], [0, 1, 0], [0, 0, 0], [1, 1, 1]]
+    assert (done.sum(axis=1) == result.subtasks).all()
+    now = episode_arrays(result, tasks)
+    before = episode_arrays(result)  # a point of an older run: no per-task arrays
+    arrays = {"timesteps": [0, 100], "task_names": np.array(tasks)}
+    for suffix in ("", "_stochastic"):
+        arrays.update(stack_points([before, now], suffix, len(tasks)))
+    path = tmp_path / "evaluations.npz"
+    write_evaluations_npz(path, arrays)
+    rows = task_rates(path, "helios", 3)
+    assert {(r["env_steps"], r["mode"]) for r in rows} == {(100, "deterministic"), (100, "stochastic")}
+    by_task = {r["task"]: r["rate"] for r in rows if r["mode"] == "deterministic"}
+    assert by_task == {"microwave": 0.5, "kettle": 0.75, "light switch": 0.25}
+    assert all(r["seed"] == 3 and r["episodes"] == 4 for r in rows)
 
 
 def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[Path, Any, Path], tmp_path: Path) -> None:

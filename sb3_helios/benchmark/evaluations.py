@@ -18,11 +18,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sb3_helios.common.io import atomic_write_csv
+from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.training.evaluation import (
     EPISODE_KEYS,
     EVAL_SEED,
     MODES,
+    TASKS_KEY,
     EvalEnvCallback,
     PolicyEvaluation,
     episode_arrays,
@@ -31,8 +35,8 @@ from sb3_helios.training.evaluation import (
     write_evaluations_npz,
 )
 
-__all__ = ["CSV_COLUMNS", "EVAL_SEED", "MODES", "WALL_TIME_ATTR", "LearningCurveCallback", "curve_row", "env_steps_of",
-           "read_rows", "write_rows"]  # fmt: skip
+__all__ = ["CSV_COLUMNS", "EVAL_SEED", "MODES", "TASK_RATE_COLUMNS", "WALL_TIME_ATTR", "LearningCurveCallback", "curve_row",
+           "env_steps_of", "read_rows", "task_rates", "write_rows"]  # fmt: skip
 
 CSV_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "mean_subtasks", "std_subtasks", "success_rate",
                                 "episodes", "wall_time_s")  # fmt: skip
@@ -72,6 +76,32 @@ def curve_row(method: str, seed: int, env_steps: int, result: PolicyEvaluation, 
     }  # fmt: skip
 
 
+#: Columns of the benchmark's ``task_rates.csv``: each task's completion rate at each point of each run and policy.
+TASK_RATE_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "task", "rate", "episodes")
+
+
+def task_rates(npz_path: Path, method: str, seed: int) -> list[dict[str, Any]]:
+    """Each task's completion rate (over the point's episodes) at every point of a run's ``evaluations.npz``.
+
+    Points without per-task arrays (evaluated before they existed) are left out; a file without
+    them gives no rows.
+    """
+    arrays = read_evaluations_npz(npz_path)
+    names = [str(t) for t in arrays.get("task_names", [])]
+    rows = []
+    for mode, suffix in NPZ_SUFFIXES.items():
+        done = arrays.get(TASKS_KEY + suffix)
+        if done is None or not names:
+            continue
+        for i, point in enumerate(arrays["timesteps"]):
+            if done[i].size == 0 or (done[i] < 0).any():
+                continue
+            for j, task in enumerate(names):
+                rows.append({"method": method, "seed": int(seed), "env_steps": int(point), "mode": mode, "task": task,
+                             "rate": float(np.mean(done[i][:, j])), "episodes": int(done[i].shape[0])})  # fmt: skip
+    return rows
+
+
 def env_steps_of(model: Any) -> int:
     """Env steps a model has taken: HeliosSAC / FlatPriorSAC count them, a flat SAC's agent steps are env steps."""
     return int(getattr(model, "num_env_steps", model.num_timesteps))
@@ -89,7 +119,9 @@ class LearningCurveCallback(EvalEnvCallback):
     the layout of SB3's ``EvalCallback`` (rl_zoo3's plot scripts read it): ``timesteps`` (the env
     steps of the points, also as ``env_steps``) and, for the deterministic policy (what
     EvalCallback evaluates), ``results`` (returns), ``ep_lengths`` (env steps), ``successes`` and
-    ``subtasks``, each (points, episodes); the stochastic policy's as ``results_stochastic``, ...
+    ``subtasks``, each (points, episodes), and ``tasks_done`` (points, episodes, tasks: 1 where
+    the episode completed the task named at that index of ``task_names``, -1 for a point evaluated
+    before this array existed); the stochastic policy's as ``results_stochastic``, ...
     The episodes of earlier invocations come from the npz they wrote: a resumed run holds every
     point of its CSV once (a point whose episodes were never saved, from before the npz, is left out).
 
@@ -114,6 +146,7 @@ class LearningCurveCallback(EvalEnvCallback):
         self.budget = None if budget is None else int(budget)
         self.eval_freq = int(eval_freq)
         self.rows: list[dict[str, Any]] = []
+        self.tasks = [str(t) for t in self.env_kwargs.get("tasks", DEFAULT_TASKS)]  # the order of TASKS_KEY's last axis
         self.next_point = 0
         self._offset = 0.0  # training wall time of earlier invocations
         self._start = 0.0
@@ -170,7 +203,7 @@ class LearningCurveCallback(EvalEnvCallback):
         for mode in MODES:
             result = self.evaluate(deterministic=mode == "deterministic")
             self.rows.append(curve_row(self.method, self.seed, point, result, wall))
-            self.episodes[(point, mode)] = episode_arrays(result)
+            self.episodes[(point, mode)] = episode_arrays(result, self.tasks)
             self.logger.record(f"bench/{mode}_subtasks", result.mean_subtasks)
         write_rows(self.rows, self.csv_path)
         self.write_npz()
@@ -190,6 +223,8 @@ class LearningCurveCallback(EvalEnvCallback):
             for mode, suffix in NPZ_SUFFIXES.items():
                 if (int(point), mode) in kept and all(key + suffix in old for key in EPISODE_KEYS):
                     episodes[(int(point), mode)] = {key: old[key + suffix][i].tolist() for key in EPISODE_KEYS}
+                    if TASKS_KEY + suffix in old and [str(t) for t in old.get("task_names", [])] == self.tasks:
+                        episodes[(int(point), mode)][TASKS_KEY] = old[TASKS_KEY + suffix][i].tolist()
         return episodes
 
     def write_npz(self) -> None:
@@ -197,7 +232,7 @@ class LearningCurveCallback(EvalEnvCallback):
         if self.npz_path is None:
             return
         points = [p for p in dict.fromkeys(r["env_steps"] for r in self.rows) if all((p, m) in self.episodes for m in MODES)]
-        arrays: dict[str, Any] = {"timesteps": points, "env_steps": points}
+        arrays: dict[str, Any] = {"timesteps": points, "env_steps": points, "task_names": np.array(self.tasks)}
         for mode, suffix in NPZ_SUFFIXES.items():
-            arrays.update(stack_points([self.episodes[(p, mode)] for p in points], suffix))
+            arrays.update(stack_points([self.episodes[(p, mode)] for p in points], suffix, len(self.tasks)))
         write_evaluations_npz(self.npz_path, arrays)

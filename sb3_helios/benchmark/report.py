@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sb3_helios import bench_stats, plots
-from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, read_rows, write_rows
+from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, TASK_RATE_COLUMNS, read_rows, task_rates, write_rows
 from sb3_helios.benchmark.jobs import RunOutcome, final_zip_steps, run_dir_of
 from sb3_helios.benchmark.settings import (
     METHODS,
@@ -237,6 +237,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png")
     if {"helios", "spirl"} <= set(methods) and paper_tasks:
         lines += _gap_section(rows)
+    lines += _task_section(out, methods, list(eval_tasks))
     lines += _phase1_section(facts, phase1 is not None)
     lines += _invocation_section(outcomes, out)
     md_path = out / "results.md"
@@ -370,6 +371,53 @@ def _gap_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
             "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
             "SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where it has points.", "",
             *gap_lines, ""]  # fmt: skip
+
+
+def collect_task_rates(out: Path) -> list[dict[str, Any]]:
+    """The per-task completion rates of every run on disk (:func:`~sb3_helios.benchmark.evaluations.task_rates`)."""
+    rows: list[dict[str, Any]] = []
+    for folder in sorted(out.glob("runs/*/seed_*")):
+        method, seed = folder.parent.name, int(folder.name.removeprefix("seed_"))
+        rows += task_rates(run_dir_of(folder, method) / "evaluations.npz", method, seed)
+    return rows
+
+
+def _shown_points(points: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:
+    """The points of a per-budget table: multiples of ``every`` and the last one (all points of a short run, thinned)."""
+    points = sorted(set(points))
+    if not points:
+        return []
+    if points[-1] >= 2 * every:
+        return [p for p in points if p % every == 0 or p == points[-1]]
+    step = max(1, -(-len(points) // max_points))
+    return sorted(set(points[::step]) | {points[-1]})
+
+
+def _task_section(out: Path, methods: Sequence[str], tasks: Sequence[str]) -> list[str]:
+    """``task_rates.csv`` and, per method, each task's completion rate along the curve (empty without per-task arrays)."""
+    rows = collect_task_rates(out)
+    if not rows:
+        return []
+    atomic_write_csv(rows, out / "task_rates.csv", TASK_RATE_COLUMNS)
+    tasks = [t for t in tasks if any(r["task"] == t for r in rows)]
+    lines = ["## Each task along the curve", "",
+             "Per-task completion in % of the evaluation episodes, stochastic / deterministic policy, mean over the seeds "
+             "evaluated at that point (every run on disk, finished or not; `task_rates.csv` has every point, seed and "
+             "policy). Points evaluated before per-task arrays were recorded are not shown.", "",
+             _table_row(["method", "env steps", "seeds", *tasks]), "|---|---:|---:|" + "---:|" * len(tasks)]  # fmt: skip
+    for method in methods:
+        mine = [r for r in rows if r["method"] == method]
+        for point in _shown_points([r["env_steps"] for r in mine]):
+            here = [r for r in mine if r["env_steps"] == point]
+            seeds = sorted({r["seed"] for r in here})
+
+            def rate(task: str, mode: str, here: list[dict[str, Any]] = here) -> str:
+                values = [r["rate"] for r in here if r["task"] == task and r["mode"] == mode]
+                return f"{100 * np.mean(values):.0f}" if values else "–"
+
+            cells = [f"{rate(t, 'stochastic')} / {rate(t, 'deterministic')}" for t in tasks]
+            lines.append(_table_row([method, f"{point:,}", str(len(seeds)), *cells]))
+    return lines + [""]
 
 
 def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]:

@@ -101,21 +101,41 @@ class PolicyEvaluation:
         """Fraction of the episodes that completed every task."""
         return float(np.mean(self.successes))
 
+    def tasks_done(self, tasks: Sequence[str]) -> np.ndarray:
+        """(episodes, tasks) int8: 1 where the episode completed that task (in ``tasks``' order), else 0."""
+        done = [[int(task in e.tasks_completed) for task in tasks] for e in self.episodes]
+        return np.array(done, dtype=np.int8).reshape(len(self.episodes), len(tasks))
+
 
 #: The per-episode arrays of one policy's evaluation in ``evaluations.npz``, each (points, episodes):
 #: SB3's ``EvalCallback`` names (returns, lengths in env steps, successes), plus the subtasks completed.
 EPISODE_KEYS: tuple[str, ...] = ("results", "ep_lengths", "successes", "subtasks")
+#: Which tasks each episode completed, (points, episodes, tasks) int8, the tasks named by ``task_names``: 1 done,
+#: 0 not, -1 unknown (a point evaluated before this array existed). Optional: older files lack it.
+TASKS_KEY = "tasks_done"
 
 
-def episode_arrays(result: PolicyEvaluation) -> dict[str, list]:
-    """One evaluation's row of each of the :data:`EPISODE_KEYS` arrays."""
-    return {"results": result.returns.tolist(), "ep_lengths": result.lengths.tolist(),
-            "successes": result.successes.tolist(), "subtasks": result.subtasks.tolist()}  # fmt: skip
+def episode_arrays(result: PolicyEvaluation, tasks: Sequence[str] | None = None) -> dict[str, list]:
+    """One evaluation's row of each of the :data:`EPISODE_KEYS` arrays (and of :data:`TASKS_KEY`, given the ``tasks``)."""
+    arrays = {"results": result.returns.tolist(), "ep_lengths": result.lengths.tolist(),
+              "successes": result.successes.tolist(), "subtasks": result.subtasks.tolist()}  # fmt: skip
+    if tasks is not None:
+        arrays[TASKS_KEY] = result.tasks_done(tasks).tolist()
+    return arrays
 
 
-def stack_points(points: Sequence[Mapping[str, Sequence]], suffix: str = "") -> dict[str, np.ndarray]:
-    """The :data:`EPISODE_KEYS` arrays (points, episodes) of per-point rows (:func:`episode_arrays`), named ``key + suffix``."""
-    return {key + suffix: np.asarray([point[key] for point in points]) for key in EPISODE_KEYS}
+def stack_points(
+    points: Sequence[Mapping[str, Sequence]], suffix: str = "", n_tasks: int | None = None
+) -> dict[str, np.ndarray]:
+    """The :data:`EPISODE_KEYS` arrays (points, episodes) of per-point rows (:func:`episode_arrays`), named ``key + suffix``.
+
+    With ``n_tasks``, also :data:`TASKS_KEY` (points, episodes, n_tasks), -1 for the points without it.
+    """
+    arrays = {key + suffix: np.asarray([point[key] for point in points]) for key in EPISODE_KEYS}
+    if n_tasks is not None:
+        rows = [point[TASKS_KEY] if TASKS_KEY in point else np.full((len(point["subtasks"]), n_tasks), -1) for point in points]
+        arrays[TASKS_KEY + suffix] = np.asarray(rows, dtype=np.int8).reshape(len(points), -1, n_tasks)
+    return arrays
 
 
 def read_evaluations_npz(path: str | os.PathLike | None) -> dict[str, np.ndarray]:
