@@ -29,7 +29,14 @@ from sb3_helios.train import default_env_kwargs, detect_algo_family, load_algori
 
 # The protocol (episodes, seeds, the env) is the training runs' and the benchmark's; its pieces keep
 # their names here (`from sb3_helios.evaluate import make_eval_env, run_episode`).
-from sb3_helios.training.evaluation import EpisodeResult, PolicyEvaluation, evaluate_episodes, make_eval_env, run_episode
+from sb3_helios.training.evaluation import (
+    EVAL_SEED,
+    EpisodeResult,
+    PolicyEvaluation,
+    evaluate_episodes,
+    make_eval_env,
+    run_episode,
+)
 from sb3_helios.training.evaluation import FrameCapture as FrameCapture
 from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrapper
 
@@ -144,7 +151,7 @@ def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", devic
 def evaluate_model(
     model_path: str | os.PathLike,
     episodes: int = 10,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     tasks: Sequence[str] | None = None,
     deterministic: bool = True,
     algo: str = "auto",
@@ -154,6 +161,10 @@ def evaluate_model(
     plot: bool = True,
 ) -> EvaluationReport:
     """Evaluate ``model_path`` for ``episodes`` episodes (episode i seeded ``seed + i``).
+
+    The default ``seed`` is the protocol's :data:`~sb3_helios.training.evaluation.EVAL_SEED`: the
+    episodes of ``train``'s and ``bench``'s evaluations, so a final zip scores what its run's last
+    point recorded.
 
     Tasks and episode length default to those of the training run (its ``args.yml``), else to
     DEFAULT_TASKS and 280 steps. Writes ``json_path`` and, for skill models with a DPM, the pie

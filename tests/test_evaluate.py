@@ -111,6 +111,8 @@ def test_helios_report_json_and_skill_usage(runs: dict[str, Path], tmp_path: Pat
     assert main(["evaluate", str(runs["helios"]), "--episodes", "2", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["algo"] == "helios" and report["n_episodes"] == 2 and report["deterministic"] is True
+    # The default episodes are the protocol's, those of train's and bench's evaluations.
+    assert report["seed"] == evaluation_module.EVAL_SEED
     # Tasks and episode length come from the run's args.yml.
     assert report["tasks"] == ["microwave", "kettle", "bottom burner", "light switch"]
     assert report["episode_env_steps"]["mean"] == EPISODE
@@ -236,3 +238,13 @@ def test_skill_usage_pie_chart(tmp_path: Path) -> None:
     path = plot_skill_usage([5, 0, 3], tmp_path / "usage.png")
     assert path.read_bytes()[:8] == PNG_MAGIC
     assert not list(tmp_path.glob(".*"))  # written atomically, no temp file left
+
+
+def test_evaluate_defaults_to_the_protocols_episodes() -> None:
+    """The CLI's light parser writes the protocol's first seed out: it must stay the library's."""
+    import inspect
+
+    from sb3_helios.commands import evaluate as evaluate_command
+
+    assert evaluate_command.EVAL_SEED == evaluation_module.EVAL_SEED
+    assert inspect.signature(evaluate_model).parameters["seed"].default == evaluation_module.EVAL_SEED

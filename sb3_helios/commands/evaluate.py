@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+#: The protocol's first evaluation seed, :data:`sb3_helios.training.evaluation.EVAL_SEED` (written out to keep
+#: this parser light; tests/test_evaluate.py checks that they agree).
+EVAL_SEED = 1_000_000
+
 EPILOG = """\
 The kind of model (HeliosSAC in skill space, FlatPriorSAC or SAC on raw actions; a BC +
 fine-tune zip is a SAC zip) is read from the zip. Tasks and
@@ -32,7 +36,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--episodes", type=int, default=10, help="evaluation episodes (default 10; 0 with --video: video only)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=EVAL_SEED,
+        help=f"seed of the first episode (default {EVAL_SEED:,}: the episodes of train's and bench's evaluations)",
+    )
     parser.add_argument("--tasks", nargs="+", default=None, help="kitchen tasks (default: the training run's)")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument(
