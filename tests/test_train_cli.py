@@ -311,6 +311,10 @@ def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
         "bc key for sac": (base + ["--algo", "sac", "-params", "bc_epochs:3"], "unknown hyperparameter(s) ['bc_epochs']"),
         "prior for sac": (base + ["--algo", "sac", "--prior", str(prior), "-n", "100"], "uses no prior"),
         "unknown refill": (base + ["--algo", "sac", "--refill", "prior"], "--refill must be one of policy, warmup"),
+        "temperature_lr not a number": (
+            base + ["--algo", "helios", "--prior", str(prior), "-n", "100", "-params", "temperature_lr:fast"],
+            "temperature_lr must be a number > 0",
+        ),
     }
 
 
@@ -318,7 +322,7 @@ def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
     "case", ["prior dims", "not a skill model", "missing prior", "unknown algo", "unknown env", "unknown key",
              "unknown key in -conf", "-n below one skill", "bad task", "resume without runs", "-i not a zip",
              "missing flat prior", "skill model as flat prior", "bc without dataset", "bc key for sac", "prior for sac",
-             "unknown refill"],
+             "unknown refill", "temperature_lr not a number"],
 )  # fmt: skip
 def test_bad_input_is_a_one_line_error(tmp_path: Path, prior: Path, case: str, capsys: pytest.CaptureFixture[str]) -> None:
     argv, message = bad_inputs(tmp_path, prior)[case]

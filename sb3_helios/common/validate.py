@@ -172,7 +172,7 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
                 ok = False
         if not ok:
             raise _bad("ent_coef", value, "a number >= 0, 'auto' or 'auto_<initial>'")
-    for key in ("target_divergence", "bc_learning_rate", "latent_bound"):
+    for key in ("target_divergence", "bc_learning_rate", "latent_bound", "temperature_lr"):
         if key in hp and hp[key] is not None and not (_is_number(hp[key]) and hp[key] > 0):
             raise _bad(key, hp[key], "a number > 0")
 
