@@ -178,4 +178,6 @@ def plain_sac_optimizers(model: Any) -> None:
             continue
         new = torch.optim.Adam(params, lr=old.param_groups[0]["lr"], foreach=False)
         new.load_state_dict(old.state_dict())
+        for group in new.param_groups:  # load_state_dict copies the group settings, fused=True included
+            group["fused"], group["foreach"] = False, False
         setattr(owner, name, new)

@@ -6,7 +6,12 @@ setting but ``methods``, ``seeds`` and the priors of the methods each call ran. 
 same file, by content), writes the merged ``bench.yml`` into ``DST`` and links every run folder
 (``runs/<method>/seed_<k>``), its log and the ``phase1/`` files there, so that
 ``helios-sb3 bench --out DST --report-only`` (or ``bench/publish_learning.py DST ...``) reports
-them together. A run found in two sources is refused.
+them together. Refused, before anything is written: a run found in two sources, and a source
+whose bench pretrained a prior itself (``SRC/priors/``: merge only benches given the same prior
+files, ``--prior-<name>``, so that every run provably used the same one).
+
+The links are absolute: moving a source breaks them. ``DST`` is for reports only: ``helios-sb3
+bench --out DST`` without ``--report-only`` would train into the sources through the links.
 
     python bench/merge_bench.py runs/bench280_helios_e100 runs/bench280_spirl_e100 runs/bench280_e100_seeds12 \
         --out runs/bench280_e100_3seeds
@@ -26,6 +31,8 @@ MERGED = ("methods", "seeds", "priors", "hyperparams")
 
 
 def digest(path: str) -> str:
+    if not Path(path).is_file():
+        raise SystemExit(f"error: prior {path} is missing; merge folders whose given priors are still on disk")
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
@@ -58,11 +65,20 @@ def merge_settings(settings: list[dict[str, Any]], names: list[str]) -> dict[str
     return merged
 
 
-def link(src: Path, dst: Path) -> None:
-    if dst.exists() or dst.is_symlink():
-        raise SystemExit(f"error: {dst} comes from two folders; merge folders of different runs")
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    dst.symlink_to(src.resolve(), target_is_directory=src.is_dir())
+def planned_links(sources: list[Path]) -> dict[Path, Path]:
+    """{path inside DST: the source path it links to}; SystemExit on a run or log found in two sources."""
+    links: dict[Path, Path] = {}
+    for source in sources:
+        for pattern in ("runs/*/seed_*", "logs/*.log"):
+            for path in sorted(source.glob(pattern)):
+                rel = path.relative_to(source)
+                if rel in links:
+                    raise SystemExit(f"error: {rel} is in {links[rel].parents[len(rel.parts) - 1]} and {source}; "
+                                     "merge folders of different runs")  # fmt: skip
+                links[rel] = path
+        for path in sorted(source.glob("phase1/*")):
+            links.setdefault(path.relative_to(source), path)  # the same given priors: any source's copy
+    return links
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,18 +91,18 @@ def main(argv: list[str] | None = None) -> int:
     missing = [str(s) for s in args.sources if not (s / "bench.yml").is_file()]
     if missing:
         raise SystemExit(f"error: no bench.yml in {', '.join(missing)}; give helios-sb3 bench output folders")
+    trained = [str(s) for s in args.sources if any(p.is_dir() for p in (s / "priors").glob("*"))]
+    if trained:
+        raise SystemExit(f"error: {', '.join(trained)} pretrained its own prior(s) (priors/); merge only benches given "
+                         "the same prior files (--prior-<name>)")  # fmt: skip
     settings = [yaml.safe_load((s / "bench.yml").read_text()) for s in args.sources]
     merged = merge_settings(settings, [str(s) for s in args.sources])
+    links = planned_links(args.sources)
     args.out.mkdir(parents=True)
     (args.out / "bench.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
-    for source in args.sources:
-        for run in sorted(source.glob("runs/*/seed_*")):
-            link(run, args.out / run.relative_to(source))
-        for log in sorted(source.glob("logs/*.log")):
-            link(log, args.out / log.relative_to(source))
-        for path in sorted(source.glob("phase1/*")):
-            if not (args.out / path.relative_to(source)).exists():
-                link(path, args.out / path.relative_to(source))
+    for rel, src in links.items():
+        (args.out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (args.out / rel).symlink_to(src.resolve(), target_is_directory=src.is_dir())
     runs = sorted(str(p.relative_to(args.out / "runs")) for p in args.out.glob("runs/*/seed_*"))
     print(f"merged {len(args.sources)} folders into {args.out}: {', '.join(runs)}")
     return 0

@@ -3,7 +3,7 @@
 Regenerates the report of ``SRC`` (``helios-sb3 bench --out SRC --report-only``), then copies
 what a reader needs and git can hold: the report (results.md, evaluations.csv,
 learning_curves.png, bench.yml, phase1/), each prior (artifact, config, metrics, plots), each
-run's evaluations.csv, progress.csv and config, the final zip of finished runs of the seeds in
+run's evaluations.csv, evaluations.npz, progress.csv and config, the final zip of finished runs of the seeds in
 ``--zip-seeds`` (13 MB each), and the timestamp, evaluation and replay-buffer lines of every log. Paths to
 ``SRC`` in the copied text files are rewritten to ``DST``. Files already in ``DST`` that this does
 not write (e.g. ``zero_shot/``) are left as they are.
@@ -73,6 +73,8 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
             text(folder / "evaluations.csv", out / "evaluations.csv")
         if (run_dir / "progress.csv").is_file():
             text(run_dir / "progress.csv", out / "progress.csv")
+        if (run_dir / "evaluations.npz").is_file():  # the episodes (and tasks) of every point: the report reads it
+            binary(run_dir / "evaluations.npz", out / "evaluations.npz")
         for name in ("args.yml", "config.yml"):
             if (run_dir / KITCHEN_ENV_ID / name).is_file():
                 text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)

@@ -304,7 +304,7 @@ def check_video_path(path: str | os.PathLike) -> None:
 def record_video(
     model_path: str | os.PathLike,
     video_path: str | os.PathLike,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     tasks: Sequence[str] | None = None,
     deterministic: bool = True,
     algo: str = "auto",

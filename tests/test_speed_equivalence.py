@@ -267,6 +267,9 @@ def test_helios_update_matches_the_plain_update(toy_skill_model, make_toy_env, k
     plain = _model(toy_skill_model, make_toy_env, **kwargs)
     assert fast.policy.optimizer_kwargs.get("fused") is True  # the default this test covers
     plain_sac_optimizers(plain)
+    assert not any(
+        g["fused"] or g["foreach"] for g in plain.critic.optimizer.param_groups + plain.actor.optimizer.param_groups
+    )
     start = _state(fast)
     for key, value in _state(plain).items():
         assert th.equal(value, start[key]), key

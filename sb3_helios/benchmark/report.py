@@ -377,8 +377,11 @@ def collect_task_rates(out: Path) -> list[dict[str, Any]]:
     """The per-task completion rates of every run on disk (:func:`~sb3_helios.benchmark.evaluations.task_rates`)."""
     rows: list[dict[str, Any]] = []
     for folder in sorted(out.glob("runs/*/seed_*")):
-        method, seed = folder.parent.name, int(folder.name.removeprefix("seed_"))
-        rows += task_rates(run_dir_of(folder, method) / "evaluations.npz", method, seed)
+        method, seed = folder.parent.name, folder.name.removeprefix("seed_")
+        if not seed.isdigit():
+            continue  # not a run folder (seed_0.bak)
+        npz = run_dir_of(folder, method) / "evaluations.npz"
+        rows += task_rates(npz if npz.is_file() else folder / "evaluations.npz", method, int(seed))  # or a published copy
     return rows
 
 

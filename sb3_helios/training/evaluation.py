@@ -134,7 +134,8 @@ def stack_points(
     arrays = {key + suffix: np.asarray([point[key] for point in points]) for key in EPISODE_KEYS}
     if n_tasks is not None:
         rows = [point[TASKS_KEY] if TASKS_KEY in point else np.full((len(point["subtasks"]), n_tasks), -1) for point in points]
-        arrays[TASKS_KEY + suffix] = np.asarray(rows, dtype=np.int8).reshape(len(points), -1, n_tasks)
+        episodes = len(points[0]["subtasks"]) if points else 0
+        arrays[TASKS_KEY + suffix] = np.asarray(rows, dtype=np.int8).reshape(len(points), episodes, n_tasks)
     return arrays
 
 
