@@ -246,10 +246,24 @@ def test_settings_that_change_results_are_refused(bench: tuple[Path, Any, Path])
     out, _, dataset = bench
     with pytest.raises(HeliosError, match="other settings.*eval_episodes: 1 -> 3"):
         run_learning_benchmark(**bench_kwargs(out, dataset, eval_episodes=3))
+    with pytest.raises(HeliosError, match="other settings.*overlap: None -> True"):
+        run_learning_benchmark(**bench_kwargs(out, dataset, overlap=True))  # an exact-mode folder stays exact
     with pytest.raises(HeliosError, match="unknown method"):
         run_learning_benchmark(**bench_kwargs(out, dataset, methods=["ppo"]))
     with pytest.raises(HeliosError, match="does not exist"):
         run_learning_benchmark(**bench_kwargs(out, dataset, priors={"helios": out / "missing.pt"}))
+
+
+def test_an_overlapped_bench_trains_each_run_with_its_env_in_a_worker(tmp_path: Path, kitchen_dataset) -> None:
+    """``overlap=True`` reaches every run's train() (its args.yml), is recorded in bench.yml and said in the report."""
+    out = tmp_path / "bench"
+    result = run_learning_benchmark(**bench_kwargs(out, kitchen_dataset.path, methods=["sac"], workers=1, overlap=True))
+    assert [(o.method, o.status) for o in result.runs] == [("sac", "trained")], result.runs
+    args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
+    assert args["overlap"] is True
+    assert yaml.safe_load((out / "bench.yml").read_text())["overlap"] is True
+    assert "overlapped with the updates" in (out / "results.md").read_text()
+    assert sorted({r["env_steps"] for r in read_rows(out / "evaluations.csv")}) == list(range(0, BUDGET + 1, EVAL_FREQ))
 
 
 def test_report_only_from_the_cli(bench: tuple[Path, Any, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -56,6 +56,7 @@ class RunSpec:
     num_threads: int
     verbose: int
     refill: str = "policy"  # how an extension without its replay buffer refills it (train()'s ``refill``)
+    overlap: bool = False  # the env in a worker process while the update runs (train()'s ``overlap``)
 
     @property
     def run_dir(self) -> Path:
@@ -228,6 +229,7 @@ def _train_run(spec: RunSpec, state: str) -> None:
         save_freq=spec.checkpoint_freq, log_folder=spec.folder, device=spec.device,
         env_kwargs=spec.env_kwargs, save_replay_buffer=spec.save_replay_buffer, resume=state == "resume",
         verbose=spec.verbose, callback=curve_callback(spec), dataset=spec.dataset, refill=spec.refill,
+        overlap=spec.overlap,
     )  # fmt: skip
     _tidy_finished(spec)
     print(f"=== {_stamp()} finished", flush=True)

@@ -276,6 +276,9 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
     if overrides:
         lines.append("Hyperparameters changed from the zoo configs (`-params`): " + "; ".join(
             f"{m}: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(hp.items())) for m, hp in overrides.items()) + ".")  # fmt: skip
+    if settings.get("overlap"):
+        lines.append("Collection overlapped with the updates (`--overlap`): each rollout's first action comes from the "
+                     "policy one update earlier than in SB3's loop.")  # fmt: skip
     # The paper's figures are for its 4-task list; against another list they would mislead.
     if not paper_tasks:
         lines.append(f"**The paper's figures are for its {len(DEFAULT_TASKS)} tasks ({', '.join(DEFAULT_TASKS)}); "

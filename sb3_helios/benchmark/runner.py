@@ -57,6 +57,7 @@ def run_learning_benchmark(
     report_only: bool = False,
     refill: str = "policy",
     verbose: int = 1,
+    overlap: bool = False,
     backend: str = "local",
     backend_options: Mapping[str, Any] | None = None,
 ) -> BenchResult:
@@ -85,6 +86,9 @@ def run_learning_benchmark(
     :param save_replay_buffer: save the replay buffer with each checkpoint (a faithful resume).
     :param keep_checkpoints: keep a finished run's intermediate checkpoints.
     :param report_only: write the report from the runs on disk; train nothing.
+    :param overlap: every run steps its env in a worker process while the gradient step runs
+        (``helios-sb3 train --overlap``, :mod:`sb3_helios.helios_sac.overlap`: the first action of
+        each rollout comes from the policy one update earlier); recorded in ``bench.yml``.
     :param backend: where the runs execute, a name of :data:`sb3_helios.backends.BACKENDS`:
         ``local`` (worker processes), ``ray`` (Ray tasks), ``slurm`` (Slurm jobs via submitit).
     :param backend_options: the backend's own options (``{"address": "auto", "num_cpus": 2}`` for
@@ -180,4 +184,5 @@ def _run_spec(config: BenchConfig, out: Path, method: str, seed: int) -> RunSpec
         save_replay_buffer=config.save_replay_buffer, keep_replay_buffers=config.keep_replay_buffers,
         keep_checkpoints=config.keep_checkpoints, device=config.device, num_threads=config.num_threads, verbose=1,
         refill=config.refill,
+        overlap=config.overlap,
     )  # fmt: skip

@@ -66,7 +66,7 @@ SETTINGS_NAME = "bench.yml"
 RUN_CSV = "evaluations.csv"
 #: Settings the recorded results depend on: a second invocation must repeat them.
 _FIXED_SETTINGS = ("dataset", "tasks", "eval_tasks", "env_kwargs", "eval_freq", "eval_episodes", "hyperparams",
-                   "pretrain_epochs", "pretrain_overrides", "priors")  # fmt: skip
+                   "pretrain_epochs", "pretrain_overrides", "priors", "overlap")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- parsing
@@ -172,6 +172,7 @@ class BenchConfig:
     num_threads: int = 1
     refill: str = "policy"
     verbose: int = 1
+    overlap: bool = False
 
     def settings(self) -> dict[str, Any]:
         """What ``bench.yml`` records (:func:`check_settings` compares the :data:`_FIXED_SETTINGS` among them)."""
@@ -181,6 +182,8 @@ class BenchConfig:
             "eval_episodes": self.eval_episodes, "hyperparams": yaml_safe(self.per_method),
             "pretrain_epochs": self.pretrain_epochs, "pretrain_overrides": self.overrides, "priors": self.given,
             "n_timesteps": self.n_timesteps, "methods": self.methods, "seeds": self.seeds,
+            # Recorded only when on, so the bench.yml of every earlier (exact-mode) benchmark still matches.
+            **({"overlap": True} if self.overlap else {}),
         }  # fmt: skip
 
 
@@ -210,6 +213,7 @@ def check_inputs(
     report_only: bool,
     refill: str,
     verbose: int,
+    overlap: bool = False,
 ) -> BenchConfig:
     """Check every input of a benchmark call and resolve it; writes nothing, so a refused call leaves nothing a
     later call would have to repeat. The arguments (and their defaults) are those of
@@ -239,7 +243,7 @@ def check_inputs(
     return BenchConfig(
         out, methods, seeds, n_timesteps, dataset_text, pretrain_epochs, overrides, given, needed, per_method, train_kwargs,
         eval_kwargs, int(eval_freq), int(eval_episodes), int(checkpoint_freq), bool(save_replay_buffer),
-        bool(keep_replay_buffers), bool(keep_checkpoints), device, int(num_threads), refill, int(verbose),
+        bool(keep_replay_buffers), bool(keep_checkpoints), device, int(num_threads), refill, int(verbose), bool(overlap),
     )  # fmt: skip
 
 

@@ -170,6 +170,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="an extended run without its replay buffer refills it with the current policy's actions "
         "(default) or with a new run's warm-up actions (the prior for the skill methods)",
     )
+    parser.add_argument(
+        "--overlap",
+        action="store_true",
+        help="step each run's env in a worker process while its gradient step runs (train --overlap; the first "
+        "action of each rollout comes from the policy one update earlier)",
+    )
     parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
     parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
@@ -212,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
         report_only=args.report_only,
         verbose=args.verbose,
         refill=args.refill,
+        overlap=args.overlap,
         backend=args.backend,
         backend_options=options,
     )

@@ -299,6 +299,7 @@ def plan_run(config: RunConfig) -> RunPlan:
             "trained_agent": None if trained_agent is None else str(trained_agent), "device": device,
             "env_kwargs": resolved_env_kwargs,
             "dataset": dataset_record(dataset) if spec.needs_dataset and dataset is not None and start_from is None else None,
+            **({"overlap": True} if config.overlap else {}),  # (only when on: the args.yml of exact runs are as before)
         }  # fmt: skip
     if snapshot is not None:
         buffer = snapshot.replay_buffer_path
