@@ -103,6 +103,28 @@ def method_gaps(rows: Sequence[Mapping[str, object]], first: str, second: str, m
     return gaps
 
 
+def late_gap(rows: Sequence[Mapping[str, object]], first: str, second: str, mode: str, points: int) -> Gap | None:
+    """:class:`Gap` of each seed's mean over its last ``points`` evaluations (None unless both methods have runs).
+
+    One point is 10 episodes from nearly the same start: the late mean is the steadier score of a seed.
+    ``env_steps`` is the earliest budget the window covers over all runs.
+    """
+
+    def per_seed(method: str) -> tuple[list[float], int]:
+        curves: dict[object, list[tuple[int, float]]] = {}
+        for r in rows:
+            if r["method"] == method and r["mode"] == mode:
+                curves.setdefault(r["seed"], []).append((int(r["env_steps"]), float(r["mean_subtasks"])))  # type: ignore[arg-type]
+        windows = [sorted(curve)[-points:] for curve in curves.values()]
+        return [float(np.mean([v for _, v in w])) for w in windows], min((w[0][0] for w in windows), default=0)
+
+    (a, start_a), (b, start_b) = per_seed(first), per_seed(second)
+    if not a or not b:
+        return None
+    diff, low, high = welch_interval(a, b)
+    return Gap(min(start_a, start_b), mode, float(np.mean(a)), float(np.mean(b)), len(a), len(b), diff, low, high)
+
+
 def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000, max_points: int = 12) -> list[str]:
     """Markdown rows of :func:`method_gaps`: every budget if there are at most ``max_points``,
     else multiples of ``every`` and the last budget."""

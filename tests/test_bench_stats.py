@@ -15,6 +15,7 @@ from sb3_helios.bench_stats import (
     gap_table,
     iqm,
     iqm_intervals,
+    late_gap,
     method_gaps,
     performance_profiles,
     profile_thresholds,
@@ -49,6 +50,21 @@ def test_gaps_per_budget_and_verdicts() -> None:
     assert reversed_gaps[1].verdict == "below"
     table = gap_table(gaps, "helios", "spirl")
     assert len(table) == 2 + 2 and "| 2.50 |" in table[-1] and "| – |" in table[-2]  # published SPIRL: from 200 k on
+
+
+def test_late_gap_scores_each_seed_by_its_last_points() -> None:
+    """Each seed's mean over its own last k points (a seed stopped earlier: its own last k), then Welch over seeds."""
+    curves = {("helios", 0): [1.0, 3.0, 4.0], ("helios", 1): [0.0, 2.0, 3.0], ("spirl", 0): [1.0, 1.0, 2.0],
+              ("spirl", 1): [4.0, 1.0]}  # fmt: skip
+    rows = [{"method": m, "mode": "stochastic", "env_steps": 100_000 * (i + 1), "seed": seed, "mean_subtasks": value}
+            for (m, seed), values in curves.items() for i, value in enumerate(values)]  # fmt: skip
+    gap = late_gap(rows, "helios", "spirl", "stochastic", points=2)
+    assert gap is not None and (gap.n_first, gap.n_second) == (2, 2)
+    assert gap.first_mean == pytest.approx((3.5 + 2.5) / 2) and gap.second_mean == pytest.approx((1.5 + 2.5) / 2)
+    diff, low, high = welch_interval([3.5, 2.5], [1.5, 2.5])
+    assert (gap.difference, gap.low, gap.high) == pytest.approx((diff, low, high))
+    assert gap.env_steps == 100_000  # the earliest point any window holds: the spirl seed with two points, from 100 k
+    assert late_gap(rows, "helios", "sac", "stochastic", points=2) is None
 
 
 def test_published_spirl_curve() -> None:

@@ -369,11 +369,18 @@ def _gap_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     gap_lines = bench_stats.gap_table(gaps, "helios", "spirl")
     if not gap_lines:
         return []
+    late = [g for mode in reversed(MODES) if (g := bench_stats.late_gap(rows, "helios", "spirl", mode, LATE_POINTS))]
+    late_lines = [f"- {g.mode}: helios {g.first_mean:.2f} ({g.n_first}), spirl {g.second_mean:.2f} ({g.n_second}), "
+                  f"difference {g.difference:+.2f} " + ("–" if not np.isfinite(g.low) else f"[{g.low:+.2f}, {g.high:+.2f}]")
+                  + f": helios is {g.verdict}" for g in late]  # fmt: skip
     return ["## helios against spirl, budget by budget (the paper's claim: helios above)", "",
             "Mean subtasks over seeds at each budget (stochastic first: the reference evaluates by sampling), "
             "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
             "SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where it has points.", "",
-            *gap_lines, ""]  # fmt: skip
+            *gap_lines, "",
+            f"Each seed scored by its mean over its last {LATE_POINTS} points (from {late[0].env_steps:,} env steps on; one "
+            "point is 10 episodes from nearly the same start, so this is the steadier score), with the Welch interval "
+            "over seeds:", "", *late_lines, ""]  # fmt: skip
 
 
 def collect_task_rates(out: Path) -> list[dict[str, Any]]:
