@@ -125,25 +125,28 @@ def late_gap(rows: Sequence[Mapping[str, object]], first: str, second: str, mode
     return Gap(min(start_a, start_b), mode, float(np.mean(a)), float(np.mean(b)), len(a), len(b), diff, low, high)
 
 
-def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000, max_points: int = 12) -> list[str]:
+def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000, max_points: int = 12,
+              published: bool = True) -> list[str]:  # fmt: skip
     """Markdown rows of :func:`method_gaps`: every budget if there are at most ``max_points``,
-    else multiples of ``every`` and the last budget."""
+    else multiples of ``every`` and the last budget; with ``published``, the published SPIRL curve beside."""
     if not gaps:
         return []
     budgets = sorted({g.env_steps for g in gaps})
     if len(budgets) > max_points:
         budgets = [b for b in budgets if b % every == 0 or b == budgets[-1]]
     shown = [g for g in gaps if g.env_steps in set(budgets)]
+    spirl = " published SPIRL |" if published else ""
     lines = [
-        f"| env steps | mode | {first} | {second} (seeds) | published SPIRL | {first} − {second} [95 % CI] | {first} is |",
-        "|---:|---|---:|---:|---:|---|---|",
+        f"| env steps | mode | {first} | {second} (seeds) |{spirl} {first} − {second} [95 % CI] | {first} is |",
+        "|---:|---|---:|---:|" + ("---:|" if published else "") + "---|---|",
     ]
     for g in shown:
-        published = published_spirl(g.env_steps)
+        value = published_spirl(g.env_steps)
+        cell = (" – |" if value is None else f" {value:.2f} |") if published else ""
         ci = "–" if not np.isfinite(g.low) else f"[{g.low:+.2f}, {g.high:+.2f}]"
         lines.append(
-            f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) | "
-            f"{'–' if published is None else f'{published:.2f}'} | {g.difference:+.2f} {ci} | {g.verdict} |"
+            f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) |"
+            f"{cell} {g.difference:+.2f} {ci} | {g.verdict} |"
         )
     return lines
 

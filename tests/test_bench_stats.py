@@ -50,6 +50,8 @@ def test_gaps_per_budget_and_verdicts() -> None:
     assert reversed_gaps[1].verdict == "below"
     table = gap_table(gaps, "helios", "spirl")
     assert len(table) == 2 + 2 and "| 2.50 |" in table[-1] and "| – |" in table[-2]  # published SPIRL: from 200 k on
+    plain = gap_table(gaps, "helios", "spirl", published=False)  # an A/B study of one method: no SPIRL column
+    assert "published" not in plain[0] and all(line.count("|") == 7 for line in plain) and "| 2.50 |" not in plain[-1]
 
 
 def test_late_gap_scores_each_seed_by_its_last_points() -> None:
