@@ -53,8 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     for mode in reversed(MODES):
         gap = late_gap(rows, a, b, mode, args.late)
         if gap is not None:
-            lines.append(f"- {mode}: {a} {gap.first_mean:.2f} ({gap.n_first}), {b} {gap.second_mean:.2f} ({gap.n_second}), "
-                         f"difference {gap.difference:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}]: {a} is {gap.verdict}")  # fmt: skip
+            lines.append(gap.summary(a, b))
     command = "python bench/compare_curves.py " + " ".join(
         shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:])
     )

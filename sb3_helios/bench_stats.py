@@ -57,6 +57,16 @@ class Gap:
     high: float
 
     @property
+    def interval_text(self) -> str:
+        """The 95 % interval as ``[low, high]`` (an en dash when a side has too few seeds for one)."""
+        return "–" if not np.isfinite(self.low) else f"[{self.low:+.2f}, {self.high:+.2f}]"
+
+    def summary(self, first: str, second: str) -> str:
+        """One markdown bullet: both means (seeds), the difference with its interval, the verdict."""
+        return (f"- {self.mode}: {first} {self.first_mean:.2f} ({self.n_first}), {second} {self.second_mean:.2f} "
+                f"({self.n_second}), difference {self.difference:+.2f} {self.interval_text}: {first} is {self.verdict}")  # fmt: skip
+
+    @property
     def verdict(self) -> str:
         """Above, below or not distinguishable at 95 %."""
         if not np.isfinite(self.low):
@@ -81,6 +91,24 @@ def welch_interval(first: Sequence[float], second: Sequence[float], level: float
     dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
     half = float(stats.t.ppf(0.5 + level / 2, dof)) * se
     return diff, diff - half, diff + half
+
+
+#: The "late" score averages each seed's last this many evaluation points (100 k env steps at the default grid).
+LATE_POINTS = 5
+
+
+def seed_curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[list[Mapping[str, Any]]]:
+    """Each seed's evaluation points of ``method`` in ``mode``, in env-step order (seeds in order)."""
+    by_seed: dict[int, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        if row["method"] == method and row["mode"] == mode:
+            by_seed.setdefault(int(row["seed"]), []).append(row)
+    return [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
+
+
+def late_means(rows: Sequence[Mapping[str, Any]], method: str, mode: str, points: int = LATE_POINTS) -> list[float]:
+    """Each seed's mean subtasks over its last ``points`` evaluation points: less noisy than the last point alone."""
+    return [float(np.mean([float(r["mean_subtasks"]) for r in curve[-points:]])) for curve in seed_curves(rows, method, mode)]
 
 
 def method_gaps(rows: Sequence[Mapping[str, object]], first: str, second: str, mode: str) -> list[Gap]:
@@ -110,19 +138,20 @@ def late_gap(rows: Sequence[Mapping[str, object]], first: str, second: str, mode
     ``env_steps`` is the earliest budget the window covers over all runs.
     """
 
-    def per_seed(method: str) -> tuple[list[float], int]:
-        curves: dict[object, list[tuple[int, float]]] = {}
-        for r in rows:
-            if r["method"] == method and r["mode"] == mode:
-                curves.setdefault(r["seed"], []).append((int(r["env_steps"]), float(r["mean_subtasks"])))  # type: ignore[arg-type]
-        windows = [sorted(curve)[-points:] for curve in curves.values()]
-        return [float(np.mean([v for _, v in w])) for w in windows], min((w[0][0] for w in windows), default=0)
-
-    (a, start_a), (b, start_b) = per_seed(first), per_seed(second)
+    a, b = late_means(rows, first, mode, points), late_means(rows, second, mode, points)
     if not a or not b:
         return None
+    start = min(int(curve[-points:][0]["env_steps"]) for m in (first, second) for curve in seed_curves(rows, m, mode))  # type: ignore[arg-type]
     diff, low, high = welch_interval(a, b)
-    return Gap(min(start_a, start_b), mode, float(np.mean(a)), float(np.mean(b)), len(a), len(b), diff, low, high)
+    return Gap(start, mode, float(np.mean(a)), float(np.mean(b)), len(a), len(b), diff, low, high)
+
+
+def shown_budgets(budgets: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:
+    """The budgets of a per-budget table: all if there are at most ``max_points``, else multiples of ``every`` and the last."""
+    budgets = sorted(set(budgets))
+    if len(budgets) > max_points:
+        budgets = [b for b in budgets if b % every == 0 or b == budgets[-1]]
+    return budgets
 
 
 def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000, max_points: int = 12,
@@ -131,9 +160,7 @@ def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000
     else multiples of ``every`` and the last budget; with ``published``, the published SPIRL curve beside."""
     if not gaps:
         return []
-    budgets = sorted({g.env_steps for g in gaps})
-    if len(budgets) > max_points:
-        budgets = [b for b in budgets if b % every == 0 or b == budgets[-1]]
+    budgets = shown_budgets([g.env_steps for g in gaps], every, max_points)
     shown = [g for g in gaps if g.env_steps in set(budgets)]
     spirl = " published SPIRL |" if published else ""
     lines = [
@@ -143,10 +170,9 @@ def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000
     for g in shown:
         value = published_spirl(g.env_steps)
         cell = (" – |" if value is None else f" {value:.2f} |") if published else ""
-        ci = "–" if not np.isfinite(g.low) else f"[{g.low:+.2f}, {g.high:+.2f}]"
         lines.append(
             f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) |"
-            f"{cell} {g.difference:+.2f} {ci} | {g.verdict} |"
+            f"{cell} {g.difference:+.2f} {g.interval_text} | {g.verdict} |"
         )
     return lines
 

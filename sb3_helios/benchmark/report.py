@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from sb3_helios import bench_stats, plots
+from sb3_helios.bench_stats import LATE_POINTS, late_means, seed_curves
 from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, TASK_RATE_COLUMNS, read_rows, task_rates, write_rows
 from sb3_helios.benchmark.jobs import RunOutcome, final_zip_steps, run_dir_of
 from sb3_helios.benchmark.settings import (
@@ -33,9 +34,6 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, atomic_write_text
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
 from sb3_helios.train import read_yaml
-
-#: The report's "late" column averages each seed's last this many evaluation points (100 k env steps at the default grid).
-LATE_POINTS = 5
 
 
 @dataclass
@@ -118,23 +116,9 @@ def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[M
     return finished, in_progress
 
 
-def seed_curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[list[Mapping[str, Any]]]:
-    """Each seed's evaluation points of ``method`` in ``mode``, in env-step order (seeds in order)."""
-    by_seed: dict[int, list[Mapping[str, Any]]] = {}
-    for row in rows:
-        if row["method"] == method and row["mode"] == mode:
-            by_seed.setdefault(int(row["seed"]), []).append(row)
-    return [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
-
-
 def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> list[Mapping[str, Any]]:
     """Each seed's last evaluation point of ``method`` in ``mode``."""
     return [curve[-1] for curve in seed_curves(rows, method, mode)]
-
-
-def late_means(rows: Sequence[Mapping[str, Any]], method: str, mode: str, points: int = LATE_POINTS) -> list[float]:
-    """Each seed's mean subtasks over its last ``points`` evaluation points: less noisy than the last point alone."""
-    return [float(np.mean([float(r["mean_subtasks"]) for r in curve[-points:]])) for curve in seed_curves(rows, method, mode)]
 
 
 def method_colours() -> dict[str, str]:
@@ -370,9 +354,7 @@ def _gap_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     if not gap_lines:
         return []
     late = [g for mode in reversed(MODES) if (g := bench_stats.late_gap(rows, "helios", "spirl", mode, LATE_POINTS))]
-    late_lines = [f"- {g.mode}: helios {g.first_mean:.2f} ({g.n_first}), spirl {g.second_mean:.2f} ({g.n_second}), "
-                  f"difference {g.difference:+.2f} " + ("–" if not np.isfinite(g.low) else f"[{g.low:+.2f}, {g.high:+.2f}]")
-                  + f": helios is {g.verdict}" for g in late]  # fmt: skip
+    late_lines = [g.summary("helios", "spirl") for g in late]
     return ["## helios against spirl, budget by budget (the paper's claim: helios above)", "",
             "Mean subtasks over seeds at each budget (stochastic first: the reference evaluates by sampling), "
             "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
@@ -395,17 +377,6 @@ def collect_task_rates(out: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _shown_points(points: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:
-    """The points of a per-budget table: multiples of ``every`` and the last one (all points of a short run, thinned)."""
-    points = sorted(set(points))
-    if not points:
-        return []
-    if points[-1] >= 2 * every:
-        return [p for p in points if p % every == 0 or p == points[-1]]
-    step = max(1, -(-len(points) // max_points))
-    return sorted(set(points[::step]) | {points[-1]})
-
-
 def _task_section(out: Path, methods: Sequence[str], tasks: Sequence[str]) -> list[str]:
     """``task_rates.csv`` and, per method, each task's completion rate along the curve (empty without per-task arrays)."""
     rows = collect_task_rates(out)
@@ -420,7 +391,7 @@ def _task_section(out: Path, methods: Sequence[str], tasks: Sequence[str]) -> li
              _table_row(["method", "env steps", "seeds", *tasks]), "|---|---:|---:|" + "---:|" * len(tasks)]  # fmt: skip
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
-        for point in _shown_points([r["env_steps"] for r in mine]):
+        for point in bench_stats.shown_budgets([r["env_steps"] for r in mine]):
             here = [r for r in mine if r["env_steps"] == point]
             seeds = sorted({r["seed"] for r in here})
 
