@@ -29,6 +29,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,6 +49,22 @@ REFERENCE_EPOCH_STEPS = 1545
 REFERENCE_TOTAL_STEPS = 480_000
 
 
+def kitchen_trainer(episodes: Any, steps: int) -> tuple[_Trainer, torch.Generator, Any]:
+    """The library's Phase I trainer on kitchen.yml (``steps`` gradient steps an epoch) after one warm-up epoch,
+    its batch generator, and the first DPM fit of that epoch's z (as after epoch 0); no DPM set on the trainer."""
+    cfg = load_config("kitchen")
+    cfg.optim.steps_per_epoch = steps
+    train_eps, _ = split_episodes(episodes, cfg.data.val_fraction, cfg.data.split_seed)
+    torch.manual_seed(0)
+    model = SkillModel(59, 9, cfg.net)
+    model.set_obs_normalization(*train_eps.obs_stats())
+    trainer = _Trainer(cfg, SkillWindows(train_eps, cfg.net.horizon), None, model, torch.device("cpu"), seed=0)
+    generator = torch.Generator().manual_seed(0)
+    trainer.train_epoch(generator, keep_samples=True)  # warm-up, and the z of a first DPM fit
+    z = torch.cat(trainer.epoch_samples).numpy().astype(np.float64)
+    return trainer, generator, _fit_dpm(None, z, cfg.dpm, seed=0)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=40, help="gradient steps per timed block")
@@ -57,19 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-save", action="store_true")
     args = parser.parse_args(argv)
 
-    cfg = load_config("kitchen")
-    cfg.optim.steps_per_epoch = args.steps
     episodes = synthetic_kitchen_like(args.episodes, 250)
-    train_eps, _ = split_episodes(episodes, cfg.data.val_fraction, cfg.data.split_seed)
-    windows = SkillWindows(train_eps, cfg.net.horizon)
-    torch.manual_seed(0)
-    model = SkillModel(59, 9, cfg.net)
-    model.set_obs_normalization(*train_eps.obs_stats())
-    trainer = _Trainer(cfg, windows, None, model, torch.device("cpu"), seed=0)
-    generator = torch.Generator().manual_seed(0)
-    trainer.train_epoch(generator, keep_samples=True)  # warm-up, and the z of a first DPM fit
-    z = torch.cat(trainer.epoch_samples).numpy().astype(np.float64)
-    dpm = _fit_dpm(None, z, cfg.dpm, seed=0)  # the first fit, as after epoch 0
+    trainer, generator, dpm = kitchen_trainer(episodes, args.steps)
+    cfg, model = trainer.cfg, trainer.model
     plain_opt = plain_optimizer(model, cfg.optim.lr)
 
     def run(kind: str) -> None:

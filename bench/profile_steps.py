@@ -35,12 +35,10 @@ from torch.profiler import ProfilerActivity, profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pretrain_epoch import synthetic_kitchen_like  # noqa: E402
+from pretrain_throughput import kitchen_trainer  # noqa: E402
 from train_throughput import update_model  # noqa: E402
 
 from sb3_helios.common.io import atomic_write_text  # noqa: E402
-from sb3_helios.data.minari_data import SkillWindows, split_episodes  # noqa: E402
-from sb3_helios.skills.pretrain import _fit_dpm, _Trainer, load_config  # noqa: E402
-from sb3_helios.skills.skill_model import SkillModel  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "profile_steps.md"
 PHASE1_STEPS = 20  # gradient steps per timed Phase I block
@@ -109,17 +107,8 @@ def update_parts(reps: int) -> tuple[dict[str, float], Callable[[], None]]:
 
 def phase1_step(reps: int) -> tuple[float, Callable[[], None]]:
     """CPU ms of one library Phase I gradient step (DPM KL), and one block of steps as a callable."""
-    cfg = load_config("kitchen")
-    cfg.optim.steps_per_epoch = PHASE1_STEPS
-    train_eps, _ = split_episodes(synthetic_kitchen_like(120, 250), cfg.data.val_fraction, cfg.data.split_seed)
-    torch.manual_seed(0)
-    model = SkillModel(59, 9, cfg.net)
-    model.set_obs_normalization(*train_eps.obs_stats())
-    trainer = _Trainer(cfg, SkillWindows(train_eps, cfg.net.horizon), None, model, torch.device("cpu"), seed=0)
-    generator = torch.Generator().manual_seed(0)
-    trainer.train_epoch(generator, keep_samples=True)
-    z = torch.cat(trainer.epoch_samples).numpy().astype(np.float64)
-    trainer.set_dpm(_fit_dpm(None, z, cfg.dpm, seed=0))
+    trainer, generator, dpm = kitchen_trainer(synthetic_kitchen_like(120, 250), PHASE1_STEPS)
+    trainer.set_dpm(dpm)
 
     def block() -> None:
         trainer.train_epoch(generator)
