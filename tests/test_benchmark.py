@@ -242,6 +242,32 @@ def test_run_state_tells_finished_interrupted_and_lost_runs_apart(bench: tuple[P
     assert run_state(spec) == "new"  # nothing to resume from: started over
 
 
+@pytest.mark.parametrize(
+    ("keep_buffers", "keep_checkpoints", "kept"),
+    [
+        (False, False, {"FrankaKitchen-v1.zip"}),
+        (True, False, {"FrankaKitchen-v1.zip", "replay_buffer.pkl"}),  # not the last checkpoint's copy of it
+        (False, True, {"FrankaKitchen-v1.zip", "rl_model_10_steps.zip", "rl_model_20_steps.zip"}),
+        (True, True, {"FrankaKitchen-v1.zip", "replay_buffer.pkl", "rl_model_10_steps.zip", "rl_model_20_steps.zip",
+                      "rl_model_replay_buffer_20_steps.pkl"}),
+    ],
+)  # fmt: skip
+def test_a_finished_run_keeps_one_replay_buffer_at_most_unless_its_checkpoints_are_kept(
+    tmp_path: Path, keep_buffers: bool, keep_checkpoints: bool, kept: set[str]
+) -> None:
+    from sb3_helios.benchmark.jobs import _tidy_finished
+
+    spec = RunSpec("sac", 0, BUDGET, str(tmp_path), str(tmp_path / "log"), None, None, {}, {}, {}, EVAL_FREQ, 1,
+                   EVAL_FREQ, True, keep_buffers, keep_checkpoints, "cpu", 1, 0)  # fmt: skip
+    spec.run_dir.mkdir(parents=True)
+    names = ["FrankaKitchen-v1.zip", "replay_buffer.pkl", "rl_model_10_steps.zip", "rl_model_20_steps.zip",
+             "rl_model_replay_buffer_20_steps.pkl"]  # fmt: skip
+    for name in names:
+        (spec.run_dir / name).write_bytes(b"x")
+    _tidy_finished(spec)
+    assert {p.name for p in spec.run_dir.iterdir()} == kept
+
+
 def test_settings_that_change_results_are_refused(bench: tuple[Path, Any, Path]) -> None:
     out, _, dataset = bench
     with pytest.raises(HeliosError, match="other settings.*eval_episodes: 1 -> 3"):

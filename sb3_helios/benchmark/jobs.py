@@ -236,13 +236,18 @@ def _train_run(spec: RunSpec, state: str) -> None:
 
 
 def _tidy_finished(spec: RunSpec) -> None:
-    """Drop a finished run's intermediate checkpoints and replay buffers (each can be GBs) unless asked to keep them."""
+    """Drop a finished run's intermediate checkpoints and replay buffers (each can be GBs) unless asked to keep them.
+
+    A checkpoint's buffer goes with its checkpoint; ``--keep-replay-buffers`` keeps the final zip's own
+    ``replay_buffer.pkl`` (what an extension resumes from), not a second copy from the last checkpoint.
+    """
     run_dir = spec.run_dir
+    checkpoint_buffers = list(run_dir.glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"))
     if not spec.keep_checkpoints:
-        for path in run_dir.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        for path in [*run_dir.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"), *checkpoint_buffers]:
             path.unlink(missing_ok=True)
     if not spec.keep_replay_buffers:
-        for path in [*run_dir.glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"), run_dir / "replay_buffer.pkl"]:
+        for path in [*checkpoint_buffers, run_dir / "replay_buffer.pkl"]:
             path.unlink(missing_ok=True)
 
 
