@@ -146,6 +146,52 @@ def late_gap(rows: Sequence[Mapping[str, object]], first: str, second: str, mode
     return Gap(start, mode, float(np.mean(a)), float(np.mean(b)), len(a), len(b), diff, low, high)
 
 
+#: A seed has learnt a task when its completion rate, averaged over its last :data:`LATE_POINTS` points, is at least this.
+LEARNED_RATE = 0.5
+
+
+@dataclass(frozen=True)
+class TaskLearning:
+    """How the seeds of one method did on one task in one policy mode (rows of ``task_rates.csv``)."""
+
+    method: str
+    task: str
+    mode: str
+    first_rates: tuple[float, ...]  # each seed's completion rate at its first point (the bench's: before training)
+    late_rates: tuple[float, ...]  # each seed's completion rate over its last LATE_POINTS points, seeds in order
+    last_steps: tuple[int, ...]  # each seed's last evaluated env step
+    first_learnt: int | None  # the first env step at which some seed's point reached LEARNED_RATE
+
+    @property
+    def learnt_seeds(self) -> int:
+        """Seeds whose late rate is at least :data:`LEARNED_RATE`."""
+        return sum(rate >= LEARNED_RATE for rate in self.late_rates)
+
+
+def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mode: str,
+                  points: int = LATE_POINTS) -> TaskLearning | None:  # fmt: skip
+    """:class:`TaskLearning` of ``method`` on ``task`` from per-task rows (None if no seed evaluated it).
+
+    A late mean, not a peak: one point is 10 episodes, and a task done at one point and lost after is not learnt.
+    The first point's rate tells learning from what the untrained policy (the prior's mean skills) already does.
+    """
+    by_seed: dict[int, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        if row["method"] == method and row["task"] == task and row["mode"] == mode:
+            by_seed.setdefault(int(row["seed"]), []).append(row)
+    if not by_seed:
+        return None
+    curves = [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
+    reached = [int(r["env_steps"]) for curve in curves for r in curve if float(r["rate"]) >= LEARNED_RATE]
+    return TaskLearning(
+        method, task, mode,
+        tuple(float(curve[0]["rate"]) for curve in curves),
+        tuple(float(np.mean([float(r["rate"]) for r in curve[-points:]])) for curve in curves),
+        tuple(int(curve[-1]["env_steps"]) for curve in curves),
+        min(reached) if reached else None,
+    )  # fmt: skip
+
+
 def shown_budgets(budgets: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:
     """The budgets of a per-budget table: all if there are at most ``max_points``, else multiples of ``every`` and the last."""
     budgets = sorted(set(budgets))

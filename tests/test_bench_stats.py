@@ -69,6 +69,27 @@ def test_late_gap_scores_each_seed_by_its_last_points() -> None:
     assert late_gap(rows, "helios", "sac", "stochastic", points=2) is None
 
 
+def test_a_task_is_learnt_by_its_late_rate_not_by_a_lucky_point() -> None:
+    from sb3_helios.benchmark.report import _new_task_section
+
+    curves = {0: [0.0, 0.9, 0.0, 0.1, 0.0, 0.0], 1: [0.0, 0.2, 0.6, 0.7, 0.5, 0.8], 2: [0.0, 0.3, 0.5, 0.6]}
+    rows = [{"method": "helios", "seed": seed, "env_steps": 25_000 * i, "mode": "stochastic", "task": "slide cabinet",
+             "rate": rate, "episodes": 10} for seed, rates in curves.items() for i, rate in enumerate(rates)]  # fmt: skip
+    learning = bench_stats.task_learning(rows, "helios", "slide cabinet", "stochastic", points=5)
+    assert learning is not None
+    # Seed 0 peaked at 90 % once and lost it (late 0.2); seed 2 has 4 points, so its late mean covers those.
+    assert learning.late_rates == pytest.approx((0.2, 0.56, 0.35))
+    assert learning.learnt_seeds == 1 and learning.last_steps == (125_000, 125_000, 75_000)
+    assert learning.first_learnt == 25_000  # seed 0's lucky point is still the first to reach 50 %
+    assert bench_stats.task_learning(rows, "helios", "top burner", "stochastic") is None
+    lines = _new_task_section(rows, ["helios"], [*DEFAULT_TASKS, "slide cabinet"], {"dataset": "helios/play"})
+    assert (
+        "| helios | slide cabinet | stochastic | 1 of 3 | 0, 0, 0 | 20, 56, 35 | 125,000, 125,000, 75,000 | 25,000 |" in lines
+    )
+    assert any("zero-shot adaptation" in line and "helios/play" in line for line in lines)
+    assert _new_task_section(rows, ["helios"], list(DEFAULT_TASKS), {}) == []  # the paper's four: no such section
+
+
 def test_published_spirl_curve() -> None:
     assert published_spirl(200_000) == 2.5 and published_spirl(1_000_000) == 2.9
     assert published_spirl(260_000) == pytest.approx(2.55)

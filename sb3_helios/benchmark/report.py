@@ -221,7 +221,9 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png")
     if {"helios", "spirl"} <= set(methods) and paper_tasks:
         lines += _gap_section(rows)
-    lines += _task_section(out, methods, list(eval_tasks))
+    task_rows = collect_task_rates(out)
+    lines += _task_section(out, task_rows, methods, list(eval_tasks))
+    lines += _new_task_section(task_rows, methods, list(eval_tasks), settings)
     lines += _phase1_section(facts, phase1 is not None)
     lines += _invocation_section(outcomes, out)
     md_path = out / "results.md"
@@ -377,9 +379,8 @@ def collect_task_rates(out: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _task_section(out: Path, methods: Sequence[str], tasks: Sequence[str]) -> list[str]:
+def _task_section(out: Path, rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str]) -> list[str]:
     """``task_rates.csv`` and, per method, each task's completion rate along the curve (empty without per-task arrays)."""
-    rows = collect_task_rates(out)
     if not rows:
         return []
     atomic_write_csv(rows, out / "task_rates.csv", TASK_RATE_COLUMNS)
@@ -401,6 +402,40 @@ def _task_section(out: Path, methods: Sequence[str], tasks: Sequence[str]) -> li
 
             cells = [f"{rate(t, 'stochastic')} / {rate(t, 'deterministic')}" for t in tasks]
             lines.append(_table_row([method, f"{point:,}", str(len(seeds)), *cells]))
+    return lines + [""]
+
+
+#: The paper's second claim, which :func:`_new_task_section` sets the runs beside (it gives no figure for it).
+PAPER_ZERO_SHOT = (
+    "The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the 4-task play data "
+    "(like D4RL kitchen-mixed) and trained on a task list that adds slide cabinet, hinge cabinet and top burner, "
+    "completes those new subtasks too."
+)
+
+
+def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str],
+                      settings: Mapping[str, Any]) -> list[str]:  # fmt: skip
+    """For tasks beyond the paper's four: how many seeds learnt each one, beside the paper's zero-shot claim."""
+    new_tasks = [t for t in tasks if t not in DEFAULT_TASKS]
+    learning = [lt for m in methods for t in new_tasks for mode in MODES[::-1]
+                if (lt := bench_stats.task_learning(rows, m, t, mode))]  # fmt: skip
+    if not learning:
+        return []
+    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", PAPER_ZERO_SHOT + " "
+             f"Here the play data is `{settings.get('dataset', '?')}`: zero-shot in the paper's sense only if that data "
+             "never shows these tasks.", "",
+             f"A seed has learnt a task when it completes it in at least {100 * bench_stats.LEARNED_RATE:.0f} % of the "
+             f"evaluation episodes, averaged over its last {LATE_POINTS} points (every run on disk, finished or not). "
+             "The first point is the policy before training: a rate already high there is the prior's, not learnt.", "",
+             _table_row(["method", "task", "policy", "seeds that learnt it", "each seed's first point (%)", "each seed's late rate (%)",
+                         "each seed's last point", f"first point >= {100 * bench_stats.LEARNED_RATE:.0f} %"]),
+             "|---|---|---|---:|---|---|---|---:|"]  # fmt: skip
+    for lt in learning:
+        first = f"{lt.first_learnt:,}" if lt.first_learnt is not None else "never"
+        lines.append(_table_row([lt.method, lt.task, lt.mode, f"{lt.learnt_seeds} of {len(lt.late_rates)}",
+                                 ", ".join(f"{100 * r:.0f}" for r in lt.first_rates),
+                                 ", ".join(f"{100 * r:.0f}" for r in lt.late_rates),
+                                 ", ".join(f"{s:,}" for s in lt.last_steps), first]))  # fmt: skip
     return lines + [""]
 
 
