@@ -152,44 +152,49 @@ LEARNED_RATE = 0.5
 
 @dataclass(frozen=True)
 class TaskLearning:
-    """How the seeds of one method did on one task in one policy mode (rows of ``task_rates.csv``)."""
+    """How the seeds of one method did on one task in one policy mode (rows of ``task_rates.csv``), seeds in order."""
 
     method: str
     task: str
     mode: str
-    first_rates: tuple[float, ...]  # each seed's completion rate at its first point (the bench's: before training)
-    late_rates: tuple[float, ...]  # each seed's completion rate over its last LATE_POINTS points, seeds in order
+    untrained_rates: tuple[float | None, ...]  # the rate at env step 0 (before training); None without that point
+    late_rates: tuple[float | None, ...]  # the mean over the last LATE_POINTS trained points; None with fewer
     last_steps: tuple[int, ...]  # each seed's last evaluated env step
-    first_learnt: int | None  # the first env step at which some seed's point reached LEARNED_RATE
+    first_learnt: int | None  # the first env step at which a seed that learnt it had a window mean >= LEARNED_RATE
 
     @property
     def learnt_seeds(self) -> int:
         """Seeds whose late rate is at least :data:`LEARNED_RATE`."""
-        return sum(rate >= LEARNED_RATE for rate in self.late_rates)
+        return sum(rate is not None and rate >= LEARNED_RATE for rate in self.late_rates)
+
+    @property
+    def judged_seeds(self) -> int:
+        """Seeds with enough trained points for a late rate."""
+        return sum(rate is not None for rate in self.late_rates)
 
 
 def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mode: str,
                   points: int = LATE_POINTS) -> TaskLearning | None:  # fmt: skip
     """:class:`TaskLearning` of ``method`` on ``task`` from per-task rows (None if no seed evaluated it).
 
-    A late mean, not a peak: one point is 10 episodes, and a task done at one point and lost after is not learnt.
-    The first point's rate tells learning from what the untrained policy (the prior's mean skills) already does.
+    A mean over a window of trained points, not a peak: one point is 10 episodes, and a task done at
+    one point and lost after is not learnt. The point before training (env step 0) is kept out of
+    the window and reported apart: it is what the untrained policy (the prior's skills) already does.
     """
-    by_seed: dict[int, list[Mapping[str, Any]]] = {}
-    for row in rows:
-        if row["method"] == method and row["task"] == task and row["mode"] == mode:
-            by_seed.setdefault(int(row["seed"]), []).append(row)
-    if not by_seed:
+    curves = seed_curves([r for r in rows if r["task"] == task], method, mode)
+    if not curves:
         return None
-    curves = [sorted(by_seed[s], key=lambda r: int(r["env_steps"])) for s in sorted(by_seed)]
-    reached = [int(r["env_steps"]) for curve in curves for r in curve if float(r["rate"]) >= LEARNED_RATE]
-    return TaskLearning(
-        method, task, mode,
-        tuple(float(curve[0]["rate"]) for curve in curves),
-        tuple(float(np.mean([float(r["rate"]) for r in curve[-points:]])) for curve in curves),
-        tuple(int(curve[-1]["env_steps"]) for curve in curves),
-        min(reached) if reached else None,
-    )  # fmt: skip
+    untrained, late, first = [], [], []
+    for curve in curves:
+        untrained.append(float(curve[0]["rate"]) if int(curve[0]["env_steps"]) == 0 else None)
+        trained = [float(r["rate"]) for r in curve if int(r["env_steps"]) > 0]
+        steps = [int(r["env_steps"]) for r in curve if int(r["env_steps"]) > 0]
+        windows = [float(np.mean(trained[i - points : i])) for i in range(points, len(trained) + 1)]
+        late.append(windows[-1] if windows else None)
+        if windows and windows[-1] >= LEARNED_RATE:
+            first.append(next(steps[i + points - 1] for i, w in enumerate(windows) if w >= LEARNED_RATE))
+    return TaskLearning(method, task, mode, tuple(untrained), tuple(late),
+                        tuple(int(curve[-1]["env_steps"]) for curve in curves), min(first) if first else None)  # fmt: skip
 
 
 def shown_budgets(budgets: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:

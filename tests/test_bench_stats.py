@@ -72,21 +72,32 @@ def test_late_gap_scores_each_seed_by_its_last_points() -> None:
 def test_a_task_is_learnt_by_its_late_rate_not_by_a_lucky_point() -> None:
     from sb3_helios.benchmark.report import _new_task_section
 
-    curves = {0: [0.0, 0.9, 0.0, 0.1, 0.0, 0.0], 1: [0.0, 0.2, 0.6, 0.7, 0.5, 0.8], 2: [0.0, 0.3, 0.5, 0.6]}
+    # Points every 25 k from 0 (before training); seed 3 has only 3 trained points: not judged yet.
+    curves = {0: [0.0, 0.9, 0.0, 0.1, 0.0, 0.0, 0.0], 1: [0.4, 0.2, 0.6, 0.7, 0.5, 0.8, 0.7],
+              2: [0.0, 0.3, 0.5, 0.5, 0.6, 0.6, 0.3, 0.5], 3: [0.0, 0.9, 0.9, 0.9]}  # fmt: skip
     rows = [{"method": "helios", "seed": seed, "env_steps": 25_000 * i, "mode": "stochastic", "task": "slide cabinet",
              "rate": rate, "episodes": 10} for seed, rates in curves.items() for i, rate in enumerate(rates)]  # fmt: skip
+    # Rows that must not count: the other policy, another method, another task.
+    rows += [{**r, "mode": "deterministic", "rate": 1.0} for r in rows[:7]]
+    rows += [{**r, "method": "spirl", "rate": 1.0} for r in rows[:7]]
+    rows += [{**r, "task": "top burner", "rate": 1.0} for r in rows[:7]]
+    rows.reverse()  # in no particular order
     learning = bench_stats.task_learning(rows, "helios", "slide cabinet", "stochastic", points=5)
     assert learning is not None
-    # Seed 0 peaked at 90 % once and lost it (late 0.2); seed 2 has 4 points, so its late mean covers those.
-    assert learning.late_rates == pytest.approx((0.2, 0.56, 0.35))
-    assert learning.learnt_seeds == 1 and learning.last_steps == (125_000, 125_000, 75_000)
-    assert learning.first_learnt == 25_000  # seed 0's lucky point is still the first to reach 50 %
-    assert bench_stats.task_learning(rows, "helios", "top burner", "stochastic") is None
+    # Seed 0 peaked at 90 % once and lost it; seed 2's last 5 trained points average exactly 50 %: learnt.
+    assert learning.untrained_rates == pytest.approx((0.0, 0.4, 0.0, 0.0))
+    assert learning.late_rates[:3] == pytest.approx((0.02, 0.66, 0.5)) and learning.late_rates[3] is None
+    assert (learning.learnt_seeds, learning.judged_seeds) == (2, 3)
+    assert learning.last_steps == (150_000, 150_000, 175_000, 75_000)
+    # Seed 1's window 25-125 k averages 56 %: learnt by 125 k (seed 0's lucky 25 k point does not count).
+    assert learning.first_learnt == 125_000
+    assert bench_stats.task_learning(rows, "helios", "hinge cabinet", "stochastic") is None
     lines = _new_task_section(rows, ["helios"], [*DEFAULT_TASKS, "slide cabinet"], {"dataset": "helios/play"})
     assert (
-        "| helios | slide cabinet | stochastic | 1 of 3 | 0, 0, 0 | 20, 56, 35 | 125,000, 125,000, 75,000 | 25,000 |" in lines
+        "| helios | slide cabinet | stochastic | 2 of 3 | 0, 40, 0, 0 | 2, 66, 50, – | 150,000, 150,000, 175,000, 75,000 | 125,000 |"
+        in lines
     )
-    assert any("zero-shot adaptation" in line and "helios/play" in line for line in lines)
+    assert any("zero-shot adaptation" in line and "hinge cabinet" in line and "helios/play" in line for line in lines)
     assert _new_task_section(rows, ["helios"], list(DEFAULT_TASKS), {}) == []  # the paper's four: no such section
 
 

@@ -32,7 +32,7 @@ from sb3_helios.benchmark.settings import (
 )
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, atomic_write_text
-from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID
+from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID, ZERO_SHOT_TASKS
 from sb3_helios.train import read_yaml
 
 
@@ -405,37 +405,44 @@ def _task_section(out: Path, rows: Sequence[Mapping[str, Any]], methods: Sequenc
     return lines + [""]
 
 
-#: The paper's second claim, which :func:`_new_task_section` sets the runs beside (it gives no figure for it).
-PAPER_ZERO_SHOT = (
-    "The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the 4-task play data "
-    "(like D4RL kitchen-mixed) and trained on a task list that adds slide cabinet, hinge cabinet and top burner, "
-    "completes those new subtasks too."
-)
+def _paper_zero_shot() -> str:
+    """The paper's second claim, which :func:`_new_task_section` sets the runs beside (it gives no figure for it)."""
+    new_tasks = [t for t in ZERO_SHOT_TASKS if t not in DEFAULT_TASKS]
+    return (f"The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the {len(DEFAULT_TASKS)}-task "
+            "play data (like D4RL kitchen-mixed) and trained on a task list that adds "
+            f"{', '.join(new_tasks[:-1])} and {new_tasks[-1]}, completes those new subtasks too.")  # fmt: skip
 
 
 def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str],
                       settings: Mapping[str, Any]) -> list[str]:  # fmt: skip
     """For tasks beyond the paper's four: how many seeds learnt each one, beside the paper's zero-shot claim."""
     new_tasks = [t for t in tasks if t not in DEFAULT_TASKS]
-    learning = [lt for m in methods for t in new_tasks for mode in MODES[::-1]
+    learning = [lt for m in methods for t in new_tasks for mode in reversed(MODES)
                 if (lt := bench_stats.task_learning(rows, m, t, mode))]  # fmt: skip
     if not learning:
         return []
-    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", PAPER_ZERO_SHOT + " "
+    threshold = f"{100 * bench_stats.LEARNED_RATE:.0f} %"
+
+    def percents(values: Sequence[float | None]) -> str:
+        return ", ".join("–" if v is None else f"{100 * v:.0f}" for v in values)
+
+    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", _paper_zero_shot() + " "
              f"Here the play data is `{settings.get('dataset', '?')}`: zero-shot in the paper's sense only if that data "
              "never shows these tasks.", "",
-             f"A seed has learnt a task when it completes it in at least {100 * bench_stats.LEARNED_RATE:.0f} % of the "
-             f"evaluation episodes, averaged over its last {LATE_POINTS} points (every run on disk, finished or not). "
-             "The first point is the policy before training: a rate already high there is the prior's, not learnt.", "",
-             _table_row(["method", "task", "policy", "seeds that learnt it", "each seed's first point (%)", "each seed's late rate (%)",
-                         "each seed's last point", f"first point >= {100 * bench_stats.LEARNED_RATE:.0f} %"]),
+             f"A seed has learnt a task when it completes it in at least {threshold} of the evaluation episodes, "
+             f"averaged over its last {LATE_POINTS} points after the one before training (every run on disk with "
+             f"per-task arrays, finished or not; a seed with fewer such points is not judged yet: –). The point "
+             "before training (0 env steps) is shown apart: a rate already high there is the prior's, not learnt. "
+             f"\"Learnt by\": the first env step at which a seed that learnt the task had a {LATE_POINTS}-point "
+             f"mean of {threshold}.", "",
+             _table_row(["method", "task", "policy", "seeds that learnt it", "before training (%)",
+                         f"last {LATE_POINTS} points (%)", "each seed's last point", "learnt by"]),
              "|---|---|---|---:|---|---|---|---:|"]  # fmt: skip
     for lt in learning:
-        first = f"{lt.first_learnt:,}" if lt.first_learnt is not None else "never"
-        lines.append(_table_row([lt.method, lt.task, lt.mode, f"{lt.learnt_seeds} of {len(lt.late_rates)}",
-                                 ", ".join(f"{100 * r:.0f}" for r in lt.first_rates),
-                                 ", ".join(f"{100 * r:.0f}" for r in lt.late_rates),
-                                 ", ".join(f"{s:,}" for s in lt.last_steps), first]))  # fmt: skip
+        learnt_by = f"{lt.first_learnt:,}" if lt.first_learnt is not None else "–"
+        lines.append(_table_row([lt.method, lt.task, lt.mode, f"{lt.learnt_seeds} of {lt.judged_seeds}",
+                                 percents(lt.untrained_rates), percents(lt.late_rates),
+                                 ", ".join(f"{s:,}" for s in lt.last_steps), learnt_by]))  # fmt: skip
     return lines + [""]
 
 

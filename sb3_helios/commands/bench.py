@@ -176,7 +176,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="step each run's env in a worker process while its gradient step runs (train --overlap; the first "
         "action of each rollout comes from the policy one update earlier)",
     )
-    parser.add_argument("--keep-replay-buffers", action="store_true", help="keep the replay buffers of finished runs (GBs)")
+    parser.add_argument(
+        "--keep-replay-buffers",
+        action="store_true",
+        help="keep each finished run's final replay buffer (~0.5 GB each): a larger -n then extends it exactly",
+    )
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
     parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
     parser.add_argument(
