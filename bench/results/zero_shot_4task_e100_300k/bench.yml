@@ -1,0 +1,32 @@
+dataset: helios/kitchen-scripted-v2
+tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+- slide cabinet
+- hinge cabinet
+- top burner
+eval_tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+- slide cabinet
+- hinge cabinet
+- top burner
+env_kwargs:
+  max_episode_steps: 280
+eval_freq: 25000
+eval_episodes: 10
+hyperparams:
+  helios: {}
+pretrain_epochs: null
+pretrain_overrides: {}
+priors:
+  helios: /work/main/bench/results/prior_helios_e100/skill_model.pt
+n_timesteps: 300000
+methods:
+- helios
+seeds:
+- 0
