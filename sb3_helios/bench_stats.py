@@ -157,6 +157,7 @@ class TaskLearning:
     method: str
     task: str
     mode: str
+    seeds: tuple[int, ...]
     untrained_rates: tuple[float | None, ...]  # the rate at env step 0 (before training); None without that point
     late_rates: tuple[float | None, ...]  # the mean over the last LATE_POINTS trained points; None with fewer
     last_steps: tuple[int, ...]  # each seed's last evaluated env step
@@ -166,6 +167,11 @@ class TaskLearning:
     def learnt_seeds(self) -> int:
         """Seeds whose late rate is at least :data:`LEARNED_RATE`."""
         return sum(rate is not None and rate >= LEARNED_RATE for rate in self.late_rates)
+
+    @property
+    def learnt_by_seed(self) -> dict[int, bool]:
+        """Each judged seed: whether it learnt the task."""
+        return {seed: rate >= LEARNED_RATE for seed, rate in zip(self.seeds, self.late_rates) if rate is not None}
 
     @property
     def judged_seeds(self) -> int:
@@ -193,7 +199,8 @@ def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mod
         late.append(windows[-1] if windows else None)
         if windows and windows[-1] >= LEARNED_RATE:
             first.append(next(steps[i + points - 1] for i, w in enumerate(windows) if w >= LEARNED_RATE))
-    return TaskLearning(method, task, mode, tuple(untrained), tuple(late),
+    seeds = tuple(int(curve[0]["seed"]) for curve in curves)
+    return TaskLearning(method, task, mode, seeds, tuple(untrained), tuple(late),
                         tuple(int(curve[-1]["env_steps"]) for curve in curves), min(first) if first else None)  # fmt: skip
 
 

@@ -98,6 +98,9 @@ def test_a_task_is_learnt_by_its_late_rate_not_by_a_lucky_point() -> None:
         in lines
     )
     assert any("zero-shot adaptation" in line and "hinge cabinet" in line and "helios/play" in line for line in lines)
+    assert learning.seeds == (0, 1, 2, 3) and learning.learnt_by_seed == {0: False, 1: True, 2: True}
+    # Seed 0 learnt it in the deterministic rows only (all 1.0): either policy counts.
+    assert "- helios: 3 of 3 judged seeds learnt at least one of these tasks (in either policy): seed 0, 1, 2." in lines
     assert _new_task_section(rows, ["helios"], list(DEFAULT_TASKS), {}) == []  # the paper's four: no such section
 
 

@@ -443,6 +443,16 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
         lines.append(_table_row([lt.method, lt.task, lt.mode, f"{lt.learnt_seeds} of {lt.judged_seeds}",
                                  percents(lt.untrained_rates), percents(lt.late_rates),
                                  ", ".join(f"{s:,}" for s in lt.last_steps), learnt_by]))  # fmt: skip
+    lines.append("")
+    for method in methods:
+        judged: dict[int, bool] = {}
+        for lt in (lt for lt in learning if lt.method == method):
+            for seed, learnt in lt.learnt_by_seed.items():
+                judged[seed] = judged.get(seed, False) or learnt
+        if judged:
+            learnt = [seed for seed, done in sorted(judged.items()) if done]
+            lines.append(f"- {method}: {len(learnt)} of {len(judged)} judged seeds learnt at least one of these tasks "
+                         f"(in either policy){': seed ' + ', '.join(map(str, learnt)) if learnt else ''}.")  # fmt: skip
     return lines + [""]
 
 
