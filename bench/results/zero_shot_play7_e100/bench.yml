@@ -1,0 +1,34 @@
+dataset: helios/kitchen-play7-v2
+tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+- slide cabinet
+- hinge cabinet
+- top burner
+eval_tasks:
+- microwave
+- kettle
+- bottom burner
+- light switch
+- slide cabinet
+- hinge cabinet
+- top burner
+env_kwargs:
+  max_episode_steps: 280
+eval_freq: 25000
+eval_episodes: 10
+hyperparams:
+  helios: {}
+pretrain_epochs: null
+pretrain_overrides: {}
+priors:
+  helios: /work/main/bench/results/prior_play7_e100/skill_model.pt
+n_timesteps: 1500000
+methods:
+- helios
+seeds:
+- 0
+- 1
+- 2

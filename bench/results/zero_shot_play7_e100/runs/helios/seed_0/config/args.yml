@@ -1,0 +1,26 @@
+agent_timesteps: 150000
+algo: helios
+config_file: null
+dataset: null
+device: auto
+env: FrankaKitchen-v1
+env_kwargs:
+  max_episode_steps: 280
+  tasks:
+  - microwave
+  - kettle
+  - bottom burner
+  - light switch
+  - slide cabinet
+  - hinge cabinet
+  - top burner
+eval_episodes: 10
+eval_freq: -1
+log_folder: /work/main/bench/results/zero_shot_play7_e100/runs/helios/seed_0
+n_timesteps: 1500000
+prior: /work/main/bench/results/prior_play7_e100/skill_model.pt
+save_freq: 100000
+save_replay_buffer: true
+seed: 0
+skill_horizon: 10
+trained_agent: null
