@@ -164,19 +164,19 @@ class TaskLearning:
     first_learnt: int | None  # the first env step at which a seed that learnt it had a window mean >= LEARNED_RATE
 
     @property
-    def learnt_seeds(self) -> int:
-        """Seeds whose late rate is at least :data:`LEARNED_RATE`."""
-        return sum(rate is not None and rate >= LEARNED_RATE for rate in self.late_rates)
+    def learnt_by_seed(self) -> dict[int, bool]:
+        """Each judged seed (one with enough trained points for a late rate): whether it learnt the task."""
+        return {seed: rate >= LEARNED_RATE for seed, rate in zip(self.seeds, self.late_rates) if rate is not None}
 
     @property
-    def learnt_by_seed(self) -> dict[int, bool]:
-        """Each judged seed: whether it learnt the task."""
-        return {seed: rate >= LEARNED_RATE for seed, rate in zip(self.seeds, self.late_rates) if rate is not None}
+    def learnt_seeds(self) -> int:
+        """Seeds whose late rate is at least :data:`LEARNED_RATE`."""
+        return sum(self.learnt_by_seed.values())
 
     @property
     def judged_seeds(self) -> int:
         """Seeds with enough trained points for a late rate."""
-        return sum(rate is not None for rate in self.late_rates)
+        return len(self.learnt_by_seed)
 
 
 def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mode: str,
@@ -193,12 +193,12 @@ def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mod
     untrained, late, first = [], [], []
     for curve in curves:
         untrained.append(float(curve[0]["rate"]) if int(curve[0]["env_steps"]) == 0 else None)
-        trained = [float(r["rate"]) for r in curve if int(r["env_steps"]) > 0]
-        steps = [int(r["env_steps"]) for r in curve if int(r["env_steps"]) > 0]
-        windows = [float(np.mean(trained[i - points : i])) for i in range(points, len(trained) + 1)]
+        trained = [r for r in curve if int(r["env_steps"]) > 0]
+        rates = [float(r["rate"]) for r in trained]
+        windows = [float(np.mean(rates[i - points : i])) for i in range(points, len(rates) + 1)]
         late.append(windows[-1] if windows else None)
         if windows and windows[-1] >= LEARNED_RATE:
-            first.append(next(steps[i + points - 1] for i, w in enumerate(windows) if w >= LEARNED_RATE))
+            first.append(next(int(trained[i + points - 1]["env_steps"]) for i, w in enumerate(windows) if w >= LEARNED_RATE))
     seeds = tuple(int(curve[0]["seed"]) for curve in curves)
     return TaskLearning(method, task, mode, seeds, tuple(untrained), tuple(late),
                         tuple(int(curve[-1]["env_steps"]) for curve in curves), min(first) if first else None)  # fmt: skip
