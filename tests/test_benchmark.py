@@ -292,6 +292,22 @@ def test_an_overlapped_bench_trains_each_run_with_its_env_in_a_worker(tmp_path: 
     assert sorted({r["env_steps"] for r in read_rows(out / "evaluations.csv")}) == list(range(0, BUDGET + 1, EVAL_FREQ))
 
 
+def test_bc_clones_from_several_datasets(tmp_path: Path, kitchen_dataset, monkeypatch) -> None:
+    """``dataset=[A, B]`` reaches bc's train() (its args.yml) and bench.yml as both records, and the report names both."""
+    from sb3_helios.data.collect import PlayConfig, collect_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    other = tmp_path / "light"
+    collect_dataset(other, episodes=1, seed=0, progress=False, config=PlayConfig(tasks=("light switch",), episode_steps=60))
+    out, both = tmp_path / "bench", [kitchen_dataset.path, other]
+    result = run_learning_benchmark(**bench_kwargs(out, both, methods=["bc"], workers=1))
+    assert [(o.method, o.status) for o in result.runs] == [("bc", "trained")], result.runs
+    records = [str(p.resolve()) for p in both]
+    assert yaml.safe_load((out / "bench.yml").read_text())["dataset"] == records
+    assert yaml.safe_load((final_zip(out, "bc").parent / ENV / "args.yml").read_text())["dataset"] == records
+    assert f"Dataset: `{records[0]}` + `{records[1]}`." in (out / "results.md").read_text()
+
+
 def test_report_only_from_the_cli(bench: tuple[Path, Any, Path], capsys: pytest.CaptureFixture[str]) -> None:
     out, _, _ = bench
     (out / "results.md").unlink()

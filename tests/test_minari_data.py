@@ -154,3 +154,38 @@ def test_bad_inputs_raise_one_line_errors(make_minari_dataset, tmp_path, monkeyp
 def test_dict_observations_need_the_key(kitchen_dataset):
     with pytest.raises(HeliosError, match="without key 'state'.*data.obs_key"):
         load_episodes(kitchen_dataset.path, obs_key="state")
+
+
+def test_several_datasets_load_as_one(tmp_path, monkeypatch):
+    """Play data plus demonstrations of another task: minari.combine_datasets refuses the pair (their
+    env specs differ), load_episodes concatenates them in order."""
+    import minari
+
+    from sb3_helios.data.collect import PlayConfig, collect_dataset, load_collected
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    known, new = tmp_path / "known", tmp_path / "new"
+    collect_dataset(known, episodes=2, seed=0, progress=False, config=PlayConfig(tasks=("light switch",), episode_steps=60))
+    collect_dataset(new, episodes=1, seed=1, progress=False, config=PlayConfig(tasks=("slide cabinet",), episode_steps=80))
+    with pytest.raises(ValueError, match="env_spec"):
+        minari.combine_datasets([load_collected(known), load_collected(new)], "tests/combined-v0")
+    a, b = load_episodes(known), load_episodes(new)
+    both = load_episodes([known, str(new)])
+    assert len(both) == 3 and both.n_steps == a.n_steps + b.n_steps
+    for got, want in zip(both.observations + both.actions, a.observations + b.observations + a.actions + b.actions):
+        np.testing.assert_array_equal(got, want)
+    assert both.dataset_id == f"{a.dataset_id} + {b.dataset_id}"
+    assert both.info["episodes_per_dataset"] == [2, 1]
+    one = load_episodes([new])  # a list of one is that dataset
+    assert one.dataset_id == b.dataset_id and one.n_steps == b.n_steps
+
+
+def test_several_datasets_must_agree_in_size(make_minari_dataset):
+    from conftest import synthetic_episodes
+
+    six = make_minari_dataset("tests/six-v0", synthetic_episodes(2, 20))
+    three = make_minari_dataset("tests/three-v0", [(obs[:, :3], act) for obs, act in synthetic_episodes(2, 20)])
+    with pytest.raises(HeliosError, match="tests/three-v0.*3-D observations.*pass datasets of one environment"):
+        load_episodes([six.path, three.path])
+    with pytest.raises(HeliosError, match="empty list"):
+        load_episodes([])

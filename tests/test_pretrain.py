@@ -506,3 +506,25 @@ def test_margins_spelled_in_extra_kwargs_are_the_same_config():
     assert old.to_dict() == new.to_dict() and old.dpm.extra_kwargs == {}
     assert load_config(old.to_dict()).to_dict() == new.to_dict()
     assert load_config({"dpm": {"extra_kwargs": {"component_margin": 0.25}}}).to_dict() != load_config().to_dict()
+
+
+def test_pretrain_on_several_datasets_resumes_on_them(synthetic_dataset, make_minari_dataset, tmp_path, capsys):
+    """`--dataset A B` trains on both; --resume without --dataset takes both again; one of them alone is refused."""
+    from conftest import synthetic_episodes
+
+    from sb3_helios.skills.pretrain import resume_dataset
+
+    other = make_minari_dataset("tests/synthetic-more-v0", synthetic_episodes(n_episodes=4, seed=1))
+    out, cfg = tmp_path / "run", str(_config(tmp_path))
+    both = [str(synthetic_dataset.path), str(other.path)]
+    base = ["pretrain", "--out", str(out), "--config", cfg, "--no-progress"]
+    assert main([*base, "--dataset", *both, "--epochs", "1"]) == 0
+    assert resume_dataset(out) == [str(Path(p).resolve()) for p in both]
+    model = SkillModel.load(out / "skill_model.pt")
+    assert model.metadata["dataset_id"] == "tests/synthetic-v0 + tests/synthetic-more-v0"
+    assert main(["pretrain", "--out", str(out), "--resume", "--epochs", "2", "--no-progress"]) == 0
+    assert [r["epoch"] for r in _rows(out)] == ["0", "1"]
+    capsys.readouterr()
+    assert main(["pretrain", "--out", str(out), "--resume", "--epochs", "3", "--no-progress", "--dataset", both[0]]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "differs from the one the checkpoint was trained on" in err

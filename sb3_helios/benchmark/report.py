@@ -249,7 +249,7 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
     """The title and the paragraph of settings: tasks, dataset, kitchen, budget, evaluation, overrides, comparability."""
     lines = ["# Learning benchmark: FrankaKitchen-v1", ""]
     lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
-                 f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: `{settings.get('dataset', '?')}`.")  # fmt: skip
+                 f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: {_dataset_text(settings)}.")  # fmt: skip
     env_kwargs = settings.get("env_kwargs") or {}
     if env_kwargs:
         paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
@@ -405,6 +405,12 @@ def _task_section(out: Path, rows: Sequence[Mapping[str, Any]], methods: Sequenc
     return lines + [""]
 
 
+def _dataset_text(settings: Mapping[str, Any]) -> str:
+    """The bench's play data for the report: `id`, or `id` + `id` for several datasets used as one."""
+    dataset = settings.get("dataset", "?")
+    return " + ".join(f"`{d}`" for d in dataset) if isinstance(dataset, list) else f"`{dataset}`"
+
+
 def _paper_zero_shot() -> str:
     """The paper's second claim, which :func:`_new_task_section` sets the runs beside (it gives no figure for it)."""
     new_tasks = [t for t in ZERO_SHOT_TASKS if t not in DEFAULT_TASKS]
@@ -427,7 +433,7 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
         return ", ".join("–" if v is None else f"{100 * v:.0f}" for v in values)
 
     lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", _paper_zero_shot() + " "
-             f"Here the play data is `{settings.get('dataset', '?')}`: zero-shot in the paper's sense only if that data "
+             f"Here the play data is {_dataset_text(settings)}: zero-shot in the paper's sense only if that data "
              "never shows these tasks.", "",
              f"A seed has learnt a task when it completes it in at least {threshold} of the evaluation episodes, "
              f"averaged over its last {LATE_POINTS} points after the one before training (every run on disk with "

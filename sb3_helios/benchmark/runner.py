@@ -37,7 +37,7 @@ def run_learning_benchmark(
     methods: Sequence[str] = METHODS,
     seeds: Sequence[int] = DEFAULT_SEEDS,
     n_timesteps: int = DEFAULT_BUDGET,
-    dataset: str | os.PathLike = DEFAULT_DATASET,
+    dataset: str | os.PathLike | Sequence[str | os.PathLike] = DEFAULT_DATASET,
     workers: int = 2,
     pretrain_epochs: int | None = None,
     pretrain_overrides: Mapping[str, Any] | None = None,
@@ -69,7 +69,7 @@ def run_learning_benchmark(
         finished runs: they resume from their final zip, with an empty replay buffer unless
         ``keep_replay_buffers``, which a warm-up of ``learning_starts`` env steps refills before
         training resumes, with ``refill``'s actions; see :func:`sb3_helios.train.defer_training_to_refill`).
-    :param dataset: Minari id or dataset directory for the pretraining and BC.
+    :param dataset: Minari id or dataset directory for the pretraining and BC (a list: their episodes together).
     :param workers: parallel worker processes (``local``), or runs at a time on a local Ray instance.
     :param pretrain_epochs: epochs of every pretraining (None: the configs' 100).
     :param pretrain_overrides: pretraining config sections for every prior (``{"optim": {...}}``)

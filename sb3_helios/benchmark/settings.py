@@ -20,6 +20,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text, yaml_safe
 from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
+from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
@@ -154,7 +155,7 @@ class BenchConfig:
     methods: list[str]
     seeds: list[int]
     n_timesteps: int
-    dataset: str
+    dataset: str | list[str]
     pretrain_epochs: int | None
     overrides: dict[str, Any]
     given: dict[str, str]
@@ -193,7 +194,7 @@ def check_inputs(
     methods: Sequence[str],
     seeds: Sequence[int],
     n_timesteps: int,
-    dataset: str | os.PathLike,
+    dataset: str | os.PathLike | Sequence[str | os.PathLike],
     workers: int,
     pretrain_epochs: int | None,
     pretrain_overrides: Mapping[str, Any] | None,
@@ -239,7 +240,7 @@ def check_inputs(
     needed = sorted({PRIOR_OF[m] for m in methods} - {None}, key=PRIORS.index)  # type: ignore[arg-type]
     if not report_only:
         _check_pretrain_configs([name for name in needed if name not in given], overrides)
-    dataset_text = str(Path(dataset).resolve()) if Path(str(dataset)).is_dir() else str(dataset)
+    dataset_text = dataset_record(dataset)
     return BenchConfig(
         out, methods, seeds, n_timesteps, dataset_text, pretrain_epochs, overrides, given, needed, per_method, train_kwargs,
         eval_kwargs, int(eval_freq), int(eval_episodes), int(checkpoint_freq), bool(save_replay_buffer),

@@ -66,8 +66,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument(
         "--dataset",
+        nargs="+",
         default="helios/kitchen-scripted-v2",
-        help="Minari id or directory for the pretraining and BC (default helios/kitchen-scripted-v2, collected if missing)",
+        metavar="DATASET",
+        help="Minari id(s) or directories for the pretraining and BC; several are used as one (their episodes "
+        "concatenated) (default helios/kitchen-scripted-v2, collected if missing)",
     )
     parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
     parser.add_argument(
@@ -193,6 +196,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from sb3_helios.benchmark import parse_method_params, parse_pretrain_params, run_learning_benchmark
+    from sb3_helios.data.minari_data import dataset_arg
     from sb3_helios.train import int_like, parse_key_values
 
     options = backend_options(args)
@@ -202,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
         methods=args.methods,
         seeds=args.seeds,
         n_timesteps=int_like(args.n_timesteps, "-n"),
-        dataset=args.dataset,
+        dataset=dataset_arg(args.dataset),
         workers=args.workers,
         pretrain_epochs=args.pretrain_epochs,
         pretrain_overrides=parse_pretrain_params(args.pretrain_params),

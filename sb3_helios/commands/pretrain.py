@@ -24,9 +24,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--dataset",
+        nargs="+",
         default=None,
-        help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory "
-        "(default: the scripted kitchen dataset, collected if missing; on --resume, the run's own)",
+        metavar="DATASET",
+        help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory; several are used as one, their "
+        "episodes concatenated (play data plus demonstrations of new tasks, say) (default: the scripted kitchen "
+        "dataset, collected if missing; on --resume, the run's own)",
     )
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
@@ -63,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, "--out")
     check_seed(args.seed)
-    dataset = args.dataset
+    from sb3_helios.data.minari_data import dataset_arg
+
+    dataset = dataset_arg(args.dataset)
     if dataset is None and args.resume:
         from sb3_helios.skills.pretrain import resume_dataset
 

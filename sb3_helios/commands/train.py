@@ -54,7 +54,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--prior", default=None,
         help="from `helios-sb3 pretrain`: skill_model.pt (required for helios/spirl/ssp) or flat_prior.pt (flat_prior)",
     )  # fmt: skip
-    parser.add_argument("--dataset", default=None, help="bc: Minari dataset id or directory to clone the actor from")
+    parser.add_argument(
+        "--dataset", nargs="+", default=None, metavar="DATASET",
+        help="bc: Minari dataset id(s) or directories to clone the actor from (several: their episodes concatenated)",
+    )  # fmt: skip
     parser.add_argument(
         "-n", "--n-timesteps", default=None, metavar="ENV_STEPS",
         help="budget in ENV steps (default: n_timesteps of the config); divided by the skill horizon L",
@@ -123,6 +126,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from sb3_helios.data.minari_data import dataset_arg
     from sb3_helios.train import int_like, parse_key_values, train
 
     if args.num_threads > 0:
@@ -151,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         verbose=args.verbose,
         log_interval=args.log_interval,
-        dataset=args.dataset,
+        dataset=dataset_arg(args.dataset),
         refill=args.refill,
         overlap=args.overlap,
     )

@@ -4,12 +4,17 @@ A skill window is ``L + 1`` consecutive states ``s_0..s_L`` and the ``L`` action
 ``a_0..a_{L-1}`` between them, always inside one episode. :class:`SkillWindows` is the one
 place that turns episodes into windows; it samples them like the reference (an episode
 uniformly, then a start uniformly) from a seeded ``torch.Generator``.
+
+Wherever a dataset is accepted, a list of datasets is too: their episodes are concatenated
+(for example play data plus a few demonstrations of new tasks). ``minari.combine_datasets``
+cannot do this for kitchen data, since it refuses datasets whose env specs (task lists) differ.
 """
 
 from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,6 +133,51 @@ def _flat_array(values: Any, obs_key: str | None, what: str, episode_id: int) ->
     return np.ascontiguousarray(array, dtype=np.float32)
 
 
+def is_several(dataset: Any) -> bool:
+    """Whether ``dataset`` is a list of datasets (rather than one id, path or ``MinariDataset``)."""
+    return isinstance(dataset, (list, tuple))
+
+
+def dataset_arg(values: str | Sequence[str] | None) -> str | list[str] | None:
+    """``--dataset A [B ...]`` from the command line: one dataset as itself, several as a list."""
+    if values is None or isinstance(values, str):
+        return values
+    return values[0] if len(values) == 1 else list(values)
+
+
+def dataset_record(dataset: Any) -> str | list[str]:
+    """How runs record their data (``args.yml``, checkpoints): a directory's absolute path, else the Minari id."""
+    if is_several(dataset):
+        return [str(dataset_record(d)) for d in dataset]
+    if isinstance(dataset, (str, os.PathLike)):
+        path = Path(dataset).expanduser()
+        return str(path.resolve()) if path.is_dir() else os.fspath(dataset)
+    spec = getattr(dataset, "spec", None)
+    return str(getattr(spec, "dataset_id", None) or dataset)
+
+
+def _concatenate(parts: list[Episodes]) -> Episodes:
+    """One :class:`Episodes` of several datasets' episodes, in the order given; their sizes must agree."""
+    first = parts[0]
+    for other in parts[1:]:
+        if (other.obs_dim, other.action_dim) != (first.obs_dim, first.action_dim):
+            raise HeliosError(
+                f"dataset {other.dataset_id!r} has {other.obs_dim}-D observations and {other.action_dim}-D actions, "
+                f"{first.dataset_id!r} {first.obs_dim}-D and {first.action_dim}-D: pass datasets of one environment"
+            )
+    return Episodes(
+        [o for part in parts for o in part.observations],
+        [a for part in parts for a in part.actions],
+        [i for part in parts for i in part.episode_ids],
+        " + ".join(part.dataset_id for part in parts),
+        {
+            "skipped_episodes": [i for part in parts for i in part.info.get("skipped_episodes", [])],
+            "datasets": [part.dataset_id for part in parts],
+            "episodes_per_dataset": [len(part) for part in parts],
+        },
+    )
+
+
 def load_episodes(
     dataset: Any,
     obs_key: str = "observation",
@@ -138,12 +188,18 @@ def load_episodes(
     """Load every episode of a Minari dataset into memory and validate it.
 
     :param dataset: a Minari id (under ``MINARI_DATASETS_PATH``), a dataset directory
-        (``<dir>`` or ``<dir>/data``) or an open ``minari.MinariDataset``.
+        (``<dir>`` or ``<dir>/data``), an open ``minari.MinariDataset``, or a list of these
+        (their episodes concatenated in order; observation and action sizes must agree).
     :param obs_key: the entry of dict observations to use; flat Box observations are used as is.
     :param min_length: episodes with fewer actions are skipped with a warning (use L).
     :param obs_dim: if given, the observation size the config expects.
     :param action_dim: if given, the action size the config expects.
     """
+    if is_several(dataset):
+        if not dataset:
+            raise HeliosError("an empty list of datasets; pass at least one Minari id or dataset directory")
+        parts = [load_episodes(d, obs_key, min_length, obs_dim, action_dim) for d in dataset]
+        return parts[0] if len(parts) == 1 else _concatenate(parts)
     ds = _resolve_minari_dataset(dataset)
     dataset_id = str(getattr(ds.spec, "dataset_id", None) or dataset)
     observations, actions, ids, skipped = [], [], [], []

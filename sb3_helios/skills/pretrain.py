@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import os
 import random
 import time
 import typing
@@ -32,7 +31,14 @@ import yaml
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, clean_stale_tmp
 from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
-from sb3_helios.data.minari_data import Episodes, SkillWindows, load_episodes, split_episodes
+from sb3_helios.data.minari_data import (
+    Episodes,
+    SkillWindows,
+    dataset_record,
+    is_several,
+    load_episodes,
+    split_episodes,
+)
 from sb3_helios.skills.losses import LossConfig, reconstruction_loss, skill_loss
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig, resolve_obs_features
 
@@ -451,24 +457,15 @@ def _seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def dataset_source(dataset: Any) -> str:
-    """How a checkpoint records its data for ``--resume``: a directory's absolute path, else the Minari id."""
-    if isinstance(dataset, (str, os.PathLike)):
-        path = Path(dataset).expanduser()
-        return str(path.resolve()) if path.exists() else os.fspath(dataset)
-    spec = getattr(dataset, "spec", None)
-    return str(getattr(spec, "dataset_id", None) or dataset)
-
-
-def checkpoint_dataset(ckpt: dict[str, Any]) -> str:
-    """The dataset a checkpoint was trained on (its ``dataset_source``; older ones: the Minari id)."""
+def checkpoint_dataset(ckpt: dict[str, Any]) -> str | list[str]:
+    """The dataset(s) a checkpoint was trained on (its ``dataset_source``; older ones: the Minari id)."""
     source = ckpt.get("dataset_source") or ckpt.get("dataset_id")
     if not source:
         raise HeliosError("the checkpoint does not record its dataset; pass --dataset to resume")
-    return str(source)
+    return [str(s) for s in source] if is_several(source) else str(source)
 
 
-def resume_dataset(out_dir: str | Path) -> str | None:
+def resume_dataset(out_dir: str | Path) -> str | list[str] | None:
     """The dataset of the run in ``out_dir`` (for ``pretrain --resume`` without ``--dataset``); None without a checkpoint."""
     path = Path(out_dir) / CHECKPOINT_NAME
     return checkpoint_dataset(_load_checkpoint(path)) if path.is_file() else None
@@ -845,7 +842,7 @@ def pretrain(
         "seed": seed,
         "dataset_fingerprint": fingerprint,
         "dataset_id": episodes.dataset_id,
-        "dataset_source": dataset_source(dataset),
+        "dataset_source": dataset_record(dataset),
     }
 
     with _progress(progress) as bar:

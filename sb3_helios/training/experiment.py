@@ -362,7 +362,7 @@ def train(
     :param refill: how a continued run without its replay buffer refills it before training resumes
         (:func:`defer_training_to_refill`): ``"policy"`` acts with the current policy (the skill
         methods; bc's warm-up is its policy anyway), ``"warmup"`` as a new run's warm-up does.
-    :param dataset: for bc: the Minari id or dataset directory the actor is cloned from (not
+    :param dataset: for bc: the Minari id or dataset directory (or a list of them) the actor is cloned from (not
         used by ``-i`` / ``resume``, whose zip holds the cloned policy).
     :param overlap: step the train env in a worker process while the gradient step runs
         (:mod:`sb3_helios.helios_sac.overlap`: the first action of each rollout comes from the

@@ -15,6 +15,7 @@ from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text, yaml_safe
+from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.training.hyperparams import int_like
 from sb3_helios.training.zips import zip_data, zip_problem
 
@@ -112,12 +113,6 @@ def latest_snapshot(run_dir: Path, env_id: str, on_skip: Callable[[str], None] |
         on_skip(f"warning: skipping damaged snapshot(s) {'; '.join(damaged)} in {str(run_dir)!r}; resuming from "
                 f"{chosen.model_path.name} ({chosen.num_timesteps} agent steps) instead")  # fmt: skip
     return chosen
-
-
-def dataset_record(dataset: Any) -> str:
-    """How ``args.yml`` records a dataset: the absolute path of a directory, else the Minari id."""
-    path = Path(str(dataset))
-    return str(path.resolve()) if path.is_dir() else str(dataset)
 
 
 def check_resume_matches(
