@@ -158,7 +158,7 @@ def make_bc_model(
 ) -> BCSAC:
     """A :class:`BCSAC` on ``env`` whose actor is cloned from every (s, a) pair of a Minari dataset.
 
-    :param dataset: a Minari id, dataset directory or open ``MinariDataset`` (see
+    :param dataset: a Minari id, dataset directory or open ``MinariDataset``, or a list of these (see
         :func:`sb3_helios.data.minari_data.load_episodes`); its observation and action sizes must
         be the env's.
     :param obs_key: the entry of dict observations in the dataset (kitchen: ``"observation"``).

@@ -720,7 +720,8 @@ def pretrain(
 ) -> SkillModel:
     """Pretrain a skill model on a Minari dataset; writes ``out_dir/skill_model.pt`` and friends.
 
-    :param dataset: a Minari id, a dataset directory or an open ``minari.MinariDataset``.
+    :param dataset: a Minari id, a dataset directory, an open ``minari.MinariDataset``, or a list of these
+        (their episodes together, :func:`~sb3_helios.data.minari_data.load_episodes`).
     :param out_dir: run directory: ``checkpoint.pt``, ``metrics.csv``, ``config.yml``,
         ``skill_model.pt`` and ``plots/``.
     :param config: see :func:`load_config`; None gives the reference defaults (or, with
