@@ -162,11 +162,27 @@ class TaskLearning:
     late_rates: tuple[float | None, ...]  # the mean over the last LATE_POINTS trained points; None with fewer
     last_steps: tuple[int, ...]  # each seed's last evaluated env step
     first_learnt: int | None  # the first env step at which a seed that learnt it had a window mean >= LEARNED_RATE
+    best_rates: tuple[float | None, ...] = ()  # the best mean over LATE_POINTS consecutive trained points
 
     @property
     def learnt_by_seed(self) -> dict[int, bool]:
         """Each judged seed (one with enough trained points for a late rate): whether it learnt the task."""
         return {seed: rate >= LEARNED_RATE for seed, rate in zip(self.seeds, self.late_rates) if rate is not None}
+
+    @property
+    def reached_by_seed(self) -> dict[int, bool]:
+        """Each judged seed: whether RL got it to the task at some time, kept or not.
+
+        A window of trained points at :data:`LEARNED_RATE` or more, from below it before training
+        (a rate the untrained policy already had is the prior's, not RL's).
+        """
+        return {seed: best >= LEARNED_RATE and (before is None or before < LEARNED_RATE)
+                for seed, before, best in zip(self.seeds, self.untrained_rates, self.best_rates) if best is not None}  # fmt: skip
+
+    @property
+    def reached_seeds(self) -> int:
+        """Seeds that :attr:`reached_by_seed` the task."""
+        return sum(self.reached_by_seed.values())
 
     @property
     def learnt_seeds(self) -> int:
@@ -190,18 +206,20 @@ def task_learning(rows: Sequence[Mapping[str, Any]], method: str, task: str, mod
     curves = seed_curves([r for r in rows if r["task"] == task], method, mode)
     if not curves:
         return None
-    untrained, late, first = [], [], []
+    untrained, late, best, first = [], [], [], []
     for curve in curves:
         untrained.append(float(curve[0]["rate"]) if int(curve[0]["env_steps"]) == 0 else None)
         trained = [r for r in curve if int(r["env_steps"]) > 0]
         rates = [float(r["rate"]) for r in trained]
         windows = [float(np.mean(rates[i - points : i])) for i in range(points, len(rates) + 1)]
         late.append(windows[-1] if windows else None)
+        best.append(max(windows) if windows else None)
         if windows and windows[-1] >= LEARNED_RATE:
             first.append(next(int(trained[i + points - 1]["env_steps"]) for i, w in enumerate(windows) if w >= LEARNED_RATE))
     seeds = tuple(int(curve[0]["seed"]) for curve in curves)
     return TaskLearning(method, task, mode, seeds, tuple(untrained), tuple(late),
-                        tuple(int(curve[-1]["env_steps"]) for curve in curves), min(first) if first else None)  # fmt: skip
+                        tuple(int(curve[-1]["env_steps"]) for curve in curves), min(first) if first else None,
+                        tuple(best))  # fmt: skip
 
 
 def shown_budgets(budgets: Sequence[int], every: int = 100_000, max_points: int = 12) -> list[int]:

@@ -94,14 +94,30 @@ def test_a_task_is_learnt_by_its_late_rate_not_by_a_lucky_point() -> None:
     assert bench_stats.task_learning(rows, "helios", "hinge cabinet", "stochastic") is None
     lines = _new_task_section(rows, ["helios"], [*DEFAULT_TASKS, "slide cabinet"], {"dataset": "helios/play"})
     assert (
-        "| helios | slide cabinet | stochastic | 2 of 3 | 0, 40, 0, 0 | 2, 66, 50, – | 150,000, 150,000, 175,000, 75,000 | 125,000 |"
-        in lines
+        "| helios | slide cabinet | stochastic | 2 of 3 | 2 of 3 | 0, 40, 0, 0 | 2, 66, 50, – | 20, 66, 50, – "
+        "| 150,000, 150,000, 175,000, 75,000 | 125,000 |" in lines
     )
     assert any("zero-shot adaptation" in line and "hinge cabinet" in line and "helios/play" in line for line in lines)
     assert learning.seeds == (0, 1, 2, 3) and learning.learnt_by_seed == {0: False, 1: True, 2: True}
     # Seed 0 learnt it in the deterministic rows only (all 1.0): either policy counts.
-    assert "- helios: 3 of 3 judged seeds learnt at least one of these tasks (in either policy): seed 0, 1, 2." in lines
+    # ... but it did so from 100 % before training: the prior's, so it did not reach one.
+    assert (
+        "- helios: 3 of 3 judged seeds learnt at least one of these tasks (in either policy): seed 0, 1, 2; "
+        "2 of 3 reached one: seed 1, 2." in lines
+    )
     assert _new_task_section(rows, ["helios"], list(DEFAULT_TASKS), {}) == []  # the paper's four: no such section
+
+
+def test_a_task_reached_and_lost_counts_as_reached_not_learnt() -> None:
+    # Seed 0 holds 60 % for 5 points, then loses it; seed 1 holds 60 % but had 90 % before training.
+    curves = {0: [0.0, 0.6, 0.6, 0.6, 0.6, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0], 1: [0.9, 0.6, 0.6, 0.6, 0.6, 0.6, 0.6]}
+    rows = [{"method": "helios", "seed": seed, "env_steps": 25_000 * i, "mode": "deterministic", "task": "top burner",
+             "rate": rate, "episodes": 10} for seed, rates in curves.items() for i, rate in enumerate(rates)]  # fmt: skip
+    learning = bench_stats.task_learning(rows, "helios", "top burner", "deterministic", points=5)
+    assert learning is not None
+    assert learning.best_rates == pytest.approx((0.6, 0.6)) and learning.late_rates == pytest.approx((0.0, 0.6))
+    assert learning.learnt_by_seed == {0: False, 1: True}
+    assert learning.reached_by_seed == {0: True, 1: False} and learning.reached_seeds == 1
 
 
 def test_published_spirl_curve() -> None:

@@ -440,26 +440,39 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
              f"per-task arrays, finished or not; a seed with fewer such points is not judged yet: –). The point "
              "before training (0 env steps) is shown apart: a rate already high there is the prior's, not learnt. "
              f"\"Learnt by\": the first env step at which a seed that learnt the task had a {LATE_POINTS}-point "
-             f"mean of {threshold}.", "",
-             _table_row(["method", "task", "policy", "seeds that learnt it", "before training (%)",
-                         f"last {LATE_POINTS} points (%)", "each seed's last point", "learnt by"]),
-             "|---|---|---|---:|---|---|---|---:|"]  # fmt: skip
+             f"mean of {threshold}. A seed *reached* a task when some {LATE_POINTS} consecutive trained points "
+             f"average {threshold} or more (\"best {LATE_POINTS} points\") from below {threshold} before training, "
+             "whether it kept it or not.", "",
+             _table_row(["method", "task", "policy", "seeds that learnt it", "seeds that reached it",
+                         "before training (%)", f"last {LATE_POINTS} points (%)", f"best {LATE_POINTS} points (%)",
+                         "each seed's last point", "learnt by"]),
+             "|---|---|---|---:|---:|---|---|---|---|---:|"]  # fmt: skip
     for lt in learning:
         learnt_by = f"{lt.first_learnt:,}" if lt.first_learnt is not None else "–"
         lines.append(_table_row([lt.method, lt.task, lt.mode, f"{lt.learnt_seeds} of {lt.judged_seeds}",
-                                 percents(lt.untrained_rates), percents(lt.late_rates),
+                                 f"{lt.reached_seeds} of {lt.judged_seeds}", percents(lt.untrained_rates),
+                                 percents(lt.late_rates), percents(lt.best_rates),
                                  ", ".join(f"{s:,}" for s in lt.last_steps), learnt_by]))  # fmt: skip
     lines.append("")
     for method in methods:
-        judged: dict[int, bool] = {}
-        for lt in (lt for lt in learning if lt.method == method):
-            for seed, learnt in lt.learnt_by_seed.items():
-                judged[seed] = judged.get(seed, False) or learnt
-        if judged:
-            learnt = [seed for seed, done in sorted(judged.items()) if done]
-            lines.append(f"- {method}: {len(learnt)} of {len(judged)} judged seeds learnt at least one of these tasks "
-                         f"(in either policy){': seed ' + ', '.join(map(str, learnt)) if learnt else ''}.")  # fmt: skip
+        of_method = [lt for lt in learning if lt.method == method]
+        learnt, reached = _seeds_with_any(of_method, "learnt_by_seed"), _seeds_with_any(of_method, "reached_by_seed")
+        if learnt:
+            kept = [seed for seed, done in learnt.items() if done]
+            got = [seed for seed, done in reached.items() if done]
+            lines.append(f"- {method}: {len(kept)} of {len(learnt)} judged seeds learnt at least one of these tasks "
+                         f"(in either policy){': seed ' + ', '.join(map(str, kept)) if kept else ''}; "
+                         f"{len(got)} of {len(reached)} reached one{': seed ' + ', '.join(map(str, got)) if got else ''}.")  # fmt: skip
     return lines + [""]
+
+
+def _seeds_with_any(learning: Sequence[bench_stats.TaskLearning], attribute: str) -> dict[int, bool]:
+    """{seed: whether any of ``learning`` says True for it in ``attribute`` (a per-seed dict)}, seeds in order."""
+    seeds: dict[int, bool] = {}
+    for lt in learning:
+        for seed, flag in getattr(lt, attribute).items():
+            seeds[seed] = seeds.get(seed, False) or flag
+    return dict(sorted(seeds.items()))
 
 
 def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]:
