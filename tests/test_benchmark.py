@@ -306,6 +306,10 @@ def test_bc_clones_from_several_datasets(tmp_path: Path, kitchen_dataset, monkey
     assert yaml.safe_load((out / "bench.yml").read_text())["dataset"] == records
     assert yaml.safe_load((final_zip(out, "bc").parent / ENV / "args.yml").read_text())["dataset"] == records
     assert f"Dataset: `{records[0]}` + `{records[1]}`." in (out / "results.md").read_text()
+    from sb3_helios.baselines.bc import BCSAC
+
+    cloned = BCSAC.load(final_zip(out, "bc")).bc_info  # cloned from the episodes of both
+    assert (cloned["n_episodes"], cloned["episodes_per_dataset"]) == (5, [4, 1])
 
 
 def test_report_only_from_the_cli(bench: tuple[Path, Any, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -189,3 +189,18 @@ def test_several_datasets_must_agree_in_size(make_minari_dataset):
         load_episodes([six.path, three.path])
     with pytest.raises(HeliosError, match="empty list"):
         load_episodes([])
+
+
+def test_dataset_records(tmp_path, monkeypatch):
+    """What args.yml, checkpoints and bench.yml record: ids as given, directories absolute, a list of one as that one."""
+    from sb3_helios.data.minari_data import dataset_arg, dataset_record
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "data").mkdir()
+    assert dataset_record("helios/kitchen-scripted-v2") == "helios/kitchen-scripted-v2"
+    assert dataset_record(tmp_path / "data") == str((tmp_path / "data").resolve())
+    assert dataset_record("~/data") == str((tmp_path / "data").resolve())  # older args.yml kept "~/data" as is
+    assert dataset_record(["~/data"]) == dataset_record("~/data")
+    assert dataset_record(["a/b-v0", "~/data"]) == ["a/b-v0", str((tmp_path / "data").resolve())]
+    assert dataset_arg(["a/b-v0"]) == "a/b-v0" and dataset_arg(["a/b-v0", "c/d-v0"]) == ["a/b-v0", "c/d-v0"]
+    assert dataset_arg(None) is None and dataset_arg("a/b-v0") == "a/b-v0"

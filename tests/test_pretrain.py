@@ -522,6 +522,7 @@ def test_pretrain_on_several_datasets_resumes_on_them(synthetic_dataset, make_mi
     assert resume_dataset(out) == [str(Path(p).resolve()) for p in both]
     model = SkillModel.load(out / "skill_model.pt")
     assert model.metadata["dataset_id"] == "tests/synthetic-v0 + tests/synthetic-more-v0"
+    assert model.metadata["episodes_per_dataset"] == [12, 4] and model.metadata["n_episodes"] == 16
     assert main(["pretrain", "--out", str(out), "--resume", "--epochs", "2", "--no-progress"]) == 0
     assert [r["epoch"] for r in _rows(out)] == ["0", "1"]
     capsys.readouterr()

@@ -178,7 +178,7 @@ def make_bc_model(
                                 0 if seed is None else int(seed), bc_loss)  # fmt: skip
     # Plain data on the model: saved in the zip with the other attributes.
     model.bc_info = {
-        "dataset_id": episodes.dataset_id, "n_episodes": len(episodes), "n_steps": episodes.n_steps,
+        "dataset_id": episodes.dataset_id, **episodes.sources, "n_episodes": len(episodes), "n_steps": episodes.n_steps,
         "epochs": int(bc_epochs), "batch_size": int(bc_batch_size), "learning_rate": float(bc_learning_rate),
         "loss": bc_loss, "loss_history": history,
     }  # fmt: skip

@@ -375,7 +375,7 @@ def pretrain_flat_prior(
         val_observations=val_obs, val_actions=val_act, device=dev,
     )  # fmt: skip
     prior.metadata.update(
-        dataset_id=episodes.dataset_id, n_episodes=len(episodes), n_steps=episodes.n_steps,
+        dataset_id=episodes.dataset_id, **episodes.sources, n_episodes=len(episodes), n_steps=episodes.n_steps,
         train_episodes=train_eps.episode_ids, val_episodes=val_eps.episode_ids, seed=int(seed),
         config={"data": vars(cfg.data).copy(), "optim": vars(optim).copy(),
                 "net": {"hidden_size": net.hidden_size, "prior_layers": net.prior_layers,

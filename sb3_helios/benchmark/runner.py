@@ -111,10 +111,10 @@ def run_learning_benchmark(
     needs_data = any(METHOD_SPECS[m].needs_dataset for m in config.methods) or any(
         p not in config.given for p in config.needed
     )
-    if needs_data and config.dataset == DEFAULT_DATASET:
-        from sb3_helios.data.collect import ensure_default_dataset
+    if needs_data:
+        from sb3_helios.data.collect import ensure_named_default
 
-        ensure_default_dataset(progress=verbose >= 1)  # collected once if missing (a few minutes)
+        ensure_named_default(config.dataset, progress=verbose >= 1)  # collected once if missing (a few minutes)
     outcomes, prior_paths = schedule(config, runner)
     return write_report(config.out, outcomes, prior_paths, config.n_timesteps, config.eval_kwargs["tasks"], set(config.given))
 

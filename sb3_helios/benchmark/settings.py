@@ -358,6 +358,8 @@ def check_settings(out: Path, settings: dict[str, Any]) -> None:
     # Settings of a call that made nothing (it failed before any run or prior started) bind no one.
     if path.is_file() and has_results(out):
         old = read_settings(out)
+        if old.get("dataset") is not None:  # as a record, so that a literal ~ written by older code still matches
+            old["dataset"] = dataset_record(old["dataset"])
         changed = [k for k in _FIXED_SETTINGS if k != "hyperparams" and old.get(k) != settings.get(k)]
         old_hp, new_hp = dict(old.get("hyperparams") or {}), dict(settings.get("hyperparams") or {})
         changed += [f"hyperparams of {m}" for m in new_hp if m in old_hp and old_hp[m] != new_hp[m]]

@@ -78,10 +78,10 @@ def run(args: argparse.Namespace) -> int:
         from sb3_helios.data.collect import ensure_default_dataset
 
         dataset = ensure_default_dataset()
-    elif args.resume and dataset == _default_dataset_id():
-        from sb3_helios.data.collect import ensure_default_dataset
+    else:
+        from sb3_helios.data.collect import ensure_named_default
 
-        dataset = ensure_default_dataset()  # rebuilt (the same data) only if it was deleted since
+        ensure_named_default(dataset)  # named (alone or in a list) but missing: collected once, as without --dataset
     if kind == "flat_action_prior":
         return _run_flat_prior(args, dataset)
     model = pretrain(
@@ -101,12 +101,6 @@ def run(args: argparse.Namespace) -> int:
         f"(metrics.csv, plots/ beside it)"
     )
     return 0
-
-
-def _default_dataset_id() -> str:
-    from sb3_helios.data.collect import DEFAULT_DATASET_ID
-
-    return DEFAULT_DATASET_ID
 
 
 def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:

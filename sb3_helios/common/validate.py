@@ -222,6 +222,13 @@ def check_output_file(path: str | os.PathLike, name: str) -> Path:
     return path
 
 
+def dataset_name(dataset: Any) -> str:
+    """A dataset (id, path, open ``MinariDataset``, or a list of them) for messages: ``'a'`` or ``'a' + 'b'``."""
+    if isinstance(dataset, (list, tuple)):
+        return " + ".join(dataset_name(d) for d in dataset)
+    return repr(str(getattr(dataset, "spec", None) and dataset.spec.dataset_id or dataset))
+
+
 @contextlib.contextmanager
 def dataset_read_errors(dataset: Any) -> Iterator[None]:
     """Inside the block, a dataset file that cannot be read (truncated or damaged HDF5) is a one-line HeliosError."""
@@ -232,6 +239,6 @@ def dataset_read_errors(dataset: Any) -> Iterator[None]:
     except (OSError, KeyError, ValueError, RuntimeError, EOFError) as exc:
         detail = str(exc).splitlines()[0] if str(exc) else "unreadable"
         raise HeliosError(
-            f"dataset {str(getattr(dataset, 'spec', None) and dataset.spec.dataset_id or dataset)!r} cannot be read "
+            f"dataset {dataset_name(dataset)} cannot be read "
             f"({type(exc).__name__}: {detail}); it is truncated or damaged: recreate it with `helios-sb3 collect`"
         ) from None

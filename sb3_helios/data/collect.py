@@ -641,3 +641,10 @@ def ensure_default_dataset(
     workers = workers or max(1, min(4, os.cpu_count() or 1))
     collect_dataset(dataset_id, episodes=episodes, seed=seed, workers=workers, progress=progress)
     return dataset_id
+
+
+def ensure_named_default(dataset: Any, progress: bool = True) -> None:
+    """Collect the default dataset once if ``dataset`` names it (alone or in a list of datasets) and it is missing."""
+    names = dataset if isinstance(dataset, (list, tuple)) else [dataset]
+    if DEFAULT_DATASET_ID in (str(name) for name in names):
+        ensure_default_dataset(progress=progress)

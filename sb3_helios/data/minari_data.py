@@ -57,6 +57,11 @@ class Episodes:
         """Total number of transitions (actions)."""
         return int(sum(len(a) for a in self.actions))
 
+    @property
+    def sources(self) -> dict[str, Any]:
+        """For episodes of several datasets: ``datasets`` and ``episodes_per_dataset`` (for artifacts' metadata)."""
+        return {key: self.info[key] for key in ("datasets", "episodes_per_dataset") if key in self.info}
+
     def subset(self, indices: np.ndarray | list[int]) -> "Episodes":
         """The episodes at ``indices`` (positions, not dataset ids)."""
         idx = [int(i) for i in indices]
@@ -146,9 +151,10 @@ def dataset_arg(values: str | Sequence[str] | None) -> str | list[str] | None:
 
 
 def dataset_record(dataset: Any) -> str | list[str]:
-    """How runs record their data (``args.yml``, checkpoints): a directory's absolute path, else the Minari id."""
+    """How runs record their data (``args.yml``, checkpoints, ``bench.yml``): a directory's absolute path, else the
+    Minari id; several datasets as a list of those (a list of one as that one, as ``dataset_arg`` gives it)."""
     if is_several(dataset):
-        return [str(dataset_record(d)) for d in dataset]
+        return dataset_record(dataset[0]) if len(dataset) == 1 else [str(dataset_record(d)) for d in dataset]
     if isinstance(dataset, (str, os.PathLike)):
         path = Path(dataset).expanduser()
         return str(path.resolve()) if path.is_dir() else os.fspath(dataset)

@@ -808,6 +808,7 @@ def pretrain(
     generator = _seed_everything(seed)
     metadata = {
         "dataset_id": episodes.dataset_id,
+        **episodes.sources,
         "dataset_fingerprint": fingerprint,
         "n_episodes": len(episodes),
         "n_steps": episodes.n_steps,

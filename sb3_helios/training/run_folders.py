@@ -15,6 +15,7 @@ from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text, yaml_safe
+from sb3_helios.common.validate import dataset_name
 from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.training.hyperparams import int_like
 from sb3_helios.training.zips import zip_data, zip_problem
@@ -144,8 +145,12 @@ def check_resume_matches(
             diffs.append(f"--env-kwargs {key}:{value!r} (the run's: {run_env.get(key)!r})")
     if tasks and list(tasks) != run_env.get("tasks"):
         diffs.append(f"--tasks {list(tasks)} (the run's: {run_env.get('tasks')})")
-    if dataset is not None and dataset_record(dataset) != saved.get("dataset"):
-        diffs.append(f"--dataset {str(dataset)!r} (the run's: {saved.get('dataset')!r})")
+    saved_dataset = saved.get("dataset")  # compared as records, so a literal ~ recorded by older code still matches
+    if saved_dataset is not None:
+        saved_dataset = dataset_record(saved_dataset)
+    if dataset is not None and dataset_record(dataset) != saved_dataset:
+        shown = "None" if saved_dataset is None else dataset_name(saved_dataset)
+        diffs.append(f"--dataset {dataset_name(dataset)} (the run's: {shown})")
     if diffs:
         raise HeliosError(
             f"--resume continues {str(save_path)!r} with its own settings, but this call gives others: {'; '.join(diffs)}; "
