@@ -25,6 +25,7 @@ pretrain_epochs: null
 pretrain_overrides: {}
 priors:
   spirl: /work/main/bench/results/prior_spirl_e100/skill_model.pt
+  flat_prior: /work/main/bench/results/bench280_others/priors/flat_prior/flat_prior.pt
 n_timesteps: 500000
 methods:
 - sac

@@ -1,0 +1,23 @@
+agent_timesteps: 50000
+algo: ssp
+config_file: null
+dataset: null
+device: auto
+env: FrankaKitchen-v1
+env_kwargs:
+  max_episode_steps: 280
+  tasks:
+  - microwave
+  - kettle
+  - bottom burner
+  - light switch
+eval_episodes: 10
+eval_freq: -1
+log_folder: /work/main/runs/bench280_others2/runs/ssp/seed_0
+n_timesteps: 500000
+prior: /work/main/bench/results/prior_spirl_e100/skill_model.pt
+save_freq: 100000
+save_replay_buffer: true
+seed: 0
+skill_horizon: 10
+trained_agent: null
