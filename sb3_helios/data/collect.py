@@ -50,6 +50,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import die_with_parent, temporary_env
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill
+from sb3_helios.data.minari_data import is_several
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
 DEFAULT_DATASET_ID = "helios/kitchen-scripted-v2"
@@ -645,6 +646,6 @@ def ensure_default_dataset(
 
 def ensure_named_default(dataset: Any, progress: bool = True) -> None:
     """Collect the default dataset once if ``dataset`` names it (alone or in a list of datasets) and it is missing."""
-    names = dataset if isinstance(dataset, (list, tuple)) else [dataset]
+    names = dataset if is_several(dataset) else [dataset]
     if DEFAULT_DATASET_ID in (str(name) for name in names):
         ensure_default_dataset(progress=progress)

@@ -154,7 +154,7 @@ def dataset_record(dataset: Any) -> str | list[str]:
     """How runs record their data (``args.yml``, checkpoints, ``bench.yml``): a directory's absolute path, else the
     Minari id; several datasets as a list of those (a list of one as that one, as ``dataset_arg`` gives it)."""
     if is_several(dataset):
-        return dataset_record(dataset[0]) if len(dataset) == 1 else [str(dataset_record(d)) for d in dataset]
+        return dataset_record(dataset[0]) if len(dataset) == 1 else [dataset_record(d) for d in dataset]  # type: ignore[misc]
     if isinstance(dataset, (str, os.PathLike)):
         path = Path(dataset).expanduser()
         return str(path.resolve()) if path.is_dir() else os.fspath(dataset)
