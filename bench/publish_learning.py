@@ -39,6 +39,7 @@ def copy_file(src: Path, dst: Path) -> None:
 
 def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
     """Copy the report, priors, runs and log lines of ``src`` into ``dst``; returns the files written."""
+    zips = final_zips(src, zip_seeds)  # before any work: a missing zip is refused, not skipped
     if cli_main(["bench", "--out", str(src), "--report-only", "--verbose", "0"]) != 0:
         raise SystemExit(f"the report of {src} could not be made")
     replace = (str(src).rstrip("/") + "/", str(dst).rstrip("/") + "/")
@@ -78,8 +79,8 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
         for name in ("args.yml", "config.yml"):
             if (run_dir / KITCHEN_ENV_ID / name).is_file():
                 text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)
-        if seed in zip_seeds and run_finished(run_dir):
-            binary(run_dir / f"{KITCHEN_ENV_ID}.zip", out / f"{KITCHEN_ENV_ID}.zip")
+        if (method, seed) in zips:
+            binary(zips[method, seed], out / f"{KITCHEN_ENV_ID}.zip")
     for log in sorted((src / "logs").glob("*.log")):
         lines = [line for line in log.read_text().splitlines() if line.startswith(LOG_MARKERS)]
         (dst / "logs").mkdir(parents=True, exist_ok=True)
@@ -88,12 +89,42 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
     return written
 
 
-def main() -> None:
+def final_zips(src: Path, seeds: set[int]) -> dict[tuple[str, int], Path]:
+    """The final zip of every finished run of ``seeds`` in the bench folder ``src``, by (method, seed).
+
+    Refuses (exit with a message) when a requested seed has no finished run at all, so that a
+    report never says zips were published that were not.
+    """
+    found: dict[tuple[str, int], Path] = {}
+    for folder in sorted((src / "runs").glob("*/seed_*")):
+        method, seed = folder.parent.name, int(folder.name.split("_")[1])
+        run_dir = run_dir_of(folder, method)
+        if seed in seeds and run_finished(run_dir):
+            found[method, seed] = run_dir / f"{KITCHEN_ENV_ID}.zip"
+    missing = sorted(seeds - {seed for _, seed in found})
+    if missing:
+        raise SystemExit(
+            f"error: no finished run of seed(s) {missing} in {src}; pass --zip-seeds with seeds that finished, or --no-zips"
+        )
+    return found
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("src", type=Path, help="the bench folder (`helios-sb3 bench --out SRC`)")
     parser.add_argument("dst", type=Path, help="where the results go, e.g. bench/results/learning")
-    parser.add_argument("--zip-seeds", type=int, nargs="*", default=[0], help="seeds whose final zips are copied")
-    args = parser.parse_args()
+    zips = parser.add_mutually_exclusive_group()
+    # nargs="+": a bare `--zip-seeds` used to mean "no seeds" and silently published no zip.
+    zips.add_argument("--zip-seeds", type=int, nargs="+", default=[0], help="seeds whose final zips are copied")
+    zips.add_argument("--no-zips", action="store_true", help="copy no final zip")
+    args = parser.parse_args(argv)
+    if args.no_zips:
+        args.zip_seeds = []
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
     written = publish(args.src, args.dst, set(args.zip_seeds))
     print(f"{len(written)} files written to {args.dst}")
 

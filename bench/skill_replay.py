@@ -1,7 +1,9 @@
 """Do the learned skills reproduce the demonstrations in the real env? (prior quality, Phase I)
 
 For each play episode the env is reset with the episode's stored seed (the recorded actions then
-replay it exactly) and driven three ways, and the target subtasks completed are counted:
+replay it exactly; data recorded otherwise, like D4RL's replayed teleoperation logs, has no
+seeds and replays only approximately) and driven three ways, and the kitchen tasks completed
+(any of the 7, so that play of other objects counts too) are counted:
 
 - ``data``: the recorded actions (the ground truth; replays exactly);
 - ``posterior``: every L steps, z = mean of q(z | the data's next window), decoded closed-loop
@@ -24,15 +26,17 @@ import torch
 
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.data.minari_data import load_episodes, split_episodes
-from sb3_helios.envs.kitchen import DEFAULT_TASKS, make_kitchen_env
+from sb3_helios.envs.kitchen import KITCHEN_TASKS, make_kitchen_env
 from sb3_helios.skills.skill_model import SkillModel
 
 MODES = ("data", "posterior", "prior")
 
 
-def drive(model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int, mode: str, max_episode_steps: int) -> int:
-    """Subtasks completed when the env is driven in ``mode`` over the episode's length."""
-    env = make_kitchen_env(tasks=DEFAULT_TASKS, max_episode_steps=max_episode_steps)
+def drive(
+    model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int | None, mode: str, max_episode_steps: int
+) -> int:
+    """Kitchen tasks completed when the env is driven in ``mode`` over the episode's length."""
+    env = make_kitchen_env(tasks=KITCHEN_TASKS, max_episode_steps=max_episode_steps)
     obs, _ = env.reset(seed=seed)
     horizon, completed, z = model.horizon, 0, None
     for t in range(len(actions)):
@@ -59,20 +63,23 @@ def drive(model: SkillModel, states: np.ndarray, actions: np.ndarray, seed: int,
     return completed
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("models", nargs="+", type=Path, help="skill_model.pt files")
     parser.add_argument("--dataset", default=DEFAULT_DATASET_ID)
     parser.add_argument("--episodes", type=int, default=12, help="episodes: the validation split first, then training ones")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     episodes = load_episodes(args.dataset)
     train, val = split_episodes(episodes)
     dataset = minari.load_dataset(args.dataset)
-    seeds = {m["id"]: int(m["seed"]) for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
+    seeds = {m["id"]: m.get("seed") for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
+    seeds = {k: None if v is None else int(v) for k, v in seeds.items()}
+    spec = dataset.env_spec
+    steps = int(spec.max_episode_steps) if spec is not None and spec.max_episode_steps else 450
     chosen = [
         (part.observations[i], part.actions[i], seeds[part.episode_ids[i]]) for part in (val, train) for i in range(len(part))
     ][: args.episodes]
@@ -82,16 +89,16 @@ def main() -> None:
     for path in args.models:
         model = SkillModel.load(path).eval()
         if data_scores is None:  # the recorded actions do not depend on the model
-            data_scores = [drive(model, s, a, seed, "data", 450) for s, a, seed in chosen]
+            data_scores = [drive(model, s, a, seed, "data", steps) for s, a, seed in chosen]
         scores = {"data": data_scores}
-        scores.update({m: [drive(model, s, a, seed, m, 450) for s, a, seed in chosen] for m in MODES[1:]})
+        scores.update({m: [drive(model, s, a, seed, m, steps) for s, a, seed in chosen] for m in MODES[1:]})
         table[str(path)] = scores
         print(path, {m: float(np.mean(v)) for m, v in scores.items()}, flush=True)
     lines = [
         "# Skill replay: do the skills reproduce the demonstrations in the env?",
         "",
-        f"{len(chosen)} episodes of `{args.dataset}` ({len(val)} validation, the rest training); 450-step env; "
-        f"wall {time.time() - start:.0f} s. Mean target subtasks (of 4) completed per episode.",
+        f"{len(chosen)} episodes of `{args.dataset}` ({len(val)} validation, the rest training); {steps}-step env; "
+        f"wall {time.time() - start:.0f} s. Mean kitchen tasks (any of the 7) completed per episode.",
         "",
         "| skill model | data (recorded actions) | posterior skills, decoded closed-loop | prior samples |",
         "|---|---:|---:|---:|",
@@ -109,6 +116,7 @@ def main() -> None:
     print(text)
     if args.out:
         args.out.write_text(text)
+    return text
 
 
 if __name__ == "__main__":

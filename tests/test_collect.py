@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDICES
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.data.card import card_markdown, dataset_card
 from sb3_helios.data.collect import (
     DATASET_PROFILES,
     DEFAULT_DATASET_ID,
@@ -23,11 +26,13 @@ from sb3_helios.data.collect import (
     make_play_env,
     play_config,
     play_episode,
+    played_tasks,
     profile_for,
     resolve_output,
 )
+from sb3_helios.data.d4rl_plans import MIXED_PLANS, links
 from sb3_helios.data.kitchen_controller import CartesianController
-from sb3_helios.data.kitchen_skills import DEFAULT_PACE, PACES, SKILL_STEP_BUDGET, get_pace, make_skill
+from sb3_helios.data.kitchen_skills import DEFAULT_PACE, PACES, SKILL_STEP_BUDGET, get_pace, make_skill, task_done
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env
 
 warnings.filterwarnings("ignore", module="gymnasium")
@@ -82,7 +87,8 @@ def test_dataset_versions_map_to_profiles():
     assert DEFAULT_DATASET_ID == "helios/kitchen-scripted-v2" and DEFAULT_PACE == "v2"
     assert profile_for("helios/kitchen-scripted-v1") == "v1" and profile_for(DEFAULT_DATASET_ID) == "v2"
     assert profile_for("helios/other-v0") == "v2" and profile_for("/tmp/some/dir") == "v2"
-    assert set(DATASET_PROFILES.values()) <= set(PLAY_PROFILES) and set(PLAY_PROFILES) <= set(PACES)
+    assert set(DATASET_PROFILES.values()) <= set(PLAY_PROFILES) and {c.pace for c in PLAY_PROFILES.values()} <= set(PACES)
+    assert profile_for("helios/kitchen-mixed-v0") == "mixed" and play_config("mixed").episode_steps == 450
     v1, v2 = play_config("v1"), play_config("v2")
     # v1: the original scripts and 450-step episodes, exactly as helios/kitchen-scripted-v1 was made.
     assert (v1.pace, v1.episode_steps, v1.explore_prob, v1.speed_range, v1.explore_steps) == (
@@ -224,3 +230,74 @@ def test_bad_input(tmp_path, minari_root):
     assert main(["collect", "--out", str(tmp_path / "d"), "--tasks", "oven"]) == 2
     assert main(["collect", "--out", str(tmp_path / "d"), "--profile", "v9"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+# --- the mixed-like profile: D4RL kitchen-mixed's plans, the target chain never played in full
+def test_mixed_plans_never_play_the_target_chain_but_every_link_of_it():
+    assert len(MIXED_PLANS) == 25 and len(set(MIXED_PLANS)) == 24  # one plan is held by two folders
+    assert all(len(plan) == 4 and len(set(plan)) == 4 for plan in MIXED_PLANS)
+    assert not any(set(DEFAULT_TASKS) <= set(plan) for plan in MIXED_PLANS)
+    target_links = links(DEFAULT_TASKS)
+    shown = {pair for plan in MIXED_PLANS for pair in links(plan)}
+    assert set(target_links) <= shown
+    assert any(plan[:3] == DEFAULT_TASKS[:3] for plan in MIXED_PLANS)  # microwave > kettle > bottom burner
+    assert set(played_tasks(play_config("mixed"))) == set(KITCHEN_TASKS)  # the "zero-shot" objects are in the data
+
+
+def test_mixed_profile_plays_one_plan_in_order_on_a_tiny_budget(minari_root):
+    config = play_config("mixed", episode_steps=170)  # a tiny budget: plans are cut where the episode ends
+    summary = collect_dataset("helios/kitchen-mixed-tiny-v0", episodes=3, seed=5, progress=False, config=config)
+    assert list(summary["per_task"]) == list(DEFAULT_TASKS) + ["top burner", "slide cabinet", "hinge cabinet"]
+    for record in summary["episodes_index"]:
+        assert any(tuple(record["attempted"]) == plan[: len(record["attempted"])] for plan in MIXED_PLANS)
+        assert record["attempted"] and record["steps"] <= 170
+    dataset = load_collected("helios/kitchen-mixed-tiny-v0")
+    # As in D4RL's kitchen-mixed, the goals (and rewards) are the 4 target tasks only.
+    assert set(dataset.observation_space["desired_goal"].spaces) == set(DEFAULT_TASKS)
+    assert dataset.env_spec.kwargs["remove_task_when_completed"] is False
+    card = dataset_card(summary, DEFAULT_TASKS)
+    assert sum(card["plans"].values()) == 3 and card["episodes_completing_all_targets"] == 0
+    assert "## Plans (task orders played)" in card_markdown(card)
+
+
+def test_off_goal_tasks_are_scored_by_the_env_rule():
+    """A chain task the env has no goal for is counted done by the env's threshold on the true state."""
+    config = play_config("v2", episode_steps=120)
+    env = make_play_env(("light switch",), config.episode_steps)
+    ep = play_episode(env, 0, 4, config, chain=["slide cabinet", "light switch"])
+    slide = env.unwrapped.data.qpos[OBS_ELEMENT_INDICES["slide cabinet"]]
+    env.close()
+    assert ep.attempted == ["slide cabinet", "light switch"]
+    assert ("slide cabinet" in ep.completed) == task_done(env.unwrapped.data, "slide cabinet") and slide[0] > 0.07
+
+
+def test_card_counts_links_and_the_target_in_order():
+    summary = {
+        "dataset_id": "x/y-v0",
+        "episodes": 3,
+        "steps": 30,
+        "mean_episode_steps": 10.0,
+        "per_task": {},
+        "episodes_index": [
+            {"attempted": ["a", "b", "c"], "completed": ["a", "b", "c"], "steps": 10},
+            {"attempted": ["b", "a", "c"], "completed": ["b", "a", "c"], "steps": 12},
+            {"attempted": ["a", "x", "c"], "completed": ["a", "c"], "steps": 8},
+        ],
+    }
+    card = dataset_card(summary, ["a", "b", "c"])
+    assert card["target_links"] == {"a > b": 1, "b > c": 1}
+    assert card["episodes_completing_all_targets"] == 2 and card["episodes_completing_target_in_order"] == 1
+    assert card["transitions"]["a > c"] == 2 and card["plans"] == {"a > b > c": 1, "b > a > c": 1, "a > x > c": 1}
+    assert card["max_episode_steps"] == 12 and card["episodes_by_tasks_completed"] == {2: 1, 3: 2}
+
+
+def test_the_committed_mixed_card_never_completes_the_target_and_shows_every_link():
+    """The published helios/kitchen-mixed-v0 (600 episodes): the target chain is never done, each of its links is."""
+    card = json.loads(
+        (Path(__file__).resolve().parents[1] / "bench" / "results" / "kitchen_mixed_v0" / "card.json").read_text()
+    )
+    assert card["dataset_id"] == "helios/kitchen-mixed-v0" and card["episodes"] == 600
+    assert card["target"] == list(DEFAULT_TASKS) and card["episodes_completing_all_targets"] == 0
+    assert set(card["target_links"]) == {f"{a} > {b}" for a, b in links(DEFAULT_TASKS)}
+    assert all(n > 0 for n in card["target_links"].values())
+    assert sum(card["plans"].values()) == 600 and set(card["plans"]) == {" > ".join(p) for p in MIXED_PLANS}

@@ -48,8 +48,9 @@ import numpy as np
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import die_with_parent, temporary_env
+from sb3_helios.data.d4rl_plans import MIXED_PLANS
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
-from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill
+from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill, task_done
 from sb3_helios.data.minari_data import is_several
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
@@ -72,6 +73,9 @@ class PlayConfig:
     :param pace: the scripts' timing, a name in ``kitchen_skills.PACES``.
     :param explore_steps: range of the length of an explore motion (``[low, high)`` steps).
     :param fit_slack: steps beyond a task's typical length that must be left to start it.
+    :param plans: when given, each episode plays one of these task orders in full (drawn
+        uniformly), instead of a random subset and order of ``tasks``; ``tasks`` are then only
+        the env's goals (what the stored rewards count), as in D4RL's ``kitchen-mixed``.
 
     The defaults are the ``v2`` profile (:data:`PLAY_PROFILES`).
     """
@@ -84,6 +88,7 @@ class PlayConfig:
     explore_steps: tuple[int, int] = (4, 12)
     explore_prob: float = 0.2
     fit_slack: int = 0
+    plans: tuple[tuple[str, ...], ...] | None = None
 
 
 #: The play profile of each dataset version: one place for "which scripts made which data".
@@ -94,11 +99,15 @@ PLAY_PROFILES: dict[str, PlayConfig] = {
     ),
     # Paced to the env's own 280-step episodes (4 tasks in ~240 steps without noise).
     "v2": PlayConfig(),
+    # D4RL kitchen-mixed's plans (none of them the target chain) at the v2 pace, in 450-step
+    # episodes like the official data; the goals (rewards) are the 4 target tasks, as there.
+    "mixed": PlayConfig(episode_steps=450, plans=MIXED_PLANS),
 }
 #: Published dataset ids and the profile that (re)generates each one.
 DATASET_PROFILES: dict[str, str] = {
     "helios/kitchen-scripted-v1": "v1",
     "helios/kitchen-scripted-v2": "v2",
+    "helios/kitchen-mixed-v0": "mixed",
 }
 DEFAULT_PROFILE = DATASET_PROFILES[DEFAULT_DATASET_ID]
 #: Episode length of the default profile (the env's own ``max_episode_steps``).
@@ -141,6 +150,8 @@ class EpisodeResult:
     completed: list[str] = field(default_factory=list)
     #: (task, steps the skill ran, success) per attempt.
     attempts: list[tuple[str, int, bool]] = field(default_factory=list)
+    #: the chain the episode set out to play (its tail is dropped where the episode ran out of steps).
+    plan: list[str] = field(default_factory=list)
 
     @property
     def steps(self) -> int:
@@ -171,7 +182,11 @@ def check_config(config: PlayConfig) -> PlayConfig:
     typical = PACES[config.pace].typical_steps
     if int(config.episode_steps) <= 0:
         raise HeliosError(f"--episode-steps must be > 0, got {config.episode_steps}")
-    too_long = [t for t in tasks if typical[t] + 20 > config.episode_steps]
+    plans = None if config.plans is None else tuple(tuple(validate_tasks(plan)) for plan in config.plans)
+    if plans is not None and not plans:
+        raise HeliosError("the play profile's plan list is empty; give at least one task order")
+    # A chain is cut where the episode ends (like a random one), but each task must fit alone.
+    too_long = [t for t in played_tasks(replace(config, plans=plans)) if typical[t] + 20 > config.episode_steps]
     if too_long:
         need = max(typical[t] for t in too_long) + 20
         raise HeliosError(
@@ -192,6 +207,7 @@ def check_config(config: PlayConfig) -> PlayConfig:
         pace=str(config.pace),
         explore_steps=(lo, hi),
         fit_slack=int(config.fit_slack),
+        plans=plans,
     )
 
 
@@ -212,20 +228,44 @@ def _copy_goal(goal: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.array(v, dtype=np.float64, copy=True) for k, v in goal.items()}
 
 
+def episode_draws(
+    seed: int, config: PlayConfig, chain: Sequence[str] | None = None
+) -> tuple[np.random.Generator, float, list[str]]:
+    """An episode's first random draws: (its generator after them, the action-noise scale, the chain to play).
+
+    The chain is one of ``config.plans``, else a random subset and order of ``config.tasks``
+    (``chain``, when given, is played as is). One function, so that a dataset's card can tell
+    which plan each episode drew from its seed alone.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
+    noise = float(rng.uniform(0.0, config.action_noise))
+    if chain is not None:
+        return rng, noise, list(validate_tasks(chain))
+    if config.plans is not None:
+        return rng, noise, list(config.plans[int(rng.integers(len(config.plans)))])
+    order = list(rng.permutation(len(config.tasks)))
+    tasks = [config.tasks[i] for i in order]
+    # Play covers every chain length, most often the full chain.
+    n_tasks = len(tasks) if rng.random() < 0.6 else int(rng.integers(1, len(tasks) + 1))
+    return rng, noise, tasks[:n_tasks]
+
+
 def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain: Sequence[str] | None = None) -> EpisodeResult:
     """Generate one play episode in ``env`` (made by :func:`make_play_env`).
 
     :param index: the episode's index (its Minari id).
     :param seed: reset seed; it also seeds the scripts' randomisation.
-    :param chain: play exactly these tasks in this order (default: a random subset and order
-        of ``config.tasks``, as in the datasets).
+    :param chain: play exactly these tasks in this order (default: one of ``config.plans``, or
+        a random subset and order of ``config.tasks``, as in the datasets).
+
+    Completion is tracked for the env's tasks (from its infos) and for every task of the chain
+    (by the env's own threshold on the true state), so plans beyond the goals are scored too.
     """
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
+    rng, noise, chain = episode_draws(seed, config, chain)
     env_tasks = list(env.unwrapped.goal.keys())
     obs, _ = env.reset(seed=int(seed))
     controller = CartesianController(env)
     horizon = config.episode_steps
-    noise = float(rng.uniform(0.0, config.action_noise))
     pace = get_pace(config.pace)
     typical, budget = pace.typical_steps, pace.step_budget
 
@@ -239,6 +279,8 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain:
     skill_ids = [-1]
     masks = [np.zeros(len(env_tasks), dtype=bool)]
     completed: list[str] = []
+    #: chain tasks the env has no goal for: their completion is read off the sim state.
+    off_goal: list[str] = []
 
     def step(action: np.ndarray, skill_id: int) -> bool:
         """Step the env; return True when the episode must end."""
@@ -259,17 +301,13 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain:
         for t in done_tasks:
             if t not in completed:
                 completed.append(t)
+        for t in off_goal:
+            if t not in completed and task_done(env.unwrapped.data, t):
+                completed.append(t)
         masks.append(np.array([t in done_tasks for t in env_tasks], dtype=bool))
         return bool(term or trunc)
 
-    if chain is None:
-        order = list(rng.permutation(len(config.tasks)))
-        chain = [config.tasks[i] for i in order]
-        # Play covers every chain length, most often the full chain.
-        n_tasks = len(chain) if rng.random() < 0.6 else int(rng.integers(1, len(chain) + 1))
-        chain = chain[:n_tasks]
-    else:
-        chain = list(validate_tasks(chain))
+    off_goal.extend(t for t in chain if t not in env_tasks)
     attempted: list[str] = []
     attempts: list[tuple[str, int, bool]] = []
     ended = False
@@ -321,6 +359,7 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain:
         attempted=attempted,
         completed=completed,
         attempts=attempts,
+        plan=list(chain),
     )
 
 
@@ -435,7 +474,14 @@ class _Stats:
             else:
                 self.failures.append({"episode": ep.index, "seed": ep.seed, "task": task, "steps": n})
         self.records.append(
-            {"id": ep.index, "seed": ep.seed, "steps": ep.steps, "attempted": ep.attempted, "completed": ep.completed}
+            {
+                "id": ep.index,
+                "seed": ep.seed,
+                "steps": ep.steps,
+                "plan": ep.plan,
+                "attempted": ep.attempted,
+                "completed": ep.completed,
+            }
         )
 
     def summary(self, wall: float, extra: dict[str, Any]) -> dict[str, Any]:
@@ -509,7 +555,7 @@ def collect_dataset(
     env = make_play_env(config.tasks, config.episode_steps)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp_root = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
-    stats = _Stats(config.tasks)
+    stats = _Stats(played_tasks(config))
     start = time.perf_counter()
     try:
         with temporary_env("MINARI_DATASETS_PATH", str(tmp_root)):
@@ -522,11 +568,7 @@ def collect_dataset(
                 author_email="sb3-helios@users.noreply.github.com",
                 code_permalink="sb3_helios/data/collect.py",
                 algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
-                description=(
-                    f"Scripted multi-task play in FrankaKitchen-v1 (tasks: {', '.join(config.tasks)}); "
-                    "random task subsets and orders, randomised skills, action noise, explore motion; "
-                    f"script pace {config.pace}, {config.episode_steps}-step episodes."
-                ),
+                description=_description(config),
                 requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
             )
             storage = dataset.storage
@@ -566,6 +608,27 @@ def collect_dataset(
     if progress:
         print_summary(summary)
     return summary
+
+
+def played_tasks(config: PlayConfig) -> list[str]:
+    """The tasks ``config``'s episodes attempt: its goals, then any other task its plans name (in the env's order)."""
+    named = {t for plan in config.plans or () for t in plan}
+    return list(config.tasks) + [t for t in KITCHEN_TASKS if t in named and t not in config.tasks]
+
+
+def _description(config: PlayConfig) -> str:
+    """The dataset's Minari description: what the episodes play and score."""
+    pace = f"script pace {config.pace}, {config.episode_steps}-step episodes."
+    if config.plans is not None:
+        return (
+            f"Scripted play in FrankaKitchen-v1 like D4RL kitchen-mixed: each episode plays one of "
+            f"{len(set(config.plans))} four-task plans in full (none of them the goal chain); goals and "
+            f"rewards: {', '.join(config.tasks)}; randomised skills, action noise, explore motion; " + pace
+        )
+    return (
+        f"Scripted multi-task play in FrankaKitchen-v1 (tasks: {', '.join(config.tasks)}); "
+        "random task subsets and orders, randomised skills, action noise, explore motion; " + pace
+    )
 
 
 def _progress(enabled: bool, total: int):

@@ -335,14 +335,25 @@ class SlideCabinetSkill(ScriptedSkill):
 
     task = "slide cabinet"
 
+    #: Right hinge door angle above which the open door stands in the usual approach's way.
+    door_open_angle: float = 0.3
+
     def run(self) -> Iterator[np.ndarray]:
         handle = self.data.site_xpos[self.c.model.site("slide_site").id].copy()
         y = 0.62 + self.jitter(0.008)
         z = handle[2] + self.jitter(0.04)
-        start = np.array([handle[0] - 0.072 + self.jitter(0.01), y, z])
+        # An open hinge door's panel stands at x ~ -0.2 in front of the slide cabinet: start
+        # the push closer to the handle, and come round the door's free edge from its right.
+        door_open = self._hinge_angle() > self.door_open_angle
+        offset = 0.045 if door_open else 0.072
+        start = np.array([handle[0] - offset + self.jitter(0.01), y, z])
         p = self.pace
         pre = start + np.array([self.jitter(0.02), -self.pick(*p.slide_pre), self.jitter(0.03)])
         rot = HAND_FORWARD
+        if door_open:
+            around = np.array([start[0] + 0.06, 0.36, z])
+            yield from self.move(around, rot, FINGER_CLOSED, tol=0.04, max_steps=30, step=p.pre_step)
+            pre[0] = max(pre[0], start[0])
         yield from self.move(pre, rot, FINGER_CLOSED, tol=p.pre_tol, max_steps=50, step=p.pre_step)
         yield from self.move(start, rot, FINGER_CLOSED, tol=p.slide_start_tol, max_steps=20, step=p.slide_start_step)
         stop = self.pick(*p.slide_stop)
@@ -353,6 +364,11 @@ class SlideCabinetSkill(ScriptedSkill):
         here = self.c.pad_position()
         back = here + np.array([0.0, -p.slide_back, 0.0])
         yield from self.move(back, rot, FINGER_CLOSED, tol=p.back_tol, max_steps=p.back_max, step=p.back_step)
+
+    def _hinge_angle(self) -> float:
+        """The right hinge cabinet door's angle now (0 closed)."""
+        jid = self.c.model.joint("right_hinge_cabinet").id
+        return float(self.data.qpos[self.c.model.jnt_qposadr[jid]])
 
 
 class DoorSkill(ScriptedSkill):
@@ -470,7 +486,9 @@ class HingeCabinetSkill(DoorSkill):
     facing = 0.0
     open_to = (1.3, 1.45)
     follow_steps = 110
-    attempts = 4
+    # The door swings back part of the way at each re-grasp; in a chain (arm not at its
+    # neutral pose) it takes up to 6 grasps (4 opened it in 82 % of mixed-plan chains, 6 in 92 %).
+    attempts = 6
 
 
 class KettleSkill(ScriptedSkill):
@@ -620,7 +638,7 @@ PACE_V2 = replace(
         "top burner": 90,
         "light switch": 100,
         "slide cabinet": 80,
-        "hinge cabinet": 250,
+        "hinge cabinet": 320,
     },
     typical_steps={
         "microwave": 60,

@@ -1,0 +1,58 @@
+"""The bench scripts that publish results: what they refuse and what they copy."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_publish_learning_refuses_a_bare_zip_seeds_and_takes_no_zips(capsys: pytest.CaptureFixture) -> None:
+    publish = _load("publish_learning")
+    # A bare --zip-seeds once parsed as "no seeds": the report then named zips that were never copied.
+    with pytest.raises(SystemExit) as err:
+        publish.parse_args(["src", "dst", "--zip-seeds"])
+    assert err.value.code == 2 and "expected at least one argument" in capsys.readouterr().err
+    assert publish.parse_args(["src", "dst"]).zip_seeds == [0]
+    assert publish.parse_args(["src", "dst", "--zip-seeds", "0", "2"]).zip_seeds == [0, 2]
+    assert publish.parse_args(["src", "dst", "--no-zips"]).zip_seeds == []
+
+
+def test_publish_learning_refuses_a_seed_without_a_finished_run(tmp_path: Path) -> None:
+    publish = _load("publish_learning")
+    (tmp_path / "runs" / "helios" / "seed_0").mkdir(parents=True)  # started, never finished
+    with pytest.raises(SystemExit, match=r"no finished run of seed\(s\) \[0\]"):
+        publish.final_zips(tmp_path, {0})
+    assert publish.final_zips(tmp_path, set()) == {}
+
+
+def test_publish_learning_finds_the_final_zip_of_a_finished_run(tmp_path: Path) -> None:
+    import json
+    import zipfile
+
+    import yaml
+
+    from sb3_helios.benchmark import run_dir_of
+    from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+
+    publish = _load("publish_learning")
+    for seed, steps in ((0, 100), (1, 40)):  # seed 1 stopped short of its budget
+        run_dir = run_dir_of(tmp_path / "runs" / "spirl" / f"seed_{seed}", "spirl")
+        (run_dir / KITCHEN_ENV_ID).mkdir(parents=True)
+        (run_dir / KITCHEN_ENV_ID / "args.yml").write_text(yaml.safe_dump({"agent_timesteps": 100}))
+        with zipfile.ZipFile(run_dir / f"{KITCHEN_ENV_ID}.zip", "w") as archive:
+            archive.writestr("data", json.dumps({"num_timesteps": steps}))
+    found = publish.final_zips(tmp_path, {0})
+    assert list(found) == [("spirl", 0)] and found["spirl", 0].name == f"{KITCHEN_ENV_ID}.zip"
+    with pytest.raises(SystemExit, match=r"seed\(s\) \[1\]"):
+        publish.final_zips(tmp_path, {0, 1})
