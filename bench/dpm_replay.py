@@ -51,7 +51,7 @@ def encode_all(model: SkillModel, windows: SkillWindows) -> tuple[np.ndarray, np
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="bench/results/learning/priors/helios/skill_model.pt")
+    parser.add_argument("--model", default="bench/results/prior_helios_e100/skill_model.pt")
     parser.add_argument("--data", default="helios/kitchen-scripted-v1", help="Minari id or dataset directory")
     parser.add_argument("--samples", type=int, default=100_000, help="z samples per refit")
     parser.add_argument("--old-rev", default=OLD_REV, help="git revision of the old DPM")

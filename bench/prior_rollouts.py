@@ -23,8 +23,8 @@ often each task gets done (the 4 benchmark tasks and the 3 the default play data
 and the mean number of the 4 benchmark tasks done. Episode i is seeded ``--seed + i``; the
 skill draws use their own generator seeded the same way, so a row repeats exactly.
 
-    python bench/prior_rollouts.py helios=bench/results/learning/priors/helios/skill_model.pt \
-        spirl=bench/results/learning/priors/spirl/skill_model.pt --episodes 20 \
+    python bench/prior_rollouts.py helios=bench/results/prior_helios_e100/skill_model.pt \
+        spirl=bench/results/prior_spirl_e100/skill_model.pt --episodes 20 \
         --out bench/results/prior_rollouts
 """
 

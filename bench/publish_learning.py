@@ -1,4 +1,4 @@
-"""Copy a learning-benchmark folder's results into the repository (``bench/results/learning``).
+"""Copy a learning-benchmark folder's results into the repository (e.g. ``bench/results/bench280_e100_300k``).
 
 Regenerates the report of ``SRC`` (``helios-sb3 bench --out SRC --report-only``), then copies
 what a reader needs and git can hold: the report (results.md, evaluations.csv,
@@ -8,7 +8,7 @@ run's evaluations.csv, evaluations.npz, progress.csv and config, the final zip o
 ``SRC`` in the copied text files are rewritten to ``DST``. Files already in ``DST`` that this does
 not write (e.g. ``zero_shot/``) are left as they are.
 
-    python bench/publish_learning.py runs/bench_v2 bench/results/learning --zip-seeds 0
+    python bench/publish_learning.py runs/bench280 bench/results/bench280_e100_300k --zip-seeds 0
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def final_zips(src: Path, seeds: set[int]) -> dict[tuple[str, int], Path]:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("src", type=Path, help="the bench folder (`helios-sb3 bench --out SRC`)")
-    parser.add_argument("dst", type=Path, help="where the results go, e.g. bench/results/learning")
+    parser.add_argument("dst", type=Path, help="where the results go, e.g. bench/results/bench280_e100_300k")
     zips = parser.add_mutually_exclusive_group()
     # nargs="+": a bare `--zip-seeds` used to mean "no seeds" and silently published no zip.
     zips.add_argument("--zip-seeds", type=int, nargs="+", default=[0], help="seeds whose final zips are copied")

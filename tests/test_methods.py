@@ -113,16 +113,3 @@ def test_old_zips_fall_back_to_the_family_guess(tmp_path: Path) -> None:
     assert method_of_zip(old) is None and detect_algo_family(old) == "sac"
     model, family = load_for_evaluation(old)
     assert isinstance(model, SAC) and family == "sac" and getattr(model, METHOD_ATTR) == "sac"
-
-
-@pytest.mark.parametrize("method", ["helios", "spirl", "ssp", "flat_prior", "bc", "sac"])
-def test_committed_zips_still_load(method: str) -> None:
-    """The benchmark's committed zips (saved before the method name was) load as their method's class."""
-    from sb3_helios.evaluate import load_for_evaluation
-
-    path = Path(__file__).resolve().parents[1] / "bench" / "results" / "learning" / "runs" / method / "seed_0" / f"{ENV}.zip"
-    if not path.is_file():
-        pytest.skip(f"{path} is not in this checkout")
-    model, family = load_for_evaluation(path)
-    assert isinstance(model, get_method(method).algo_class()) or family == "sac"
-    assert family == METHODS[method].load_family
