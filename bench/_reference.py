@@ -5,11 +5,11 @@ as the baselines and ``tests/test_speed_equivalence.py`` checks the library's st
 update against them (all import this file).
 
 :func:`plain_helios_update` is HeliosSAC's update written the SB3-SAC way, as it was before
-issue 17: two regulariser calls (so two prior forward passes), ``.item()`` per logged value,
+the speed work: two regulariser calls (so two prior forward passes), ``.item()`` per logged value,
 weight gradients of the critic in the actor's backward pass, ``polyak_update``; with
 :func:`plain_sac_optimizers`, torch's for-loop Adam.
 
-:func:`plain_pretrain_step` is the Phase I step as it was before issue 17, written out on the parameters of
+:func:`plain_pretrain_step` is the Phase I step as it was before the speed work, written out on the parameters of
 the library's modules (so the same weights), with the networks' forward passes as they were
 then (:func:`plain_encode`, :func:`plain_decode`, :func:`plain_prior`): each observation
 normaliser normalises every entry and then selects its features, the decoder's first layer runs
@@ -38,7 +38,7 @@ from sb3_helios.skills.losses import skill_loss
 
 
 def plain_normalize(norm: Any, obs: torch.Tensor) -> torch.Tensor:
-    """``ObsNormalizer`` as before issue 17: normalise every entry, then select the features."""
+    """``ObsNormalizer`` as before the speed work: normalise every entry, then select the features."""
     out = (obs - norm.mean) / norm.std
     return out if norm.features is None else out.index_select(-1, norm.features)
 

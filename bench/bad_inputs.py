@@ -85,7 +85,67 @@ def make_fixtures(work: Path, env: dict[str, str]) -> dict[str, Path]:
     shutil.copytree(f["dataset"], f["truncated_dataset"])
     (h5,) = f["truncated_dataset"].rglob("*.hdf5")
     h5.write_bytes(h5.read_bytes()[: h5.stat().st_size // 2])
+    # A finished pretraining run (for --resume), and a plain SB3 zip of another env.
+    f["pretrained"] = work / "pretrained"
+    rc, err = cli(["pretrain", "--dataset", str(f["dataset"]), "--config", str(f["config"]), "--out", str(f["pretrained"]),
+                   "--no-progress"], work, env)  # fmt: skip
+    assert rc == 0, err
+    f["pendulum_zip"] = _pendulum_zip(work)
+    _damaged_content(work, f, env)
     return f
+
+
+def _damaged_content(work: Path, f: dict[str, Path], env: dict[str, str]) -> None:
+    """Artifacts with 8 bytes overwritten in their middle: torch files (zip CRCs), a dataset with checksums, one without."""
+    from sb3_helios.data.minari_data import write_checksums
+
+    for name in ("prior", "flat"):
+        f[f"damaged_{name}"] = work / f"damaged_{f[name].name}"
+        shutil.copy(f[name], f[f"damaged_{name}"])
+        _overwrite_middle(f[f"damaged_{name}"])
+    f["damaged_checkpoint"] = work / "damaged_checkpoint"
+    rc, err = cli(["pretrain", "--dataset", str(f["dataset"]), "--config", str(f["config"]), "--out",
+                   str(f["damaged_checkpoint"]), "--no-progress"], work, env)  # fmt: skip
+    assert rc == 0, err
+    _overwrite_middle(f["damaged_checkpoint"] / "checkpoint.pt")
+    f["damaged_collected"] = work / "damaged_collected"  # with checksums, as `helios-sb3 collect` writes them
+    shutil.copytree(f["dataset"], f["damaged_collected"])
+    write_checksums(f["damaged_collected"])
+    _overwrite_middle(f["damaged_collected"] / "data" / "main_data.hdf5")
+    f["absurd_dataset"] = work / "absurd_dataset"  # without checksums (as D4RL's): what it holds is checked
+    shutil.copytree(f["dataset"], f["absurd_dataset"])
+    _overwrite_value(f["absurd_dataset"] / "data" / "main_data.hdf5", "episode_1/observations", 2.5e29)
+
+
+def _overwrite_middle(path: Path, count: int = 8) -> None:
+    """Flip ``count`` bytes in the middle of ``path`` (a bad sector, a faulty copy)."""
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + count] = bytes(b ^ 0xFF for b in data[middle : middle + count])
+    path.write_bytes(bytes(data))
+
+
+def _overwrite_value(h5: Path, name: str, value: float) -> None:
+    """Overwrite the 8 bytes in the middle of the HDF5 dataset ``name``'s first chunk with copies of ``value``."""
+    import h5py
+
+    with h5py.File(h5, "r") as file:
+        dtype = file[name].dtype
+        chunk = file[name].id.get_chunk_info(0)
+    with open(h5, "r+b") as handle:
+        handle.seek(chunk.byte_offset + chunk.size // 16 * 8)
+        handle.write(np.full(8 // dtype.itemsize, value, dtype).tobytes())
+
+
+def _pendulum_zip(work: Path) -> Path:
+    """A plain SB3 SAC zip of Pendulum-v1 (3-D observations, 1-D actions), trained for a few steps."""
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=16, buffer_size=100,
+                policy_kwargs={"net_arch": [8]}, seed=0)  # fmt: skip
+    model.learn(20)
+    model.save(work / "pendulum_sac.zip")
+    return work / "pendulum_sac.zip"
 
 
 def _read_only(work: Path) -> Path:
@@ -136,6 +196,10 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
     bench = ["bench", "--out", str(work / "bench"), "--methods", "sac", "-n", "100"]
     ev = ["evaluate", str(f["zip"]), "--episodes", "1"]
     resume = ["train", "--algo", "helios", "--resume", "--verbose", "0"]
+    flat = ["train", "--algo", "flat_prior", "-n", "60", "-f", logs, "--verbose", "0"]
+    bc = ["train", "--algo", "bc", "-n", "60", "-f", logs, "--verbose", "0"]
+    damaged_data = ["pretrain", "--config", str(f["config"]), "--out", str(work / "p9"), "--no-progress", "--dataset"]
+    with_missing = ["--dataset", str(f["dataset"]), str(work / "missing")]  # a list with a missing member
     return [
         ("train", "negative seed", train + ["--seed", "-1"]),
         ("train", "unknown --device", train + ["--device", "gpu"]),
@@ -160,11 +224,19 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
         ("train", "-i with a few bytes overwritten", helios + ["-i", str(f["overwritten_zip"])]),
         ("train", "-i truncated", helios + ["-i", str(f["truncated_zip"])]),
         ("train", "-i not a zip", helios + ["-i", str(f["not_a_model"])]),
+        ("train", "--prior with a few bytes overwritten", helios + ["--prior", str(f["damaged_prior"])]),
+        ("train", "flat_prior --prior with a few bytes overwritten", flat + ["--prior", str(f["damaged_flat"])]),
+        ("train", "bc on a truncated dataset .hdf5", bc + ["--dataset", str(f["truncated_dataset"])]),
+        ("train", "bc on a collected dataset with a few bytes overwritten", bc + ["--dataset", str(f["damaged_collected"])]),
+        ("train", "bc on a dataset with an absurd observation", bc + ["--dataset", str(f["absurd_dataset"])]),
         ("train", "--resume with a truncated replay_buffer.pkl", resume + ["-f", str(f["logs_buffer"]), "-n", "90"]),
         ("train", "--resume with another --seed", resume + ["-f", str(work / "logs"), "-n", "90", "--seed", "7"]),
         ("train", "--resume with other -params", resume + ["-f", str(work / "logs"), "-n", "90", "-params", "batch_size:64"]),
         ("train", "--resume of a finished run", resume + ["-f", str(work / "logs")]),
         ("train", "--resume without a run", resume + ["-f", logs]),
+        ("train", "--num-threads 0", train + ["--num-threads", "0"]),
+        ("train", "--verbose 5", train + ["--verbose", "5"]),
+        ("train", "bc with a missing dataset in a --dataset list", train[:2] + ["bc"] + train[3:] + with_missing),
         ("pretrain", "negative seed", pre + ["--out", str(work / "p1"), "--seed", "-1"]),
         ("pretrain", "unknown --device", pre + ["--out", str(work / "p2"), "--device", "gpu"]),
         ("pretrain", "--device cuda without a GPU", pre + ["--out", str(work / "p3"), "--device", "cuda"]),
@@ -186,6 +258,21 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
         ),  # fmt: skip
         ("pretrain", "--resume without a run", ["pretrain", "--out", str(work / "p5"), "--resume"]),
         ("pretrain", "--resume and --force", ["pretrain", "--out", str(work / "p6"), "--resume", "--force"]),
+        (
+            "pretrain",
+            "--resume with a few bytes of checkpoint.pt overwritten",
+            ["pretrain", "--out", str(f["damaged_checkpoint"]), "--resume", "--epochs", "2", "--no-progress"],
+        ),  # fmt: skip
+        ("pretrain", "a collected dataset with a few bytes overwritten", damaged_data + [str(f["damaged_collected"])]),
+        ("pretrain", "a dataset with an absurd observation", damaged_data + [str(f["absurd_dataset"])]),
+        (
+            "pretrain",
+            "--config flat_prior on a truncated dataset .hdf5",
+            ["pretrain", "--config", "flat_prior", "--out", str(work / "p10"), "--dataset", str(f["truncated_dataset"])],
+        ),  # fmt: skip
+        ("pretrain", "--threads 0", pre + ["--out", str(work / "p7"), "--threads", "0"]),
+        ("pretrain", "a missing dataset in a --dataset list", pre[:1] + with_missing + pre[3:] + ["--out", str(work / "p8")]),
+        ("pretrain", "--resume of a finished run", ["pretrain", "--out", str(f["pretrained"]), "--resume", "--no-progress"]),
         ("evaluate", "negative seed", ev + ["--seed", "-2"]),
         ("evaluate", "unknown --device", ev + ["--device", "tpu"]),
         ("evaluate", "unknown --env-kwargs key", ev + ["--env-kwargs", "foo:1"]),
@@ -194,6 +281,8 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
         ("evaluate", "--json is a folder", ev + ["--json", str(work)]),
         ("evaluate", "--json in a read-only place", ev + ["--json", str(f["ro"] / "e.json")]),
         ("evaluate", "--episodes 0 without --video", ["evaluate", str(f["zip"]), "--episodes", "0"]),
+        ("evaluate", "--num-threads 0", ev + ["--num-threads", "0"]),
+        ("evaluate", "an SB3 zip of another env (Pendulum-v1)", ["evaluate", str(f["pendulum_zip"]), "--episodes", "1"]),
         ("bench", "negative seed", bench + ["--seeds", "-1"]),
         ("bench", "unknown --device", bench + ["--device", "gpu"]),
         ("bench", "unknown --env-kwargs key", bench + ["--env-kwargs", "foo:1"]),
@@ -233,6 +322,14 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
             "bench",
             "an unknown --slurm-params key",
             bench + ["--backend", "slurm", "--slurm-cluster", "local", "--slurm-params", "qos_level:high"],
+        ),  # fmt: skip
+        ("bench", "--num-threads 0", bench + ["--num-threads", "0"]),
+        ("bench", "--verbose 5", bench + ["--verbose", "5"]),
+        ("bench", "negative --checkpoint-freq", bench + ["--checkpoint-freq", "-5"]),
+        (
+            "bench",
+            "bc with a missing dataset in a --dataset list",
+            ["bench", "--out", str(work / "b7"), "--methods", "bc", "-n", "100", *with_missing],
         ),  # fmt: skip
         ("collect", "negative seed", ["collect", "--out", str(work / "c1"), "--seed", "-1"]),
     ]

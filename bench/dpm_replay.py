@@ -1,4 +1,4 @@
-"""Replay the reference's 33 DPM refits on a frozen encoder (issue 16), old vs new rules.
+"""Replay the reference's 33 DPM refits on a frozen encoder (the settling rules), old vs new rules.
 
 Loads a committed helios skill model, freezes its encoder, encodes every window of a kitchen
 dataset once (mu, log sigma of q), then runs the reference schedule (refits after epochs 0-18, 20,

@@ -1,7 +1,7 @@
-"""Benchmark (issue 16): does the DPM's component count settle on unchanged data?
+"""Benchmark: does the DPM's component count settle on unchanged data?
 
 Two synthetic cases, each for the current DPM ("new") and for the DPM of a git revision
-("old", default ``OLD_REV``: the rules before issue 16, loaded with ``git show`` so the
+("old", default ``OLD_REV``: the rules before the settling work, loaded with ``git show`` so the
 library keeps no legacy switch):
 
 * clustered: 9 well-separated, unequal diagonal Gaussians in 12-D (weights 0.25 .. 0.04),
@@ -11,7 +11,7 @@ library keeps no legacy switch):
   refits (sF 0.01, as pretraining does) each on a fresh i.i.d. draw: count per refit.
 
 Both use the pretraining call (gamma0 5, sF 0.1 then 0.01, 2 laps, min_birth_atoms 800,
-random_state 0, other arguments at their defaults). bnpy's numbers are quoted from issue 16.
+random_state 0, other arguments at their defaults). bnpy's numbers are quoted from the settling work's notes.
 
     nice python bench/dpm_settle.py [--quick] [--old-rev REV]
 
@@ -39,10 +39,10 @@ from sb3_helios.skills.dpm import DirichletProcessMixture
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
-# The DPM before issue 16 (the last commit that changed dpm.py before it): the "old" rules.
+# The DPM before the settling work (the last commit that changed dpm.py before it): the "old" rules.
 OLD_REV = "f262bc4"
 WEIGHTS = np.array([0.25, 0.18, 0.14, 0.11, 0.09, 0.08, 0.06, 0.05, 0.04])
-BNPY = {  # from issue 16 (bnpy memoVB as HELIOS calls it); not run here
+BNPY = {  # from the settling work's notes (bnpy memoVB as HELIOS calls it); not run here
     ("clustered", 60_000): "5 comps, ARI 0.88",
     ("clustered", 600_000): "20 comps, ARI 0.82, 50 s",
     ("unclustered", 100_000): "5, then 5 on every one of 10 refits",
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         ["git", "log", "-1", "--format=%h %s", args.old_rev], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
     lines = [
-        "# DPM count settling (issue 16): old vs new rules on synthetic data",
+        "# DPM count settling: old vs new rules on synthetic data",
         "",
         f"Python {platform.python_version()}, numpy {np.__version__}; 2 CPU cores shared with "
         "other jobs (timings are noisy, old and new ran back to back; 1-min load average at "

@@ -31,7 +31,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=dpm_settle.RESULTS / "dpm_settle_margins.md")
     args = parser.parse_args()
     lines = [
-        "# DPM settling at other component margins (issue 16)",
+        "# DPM settling at other component margins",
         "",
         "Data and DPM settings as `bench/dpm_settle.py` (gamma0 5, sF 0.1 then 0.01, 2 laps, "
         "min_birth_atoms 800, cap 50). `merge` = merge_margin (nats per datum a merge or delete may lose).",

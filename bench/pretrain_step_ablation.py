@@ -3,7 +3,7 @@
 Interleaved blocks of 10 steps on one torch thread, median CPU time (``time.thread_time``) per step,
 synthetic kitchen-shaped data and the reference config (as ``pretrain_throughput.py``):
 
-- ``plain``: ``bench/_reference.py`` (the networks' forward before issue 17, for-loop RAdam);
+- ``plain``: ``bench/_reference.py`` (the networks' forward before the speed work, for-loop RAdam);
 - ``foreach RAdam``: the same forward, torch's ``RAdam(foreach=True)`` (the library's optimiser);
 - ``+ library networks, LeakyReLU out of place``: ``encode`` / ``reconstruct`` / ``prior_params``
   of ``sb3_helios/skills/networks.py`` (features selected before normalising, the decoder's first

@@ -6,7 +6,7 @@ decoder over all L steps, 6-layer prior, RAdam). Alternating blocks (the machine
 
 - ``library``: ``_Trainer.train_epoch`` (what ``helios-sb3 pretrain`` runs: the networks of
   ``skills/networks.py`` and torch's ``RAdam(foreach=True)``);
-- ``plain``: the step before issue 17 (``bench/_reference.py``'s ``plain_pretrain_step``: the networks'
+- ``plain``: the step before the speed work (``bench/_reference.py``'s ``plain_pretrain_step``: the networks'
   forward as it was then, normalise-then-select, the decoder on concatenated repeated inputs,
   out-of-place LeakyReLU, for-loop RAdam; the same numbers, ``tests/test_speed_equivalence.py``,
   which imports it too);

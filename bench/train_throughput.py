@@ -1,8 +1,8 @@
-"""Throughput of `helios-sb3 train` against the raw env, and of one HeliosSAC update before / after issue 17.
+"""Throughput of `helios-sb3 train` against the raw env, and of one HeliosSAC update before / after the speed work.
 
 Measures, in one process (interleaved where it compares two versions, since the machine is shared):
   1. one HeliosSAC update (batch 256, critic 256 x 6, 10-sample MC KL, reference-size skill
-     model): the plain implementation before issue 17 (two regulariser calls, a prior forward per
+     model): the plain implementation before the speed work (two regulariser calls, a prior forward per
      batch, `.item()` per loss, critic weight gradients in the actor pass, for-loop Adam,
      `polyak_update`: `bench/_reference.py`'s `plain_helios_update`, which the equivalence tests
      check) against the library's `HeliosSAC.train`,
@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
     )
     lines = [
-        "# `helios-sb3 train` throughput vs the raw env; one HeliosSAC update before / after issue 17",
+        "# `helios-sb3 train` throughput vs the raw env; one HeliosSAC update before / after the speed work",
         "",
         f"Machine: {platform.processor() or platform.machine()}, {th.get_num_threads()} torch thread(s) in the "
         f"learner, torch {th.__version__}, agent device `{args.device}`; {os.cpu_count()} CPU cores shared with other "

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="HELIOS for Stable-Baselines3: Dirichlet-process skill priors for long-horizon RL.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
             module = importlib.import_module(f"sb3_helios.commands.{name}")
@@ -47,6 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen command; return the process exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:  # a bare `helios-sb3`: show what there is to run
+        parser.print_help()
+        return 0
     try:
         with terminate_as_interrupt():  # `kill <pid>` stops a command like Ctrl-C: runs are saved
             return int(args._run(args) or 0)

@@ -6,15 +6,18 @@ zip (``helios_method``; an older zip's guessed from its policy class), runs epis
 subtasks completed, the success rate (all tasks of the episode done) and, for skill models with
 a DPM, how often the chosen skills fall in each DPM component (``skill_model.dpm.predict(z)``,
 z being the skill the decoder ran), saved as a pie chart like the paper's skill-ratio figure.
+
+Pictures (:mod:`sb3_helios.rendering`, headless on a CPU): one episode as a video with a strip of
+snapshots (:func:`record_video`), and a skill gallery of a skill model's DPM components
+(:func:`record_skill_gallery`).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import subprocess
-import sys
+import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,8 +26,22 @@ from typing import Any
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.gl import find_gl_backend, use_gl_backend
 from sb3_helios.common.io import atomic_write_text
 from sb3_helios.methods import METHODS
+from sb3_helios.rendering import (
+    DEFAULT_STRIP_FRAMES,
+    GalleryRow,
+    RenderSettings,
+    apply_render_settings,
+    decode_gallery_rows,
+    frames_per_second,
+    gl_errors,
+    pick_snapshots,
+    strip_output_path,
+    video_output_path,
+    write_video,
+)
 from sb3_helios.train import default_env_kwargs, detect_algo_family, load_algorithm, method_of_zip, read_yaml
 
 # The protocol (episodes, seeds, the env) is the training runs' and the benchmark's; its pieces keep
@@ -43,8 +60,6 @@ from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrap
 #: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
 #: registered later are accepted too.
 EVAL_ALGOS: tuple[str, ...] = ("auto", *METHODS)
-#: GL backends tried for ``--video`` when MUJOCO_GL is not set, in order.
-GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
 
 
 @dataclass
@@ -247,63 +262,30 @@ def print_report(report: EvaluationReport) -> None:
         console.print(f"note: {note}")
 
 
-# --------------------------------------------------------------------------- video
-_GL_PROBE = """
-env = make_kitchen_env(render_mode="rgb_array", max_episode_steps=5)
-env.reset(seed=0)
-frame = env.render()
-assert frame is not None and frame.ndim == 3 and frame.size > 0
-"""
+# --------------------------------------------------------------------------- pictures
+@dataclass
+class EpisodeVideo:
+    """What ``--video`` wrote: the video (MP4, or GIF without ffmpeg), its snapshot strip, the frames' env steps, the wall time."""
+
+    video: Path
+    strip: Path | None
+    steps: list[int]
+    seconds: float
 
 
-def find_gl_backend(timeout_s: float = 120.0) -> str:
-    """The first MuJoCo GL backend that renders a kitchen frame (tried in a child process).
+@dataclass
+class RenderedEpisode:
+    """One rendered episode: its frames, the env step of each, its result, the real-time playback rate, the env's tasks."""
 
-    MUJOCO_GL, when set, is the only one tried. A failed GL start can abort a process, hence
-    the child.
-    """
-    requested = os.environ.get("MUJOCO_GL")
-    backends = (requested,) if requested else GL_BACKENDS
-    for backend in backends:
-        env = dict(os.environ, MUJOCO_GL=backend)
-        if backend in ("egl", "osmesa"):
-            env["PYOPENGL_PLATFORM"] = backend
-        try:
-            proc = subprocess.run([sys.executable, "-c", _GL_PROBE], env=env, capture_output=True, timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            continue
-        if proc.returncode == 0:
-            return backend
-    tried = ", ".join(f"MUJOCO_GL={b}" for b in backends)
-    raise HeliosError(
-        f"no GL backend is available for --video (tried {tried}): install EGL (a GPU driver with libEGL, "
-        "or Mesa's libegl1) or OSMesa (apt-get install libosmesa6) and set MUJOCO_GL=egl or osmesa"
-    )
+    frames: list[np.ndarray]
+    steps: list[int]
+    result: EpisodeResult
+    fps: float
+    tasks: list[str]
 
 
-def check_video_path(path: str | os.PathLike) -> None:
-    """Refuse a video path whose format cannot be written here (before any work is done)."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".gif":
-        if importlib.util.find_spec("PIL") is None:
-            raise HeliosError("writing a .gif needs Pillow (pip install pillow)")
-        return
-    if suffix in (".mp4", ".mov", ".mkv", ".avi"):
-        if importlib.util.find_spec("imageio") is None or (
-            importlib.util.find_spec("imageio_ffmpeg") is None and importlib.util.find_spec("av") is None
-        ):
-            raise HeliosError(
-                f"writing {suffix} needs imageio with a video plugin (pip install imageio imageio-ffmpeg, or av); "
-                "or pass a .gif path"
-            )
-        return
-    raise HeliosError(f"--video {str(path)!r}: use a .mp4 (or .gif) file name")
-
-
-def record_video(
+def render_episode(
     model_path: str | os.PathLike,
-    video_path: str | os.PathLike,
     seed: int = EVAL_SEED,
     tasks: Sequence[str] | None = None,
     deterministic: bool = True,
@@ -311,48 +293,118 @@ def record_video(
     device: str = "cpu",
     env_kwargs: dict[str, Any] | None = None,
     backend: str | None = None,
-) -> Path:
-    """Render one episode (every env step) to ``video_path`` (.mp4 via imageio, or .gif)."""
-    video_path = Path(video_path)
-    check_video_path(video_path)
+    settings: RenderSettings | None = None,
+) -> RenderedEpisode:
+    """Run one episode of the evaluation protocol's env, rendering a frame every ``settings.stride`` env steps (and the last)."""
+    settings = settings or RenderSettings()
     backend = backend or find_gl_backend()
-    os.environ["MUJOCO_GL"] = backend
-    if backend in ("egl", "osmesa"):
-        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    use_gl_backend(backend)
     model, family = load_for_evaluation(model_path, algo, device)
     saved = run_args(Path(model_path))
     base_kwargs = dict(saved.get("env_kwargs") or {})
     base_kwargs.update(env_kwargs or {})
-    kwargs = default_env_kwargs(tasks, base_kwargs)
+    kwargs = {**default_env_kwargs(tasks, base_kwargs), **settings.env_kwargs()}
     frames: list[np.ndarray] = []
-    try:
-        env = make_eval_env(model, family, kwargs, render_mode="rgb_array", frames=frames)
+    steps: list[int] = []
+    with gl_errors(backend):
+        env = make_eval_env(model, family, kwargs, render_mode="rgb_array", frames=frames, frame_stride=settings.stride,
+                            frame_steps=steps)  # fmt: skip
         try:
-            run_episode(model, env, seed, deterministic, None)
-            fps = float(env.unwrapped.metadata.get("render_fps") or 1.0 / getattr(env.unwrapped, "dt", 0.08))
+            apply_render_settings(env, settings)
+            result = run_episode(model, env, seed, deterministic, None)
+            fps = frames_per_second(env, settings.stride)
         finally:
             env.close()
-    except HeliosError:
-        raise
-    except Exception as exc:  # a GL failure surfaces as many exception types
-        raise HeliosError(
-            f"rendering with MUJOCO_GL={backend} failed ({type(exc).__name__}: {exc}); try another backend"
-        ) from None
-    _write_video(frames, video_path, fps)
-    return video_path
+    return RenderedEpisode(frames, steps, result, fps, list(kwargs["tasks"]))
 
 
-def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
-    """Write through a temporary file with the same suffix (imageio picks the format by suffix)."""
-    import imageio.v2 as imageio
+def model_name(path: str | os.PathLike) -> str:
+    """A model's name for a picture's title: its folder and file (``prior/skill_model.pt``), or a shipped prior's name."""
+    path = Path(path)
+    return f"{path.parent.name}/{path.name}" if path.parent.name else path.name
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+
+def write_snapshot_strip(episode: RenderedEpisode, path: str | os.PathLike, n: int, name: str, seed: int) -> Path:
+    """``n`` snapshots of ``episode`` side by side in one PNG, each with its env step, the title saying what got done."""
+    from sb3_helios.plots import plot_snapshot_strip
+
+    picks = pick_snapshots(len(episode.frames), n)
+    done = episode.result.tasks_completed
+    title = (f"{name}: one episode (seed {seed}), {episode.result.env_steps} env steps, "
+             f"{len(done)} of {len(episode.tasks)} tasks done" + (f": {', '.join(done)}" if done else ""))  # fmt: skip
+    return plot_snapshot_strip([episode.frames[i] for i in picks], [episode.steps[i] for i in picks], path, title)
+
+
+def record_video(
+    model_path: str | os.PathLike,
+    video_path: str | os.PathLike,
+    seed: int = EVAL_SEED,
+    strip_frames: int = DEFAULT_STRIP_FRAMES,
+    **episode_kwargs: Any,
+) -> EpisodeVideo:
+    """Render one episode to a video and a strip of ``strip_frames`` snapshots (``episode_kwargs``: :func:`render_episode`'s).
+
+    The video is ``video_path``, or the same name as .gif where ffmpeg is unavailable; the strip
+    is ``<video stem>_strip.png`` beside it (none for ``strip_frames=0``).
+    """
+    started = time.perf_counter()
+    video_path = video_output_path(video_path)
+    episode = render_episode(model_path, seed, **episode_kwargs)
+    write_video(episode.frames, video_path, episode.fps)
+    strip = None
+    if strip_frames > 0:
+        strip = write_snapshot_strip(episode, strip_output_path(video_path), strip_frames, model_name(model_path), seed)
+    return EpisodeVideo(video_path, strip, episode.steps, time.perf_counter() - started)
+
+
+def is_model_zip(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is an SB3 model zip (a torch.save file is a zip too, without SB3's ``data`` record)."""
     try:
-        if path.suffix.lower() == ".gif":
-            imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
-        else:
-            imageio.mimsave(tmp, frames, fps=fps)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        with zipfile.ZipFile(path) as archive:
+            return "data" in archive.namelist()
+    except (OSError, zipfile.BadZipFile, ValueError):
+        return False
+
+
+def check_skill_zip(model_path: str | os.PathLike) -> None:
+    """Refuse a zip of a flat method (FlatPriorSAC, SAC) for a gallery, before it loads: it has no skills."""
+    family = detect_algo_family(Path(model_path))
+    if family != "helios":
+        raise HeliosError(f"{str(model_path)!r} is a {family} model: it has no skills for a gallery")
+
+
+def load_skill_model(model_path: str | os.PathLike, algo: str = "auto", device: str = "cpu") -> Any:
+    """The skill model of a HeliosSAC zip, or a skill_model.pt (or a shipped prior's name) itself."""
+    from sb3_helios.skills.skill_model import SkillModel
+
+    if is_model_zip(model_path):
+        check_skill_zip(model_path)
+        return load_for_evaluation(model_path, algo, device)[0].skill_model
+    return SkillModel.load(model_path, device=device)
+
+
+def record_skill_gallery(
+    model_path: str | os.PathLike,
+    gallery_path: str | os.PathLike,
+    seed: int = EVAL_SEED,
+    algo: str = "auto",
+    device: str = "cpu",
+    env_kwargs: dict[str, Any] | None = None,
+    backend: str | None = None,
+    settings: RenderSettings | None = None,
+) -> tuple[Path, list[GalleryRow]]:
+    """A skill gallery PNG: one row per DPM component, its mean latent decoded for L env steps from ``reset(seed)``."""
+    settings = settings or RenderSettings()
+    skill_model = load_skill_model(model_path, algo, device)
+    backend = backend or find_gl_backend()
+    use_gl_backend(backend)
+    kwargs = {k: v for k, v in (env_kwargs or {}).items() if k not in ("max_episode_steps", "width", "height")}
+    with gl_errors(backend):
+        rows = decode_gallery_rows(skill_model, settings, seed, kwargs)
+    from sb3_helios.plots import plot_skill_gallery
+
+    kind = "each DPM component's mean latent" if skill_model.dpm is not None else "the N(0, I) prior's mean (no DPM)"
+    title = (f"{model_name(model_path)}: {kind},\ndecoded closed loop for L = {skill_model.horizon} env steps "
+             f"from the reset state (seed {seed})")  # fmt: skip
+    path = plot_skill_gallery([r.frames for r in rows], [r.label for r in rows], [r.steps for r in rows], gallery_path, title)
+    return path, rows

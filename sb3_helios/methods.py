@@ -102,7 +102,7 @@ def _build_bc(env: Any, policy: str, prior: Any, dataset: Any, verbose: int, **k
     from sb3_helios.baselines import make_bc_model
 
     if verbose >= 1:
-        print(f"Cloning the actor from {dataset} ...")
+        print(f"Cloning the actor from {getattr(dataset, 'dataset_id', dataset)} ...")  # (Episodes read by plan_run)
     model = make_bc_model(env, dataset, policy=policy, verbose=verbose, **kwargs)
     if verbose >= 1:
         info = model.bc_info  # type: ignore[attr-defined]

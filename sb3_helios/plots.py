@@ -1,4 +1,4 @@
-"""Every figure the CLI writes (PNG, Agg canvas, atomic writes): Phase I (``pretrain``), skill usage (``evaluate``), the benchmark report (``bench``).
+"""Every figure the CLI writes (PNG, Agg canvas, atomic writes): Phase I (``pretrain``), skill usage, snapshot strips and skill galleries (``evaluate``), the benchmark report (``bench``).
 
 Figures are drawn on a bare ``matplotlib.figure.Figure`` with the Agg canvas, so importing
 this module never changes the caller's pyplot backend. The functions take plain data (rows,
@@ -86,7 +86,7 @@ def plot_pretrain_loss(rows: Sequence[Mapping[str, Any]], path: str | os.PathLik
     return _save(fig, path)
 
 
-# What the HELIOS paper reports for its kitchen DPM (../shared/REFERENCE_NOTES.md): up to ~12
+# What the HELIOS paper reports for its kitchen DPM (docs/reference.md): up to ~12
 # components early in Phase I, settling at 6-8 by the end.
 PAPER_EARLY_MAX_CLUSTERS = 12
 PAPER_FINAL_CLUSTERS = (6, 8)
@@ -193,6 +193,68 @@ def plot_skill_usage(
     ax.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
     ax.set_title(f"{title}\n({total} skills)")
     return _save(fig, path, dpi=120, bbox_inches="tight")
+
+
+def _frame_inches(frame: np.ndarray) -> tuple[float, float]:
+    """A panel's size for ``frame``: one figure pixel per frame pixel at 100 dpi, the longer side kept within 120-320."""
+    height, width = frame.shape[:2]
+    longer = max(width, height, 1)
+    scale = min(max(longer, 120), 320) / longer
+    return width * scale / 100.0, height * scale / 100.0
+
+
+def _show_frame(ax: Any, frame: np.ndarray) -> None:
+    ax.imshow(frame, interpolation="antialiased")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for spine in ax.spines.values():
+        spine.set_visible(False)
+
+
+def plot_snapshot_strip(
+    frames: Sequence[np.ndarray], steps: Sequence[int], path: str | os.PathLike, title: str | None = None
+) -> Path:
+    """Save rendered ``frames`` side by side in one PNG, each captioned with its env step (an episode at a glance)."""
+    if not frames:
+        raise ValueError("no frames for a snapshot strip")
+    w, h = _frame_inches(frames[0])
+    fig = _new_figure(w * len(frames), h + 0.35 + (0.3 if title else 0.0))
+    axes = np.atleast_1d(fig.subplots(1, len(frames)))
+    for ax, frame, step in zip(axes, frames, steps):
+        _show_frame(ax, frame)
+        ax.set_title(f"step {int(step)}", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path, dpi=100)
+
+
+def plot_skill_gallery(
+    rows: Sequence[Sequence[np.ndarray]],
+    labels: Sequence[str],
+    steps: Sequence[Sequence[int]],
+    path: str | os.PathLike,
+    title: str | None = None,
+) -> Path:
+    """Save one row of frames per skill (a DPM component's decoded mean latent), each row labelled; returns the path."""
+    if not rows or not rows[0]:
+        raise ValueError("no frames for a skill gallery")
+    n_cols = max(len(r) for r in rows)
+    w, h = _frame_inches(rows[0][0])
+    fig = _new_figure(w * n_cols + 1.3, (h + 0.25) * len(rows) + (0.4 if title else 0.0))
+    axes = np.asarray(fig.subplots(len(rows), n_cols, squeeze=False))
+    for i, (frames, label, row_steps) in enumerate(zip(rows, labels, steps)):
+        for j in range(n_cols):
+            ax = axes[i, j]
+            if j >= len(frames):
+                ax.set_axis_off()
+                continue
+            _show_frame(ax, frames[j])
+            if i == 0 or list(row_steps) != list(steps[0]):  # the columns' steps, once where the rows agree
+                ax.set_title(f"step {int(row_steps[j])}", fontsize=8)
+        axes[i, 0].set_ylabel(label, fontsize=9, rotation=0, ha="right", va="center", labelpad=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path, dpi=100)
 
 
 # --------------------------------------------------------------------------- the benchmark report

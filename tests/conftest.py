@@ -280,3 +280,21 @@ def make_skill_model() -> Any:
 def make_toy_env() -> Any:
     """The class :class:`ToySkillEnv` (terminate_at, task_steps, obs_dim, action_dim, action_bound)."""
     return ToySkillEnv
+
+
+@pytest.fixture(scope="session")
+def gl_backend() -> str:
+    """A MuJoCo GL backend that renders here: skipped without one, failed instead where HELIOS_REQUIRE_RENDER=1 (CI)."""
+    import os
+
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.common.gl import find_gl_backend, use_gl_backend
+
+    try:
+        backend = find_gl_backend()
+    except HeliosError as exc:
+        if os.environ.get("HELIOS_REQUIRE_RENDER") == "1":
+            pytest.fail(f"HELIOS_REQUIRE_RENDER=1, yet {exc}")
+        pytest.skip(f"no MuJoCo GL backend on this machine ({exc})")
+    use_gl_backend(backend)
+    return backend

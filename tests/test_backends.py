@@ -249,3 +249,14 @@ def test_a_backend_without_its_package_names_the_extra(tmp_path: Path, capsys: p
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f'error: --backend {backend} needs {package}, which is not installed: pip install -e ".[{extra}]" '
                    f"(or pip install {package})"]  # fmt: skip
+
+
+def test_a_ray_address_of_no_known_form_is_refused_at_once() -> None:
+    from sb3_helios.backends.ray import check_address
+    from sb3_helios.common.errors import HeliosError
+
+    for good in (None, "auto", "local", "10.0.0.5:6379", "ray://head:10001", "[::1]:6379"):
+        check_address(good)
+    for bad in ("garbage:::1", "host", "host:port", "ray://:10001", "host:0", "host:70000"):
+        with pytest.raises(HeliosError, match="is not auto, local, HOST:PORT or ray://HOST:PORT"):
+            check_address(bad)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -115,7 +116,7 @@ def test_loader_refuses_foreign_and_damaged_files(tmp_path, tiny_skill_model):
     th.save({**payload, "state_dict": {}}, tmp_path / "empty.pt")
     for name, match in [
         ("missing.pt", "does not exist"),
-        ("truncated.pt", "not a readable flat prior"),
+        ("truncated.pt", "flat prior .* is damaged \\(BadZipFile"),
         ("text.pt", "not a readable flat prior"),
         ("skill.pt", "it is a skill model"),
         ("future.pt", "format version 99"),
@@ -129,7 +130,9 @@ def test_pretrain_refuses_bad_data(synthetic_dataset, make_minari_dataset, tmp_p
     with pytest.raises(HeliosError, match="data.obs_dim=59"):  # the packaged config expects kitchen data
         pretrain_flat_prior(synthetic_dataset.path, tmp_path / "p.pt")
     rng = np.random.default_rng(0)
-    loud = make_minari_dataset("tests/loud-v0", [(rng.normal(size=(11, 3)), 2 * np.ones((10, 2))) for _ in range(2)])
+    wide = gym.spaces.Box(-3.0, 3.0, (2,), np.float32)  # actions of 2 inside their space: loud, not damaged
+    loud = make_minari_dataset("tests/loud-v0", [(rng.normal(size=(11, 3)), 2 * np.ones((10, 2))) for _ in range(2)],
+                               action_space=wide)  # fmt: skip
     with pytest.raises(HeliosError, match="reach 2 in magnitude"):
         pretrain_flat_prior(loud.path, tmp_path / "p.pt", overrides=TINY_PRETRAIN)
     assert not (tmp_path / "p.pt").exists()

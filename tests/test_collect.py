@@ -301,3 +301,59 @@ def test_the_committed_mixed_card_never_completes_the_target_and_shows_every_lin
     assert set(card["target_links"]) == {f"{a} > {b}" for a, b in links(DEFAULT_TASKS)}
     assert all(n > 0 for n in card["target_links"].values())
     assert sum(card["plans"].values()) == 600 and set(card["plans"]) == {" > ".join(p) for p in MIXED_PLANS}
+
+
+def test_collect_off_a_terminal_prints_progress_lines_and_always_its_summary_line(tmp_path, minari_root, capsys):
+    from sb3_helios.cli import main
+    from sb3_helios.data.collect import _PlainProgress
+
+    out = tmp_path / "d"
+    assert main(["collect", "--out", str(out), "--episodes", "2", "--episode-steps", "220"]) == 0
+    lines = capsys.readouterr().out.splitlines()  # captured: not a terminal
+    assert [line.split(": ")[1].split(",")[0] for line in lines if line.startswith("collecting (")] == [
+        "1/2 episodes",
+        "2/2 episodes",
+    ]
+    assert lines[-1].endswith(str(out)) and ": 2 episodes, " in lines[-1]  # after the table
+    assert main(["collect", "--out", str(out), "--episodes", "1", "--episode-steps", "220", "--no-progress", "--force"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and ": 1 episodes, " in lines[0] and lines[0].endswith(str(out)), lines  # only the bar goes
+    with _PlainProgress(25) as bar:  # a line every ~10 % of the episodes, and at the end
+        for _ in range(25):
+            bar.update(bar.add_task("collecting", total=25), advance=1, description="collecting")
+    done = [line.split(": ")[1].split(" ")[0] for line in capsys.readouterr().out.splitlines()]
+    assert done == [f"{n}/25" for n in (3, 6, 9, 12, 15, 18, 21, 24, 25)]
+
+
+def test_a_later_collect_removes_the_temp_folders_of_dead_collections_only(tmp_path, minari_root, capsys):
+    import subprocess
+    import sys
+
+    from sb3_helios.cli import main
+
+    out = tmp_path / "d"
+    dead = tmp_path / ".d.tmp-999999999-0badc0de"  # a collection killed with SIGKILL: its pid is gone
+    (dead / "helios" / "d-v0" / "data").mkdir(parents=True)
+    other = tmp_path / ".e.tmp-999999999-0badc0de"  # another dataset's
+    other.mkdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    live = tmp_path / f".d.tmp-{sleeper.pid}-0123abcd"  # a collection at work
+    live.mkdir()
+    try:
+        assert main(["collect", "--out", str(out), "--episodes", "1", "--episode-steps", "220", "--no-progress"]) == 0
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"warning: removed {dead}, ") and "process 999999999" in err[0], err
+    assert not dead.exists() and live.is_dir() and other.is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".d.")) == [live.name]  # its own is gone too
+
+
+def test_collect_refuses_an_unwritable_or_file_blocked_out_at_once(tmp_path, minari_root):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(HeliosError, match=r"lies under .*afile'.*which is a file"):
+        collect_dataset(str(tmp_path / "afile" / "sub"), episodes=1, progress=False)
+    with pytest.raises(HeliosError, match="cannot be written"):
+        collect_dataset("/proc/sb3_helios_x", episodes=1, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]

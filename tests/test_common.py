@@ -62,3 +62,15 @@ def test_sigterm_raises_terminated_once_then_the_old_handler_is_back() -> None:
                 raise
     assert saved
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_bare_command_prints_its_help_and_version_prints_the_version(capsys: pytest.CaptureFixture) -> None:
+    from sb3_helios import __version__
+    from sb3_helios.cli import COMMANDS, main
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: helios-sb3") and all(name in out for name in COMMANDS)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == f"helios-sb3 {__version__}"

@@ -299,7 +299,7 @@ def test_bad_input_raises_helios_error(fitted):
         DirichletProcessMixture.from_state({"version": 999})
 
 
-# --------------------------------------------------------------------------- issue 16
+# --------------------------------------------------------------------------- settling: component margin and merge hysteresis
 def _conjugate_posterior(N, S1, S2, D, sF, kappa0):
     """Normal-Gamma posterior from summed statistics, written out independently of dpm.py."""
     a0, b0 = (D + 2) / 2, sF * D / 2

@@ -1,4 +1,4 @@
-"""`helios-sb3 evaluate`: reports, skill usage by DPM component, model detection, video, bad input."""
+"""`helios-sb3 evaluate`: reports, skill usage by DPM component, model detection, video, snapshots, gallery, bad input."""
 
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ import sb3_helios.evaluate as evaluate_module
 import sb3_helios.training.envs as training_envs_module
 import sb3_helios.training.evaluation as evaluation_module
 from sb3_helios.cli import main
-from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
-from sb3_helios.evaluate import evaluate_model, find_gl_backend
+from sb3_helios.evaluate import evaluate_model
 from sb3_helios.plots import plot_skill_usage
+from sb3_helios.rendering import RenderSettings
 from sb3_helios.skills.dpm import DirichletProcessMixture
 from sb3_helios.skills.skill_model import SkillModel, SkillNetConfig
 
@@ -197,6 +197,16 @@ def test_bad_models_are_one_line_errors(runs: dict[str, Path], tmp_path: Path, c
         (["evaluate", str(runs["helios"]), "--algo", "ppo"], "unknown --algo"),
         (["evaluate", str(runs["helios"]), "--episodes", "0"], "--episodes must be >= 1"),
         (["evaluate", str(runs["helios"]), "--video", str(tmp_path / "v.webm")], "use a .mp4"),
+        (["evaluate", str(runs["helios"]), "--video", str(tmp_path / "v.mp4"), "--frame-size", "33"], "--frame-size must be"),
+        (
+            ["evaluate", str(runs["helios"]), "--gallery", str(tmp_path / "g.png"), "--frame-stride", "0"],
+            "--frame-stride must be",
+        ),
+        (
+            ["evaluate", str(runs["prior"]), "--gallery", str(tmp_path / "g.png"), "--video", str(tmp_path / "v.mp4")],
+            "--video needs a model zip",
+        ),
+        (["evaluate", str(runs["sac"]), "--episodes", "0", "--gallery", str(tmp_path / "g.png")], "has no skills"),
     ]
     for argv, message in cases:
         assert main(argv) == 2, argv
@@ -214,24 +224,66 @@ def test_video_without_a_gl_backend_says_how_to_get_one(
     assert not (tmp_path / "v.gif").exists()
 
 
-@pytest.mark.slow  # software GL renders a frame in about a second
-def test_video_is_rendered_when_a_gl_backend_works(
-    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+def test_video_and_snapshot_strip(runs: dict[str, Path], tmp_path: Path, gl_backend: str) -> None:
+    import imageio.v2 as imageio
+    from PIL import Image
+
+    from sb3_helios.rendering import ffmpeg_available
+
+    tiny = ["--frame-size", "48", "--frame-stride", "2", "--strip-frames", "3", "--env-kwargs", "max_episode_steps:5"]
+    video = tmp_path / "rollout.mp4"
+    assert main(["evaluate", str(runs["helios"]), "--episodes", "0", "--video", str(video), *tiny]) == 0
+    if not ffmpeg_available():
+        video = video.with_suffix(".gif")
+    # The reset frame, every 2nd env step and the last (inside the skill wrapper: env steps, not skills).
+    frames = [np.asarray(f) for f in imageio.get_reader(video)]
+    assert len(frames) == len([0, 2, 4, 5]) and frames[0].shape == (48, 48, 3) and frames[0].std() > 10
+    strip = video.with_name("rollout_strip.png")
+    assert strip.read_bytes()[:8] == PNG_MAGIC
+    width, height = Image.open(strip).size
+    assert width > 1.5 * height  # 3 snapshots side by side
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+def test_video_is_a_gif_without_ffmpeg(
+    runs: dict[str, Path], tmp_path: Path, gl_backend: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    try:
-        backend = find_gl_backend()
-    except HeliosError:
-        pytest.skip("no MuJoCo GL backend on this machine")
     import imageio.v2 as imageio
 
-    monkeypatch.setenv("MUJOCO_GL", backend)  # record_video sets it for this process; restored after the test
-    monkeypatch.setenv("PYOPENGL_PLATFORM", backend)
-    path = evaluate_module.record_video(
-        runs["helios"], tmp_path / "rollout.gif", env_kwargs={"max_episode_steps": 3}, backend=backend
-    )
-    frames = imageio.mimread(path)
-    assert len(frames) == 1 + 3  # the reset frame and one per env step (inside the skill wrapper)
-    assert frames[0].ndim == 3 and frames[0].std() > 0
+    import sb3_helios.rendering as rendering
+
+    monkeypatch.setattr(rendering, "ffmpeg_available", lambda: False)
+    video = evaluate_module.record_video(
+        runs["sac"], tmp_path / "rollout.mp4", env_kwargs={"max_episode_steps": 3},
+        settings=RenderSettings(size=32, stride=1), strip_frames=2,
+    )  # fmt: skip
+    assert video.video == tmp_path / "rollout.gif" and video.strip == tmp_path / "rollout_strip.png"
+    assert video.steps == [0, 1, 2, 3] and len(imageio.mimread(video.video)) == 4
+    assert not (tmp_path / "rollout.mp4").exists()
+
+
+def test_skill_gallery_has_a_row_per_dpm_component(runs: dict[str, Path], tmp_path: Path, gl_backend: str) -> None:
+    from sb3_helios.skills.skill_model import SkillModel
+
+    # From the skill model itself (no episodes are run), and from a HeliosSAC zip's skill model.
+    out = tmp_path / "gallery.png"
+    assert main(["evaluate", str(runs["prior"]), "--gallery", str(out), "--frame-size", "32"]) == 0
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    settings = RenderSettings(size=32, stride=1)
+    path, rows = evaluate_module.record_skill_gallery(runs["helios"], tmp_path / "zip_gallery.png", settings=settings)
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    dpm = SkillModel.load(runs["prior"]).dpm
+    # One row per component, most used first, each its mean latent decoded for L env steps from the reset state.
+    assert [r.component for r in rows] == np.argsort(-dpm.weights_).tolist()
+    assert [r.weight for r in rows] == pytest.approx(sorted(dpm.weights_, reverse=True))
+    for row in rows:
+        assert np.allclose(row.z, dpm.means_[row.component]) and f"{100 * row.weight:.1f} %" in row.label
+        assert row.steps == list(range(HORIZON + 1)) and row.frames[0].shape == (32, 32, 3)
+    assert not np.array_equal(rows[0].frames[-1], rows[1].frames[-1])  # two skills, two endings
+    # A model without a DPM: one row, the N(0, I) prior's mean.
+    plain = SkillModel(59, 9, SkillModel.load(runs["prior"]).net_config)
+    plain_rows = evaluate_module.decode_gallery_rows(plain, settings)
+    assert len(plain_rows) == 1 and not plain_rows[0].z.any() and len(plain_rows[0].frames) == HORIZON + 1
 
 
 def test_skill_usage_pie_chart(tmp_path: Path) -> None:
@@ -247,4 +299,8 @@ def test_evaluate_defaults_to_the_protocols_episodes() -> None:
     from sb3_helios.commands import evaluate as evaluate_command
 
     assert evaluate_command.EVAL_SEED == evaluation_module.EVAL_SEED
+    from sb3_helios import rendering
+
+    frame_defaults = (rendering.DEFAULT_FRAME_SIZE, rendering.DEFAULT_FRAME_STRIDE, rendering.DEFAULT_STRIP_FRAMES)
+    assert (evaluate_command.FRAME_SIZE, evaluate_command.FRAME_STRIDE, evaluate_command.STRIP_FRAMES) == frame_defaults
     assert inspect.signature(evaluate_model).parameters["seed"].default == evaluation_module.EVAL_SEED

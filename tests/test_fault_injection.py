@@ -1,11 +1,14 @@
-"""Fault injection (issue 20): ``pretrain``, ``train`` and ``bench`` killed at random moments, then called again.
+"""Fault injection: ``pretrain``, ``train`` and ``bench`` killed at random moments, then called again.
 
 Each command runs once uninterrupted in a subprocess (the reference), then, for a few killer seeds
 and the three signals a run meets (a terminal's Ctrl-C, SIGINT to the process group; ``kill``,
 SIGTERM to the process; ``kill -9``, SIGKILL to the process), it is started in its own session and
 killed after a delay drawn from the killer seed within the reference's working time (from the
-moment its work loop began to its end). The same command is then called again (``--resume`` for
-pretrain and train; the bench resumes by itself) until it finishes, and compared with the reference:
+moment its work loop began to its end). The kill may come at any moment of the call, its last
+checkpoint, final save and exit included (on loaded cores the call runs slower or faster than the
+reference). The same command is then called once again (``--resume`` for pretrain and train; the
+bench resumes by itself): it finishes the run, or, where the kill came after the run's end, says
+the run is finished. The result is compared with the reference:
 
 * pretrain (resume documented as exact): the final ``metrics.csv`` (less its timings) and the
   model's weights and DPM equal the reference's; the epochs the checkpoint held at the kill are
@@ -210,15 +213,15 @@ def test_pretrain_killed_at_random_resumes_to_the_uninterrupted_result(pretrain_
     kept: list[dict[str, Any]] = []
     if checkpoint.is_file():  # what was snapshotted: these epochs must come back unchanged, timings and all
         kept = torch.load(checkpoint, map_location="cpu", weights_only=False)["metrics"]
+    finished = (out / "skill_model.pt").is_file()  # written last: the kill came as the finished process exited
     calls = []
     if not kill.finished_first or kill.rc != 0:
-        for _ in range(3):
-            again = command + (["--resume"] if checkpoint.is_file() else ["--force"] if out.exists() else [])
-            rc, text = run_call(again, tmp_path / f"again{len(calls)}.log")
-            calls.append((again[-1], rc))
-            if rc == 0:
-                break
-        assert rc == 0, f"{kill}\nthe next calls {calls} did not finish:\n{text[-3000:]}"
+        # One call finishes the run wherever the kill stopped it, or says it had finished.
+        again = command + (["--resume"] if checkpoint.is_file() else ["--force"] if out.exists() else [])
+        rc, text = run_call(again, tmp_path / "again0.log")
+        calls.append((again[-1], rc))
+        done = rc == 0 or (finished and rc == 2 and "already finished its" in text)
+        assert done, f"{kill}\nthe next call {calls} did not finish:\n{text[-3000:]}"
     context = f"{kill}\nnext calls: {calls}; epochs snapshotted at the kill: {len(kept)}"
     # Exact resume: the metrics (less timings), the weights and the DPM equal the uninterrupted run's.
     assert metrics_rows(out) == metrics_rows(ref["out"]), context
@@ -286,6 +289,14 @@ def snapshot_steps(run: Path | None) -> int:
     return max(steps, default=0)
 
 
+def final_steps(run: Path | None) -> int | None:
+    """The agent steps of the intact final zip in ``run`` (None: none)."""
+    from sb3_helios.train import zip_data, zip_problem
+
+    final = None if run is None else run / f"{ENV}.zip"
+    return None if final is None or not final.is_file() or zip_problem(final) else int(zip_data(final)["num_timesteps"])
+
+
 def policy_weights(path: Path) -> dict[str, torch.Tensor]:
     with zipfile.ZipFile(path) as archive:
         return torch.load(io.BytesIO(archive.read("policy.pth")), map_location="cpu", weights_only=True)
@@ -322,25 +333,24 @@ def test_train_killed_at_random_resumes_on_its_grid_and_loses_no_snapshot(train_
                           tmp_path / "killed.log")  # fmt: skip
     saved_on_signal = "Interrupted: saved" in kill.output
     at_kill = snapshot_steps(latest_run(logs))
+    final_at_kill = final_steps(latest_run(logs))
     evals_at_kill = evaluations(latest_run(logs)) if at_kill and (latest_run(logs) / "evaluations.npz").is_file() else None
     calls: list[tuple[str, int]] = []
-    text = kill.output
     starts: list[int] = []
     if not (kill.finished_first and kill.rc == 0):
-        for _ in range(3):
-            resumable = snapshot_steps(latest_run(logs)) > 0
-            again = cli("train", "--algo", "helios", "-f", str(logs), "--resume", "--verbose", "1") if resumable else command
-            rc, text = run_call(again, tmp_path / f"again{len(calls)}.log")
-            calls.append(("--resume" if resumable else "new run", rc))
-            match = re.search(r"Training helios on \S+ for (\d+) skills", text)
-            if resumable and match:
-                starts.append(TRAIN_ENV_STEPS // 3 - int(match.group(1)))
-            if rc == 0:
-                break
-            if rc == 2 and "is already at 100 of 100 agent steps" in text:
-                break  # the signal came after the final save: the run is complete, and says so
-        assert rc == 0 or at_kill == TRAIN_ENV_STEPS // 3, f"{kill}\nthe next calls {calls} did not finish:\n{text[-3000:]}"
-    context = f"{kill}\nsnapshot at the kill: {at_kill} skills; next calls: {calls}; resumed from {starts}"
+        # One call finishes the run wherever the kill stopped it (after its last checkpoint too: the final
+        # save is a point of its grid), or says it had finished: its final save at the budget came first.
+        resumable = at_kill > 0
+        again = cli("train", "--algo", "helios", "-f", str(logs), "--resume", "--verbose", "1") if resumable else command
+        rc, text = run_call(again, tmp_path / "again0.log")
+        calls.append(("--resume" if resumable else "new run", rc))
+        match = re.search(r"Training helios on \S+ for (\d+) skills", text)
+        if resumable and match:
+            starts.append(TRAIN_ENV_STEPS // 3 - int(match.group(1)))
+        finished = final_at_kill == TRAIN_ENV_STEPS // 3 and rc == 2 and "is already at 100 of 100 agent steps" in text
+        assert rc == 0 or finished, f"{kill}\nthe next call {calls} did not finish:\n{text[-3000:]}"
+    context = (f"{kill}\nsnapshot at the kill: {at_kill} skills (final zip: {final_at_kill}); next calls: {calls}; "
+               f"resumed from {starts}")  # fmt: skip
     complete = at_kill == TRAIN_ENV_STEPS // 3
     if name != "SIGKILL" and not kill.finished_first and kill.rc != 0 and at_kill and not complete:
         # SIGINT / SIGTERM save the run where it stopped, with its replay buffer (README).
@@ -411,20 +421,19 @@ def test_bench_killed_at_random_resumes_by_itself_and_keeps_its_points(bench_ref
     kill = kill_at_random(command, bench_run(out) / "progress.csv", ref["window"], seed, name, tmp_path / "killed.log")
     final_zip = bench_run(out) / f"{ENV}.zip"
     at_kill = snapshot_steps(bench_run(out) if bench_run(out).is_dir() else None)
+    final_steps_at_kill = final_steps(bench_run(out) if bench_run(out).is_dir() else None)
     worker_log = (out / "logs" / "sac_seed0.log").read_text() if (out / "logs" / "sac_seed0.log").is_file() else ""
     rows_at_kill = bench_rows(out)
     calls: list[int] = []
-    if not (kill.finished_first and kill.rc == 0):
-        for _ in range(3):
-            rc, text = run_call(command, tmp_path / f"again{len(calls)}.log")
-            calls.append(rc)
-            if rc == 0:
-                break
-        assert rc == 0, f"{kill}\nthe next calls {calls} did not finish:\n{text[-3000:]}"
+    if not (kill.finished_first and kill.rc == 0):  # one call finishes it, wherever the kill stopped it
+        rc, text = run_call(command, tmp_path / "again0.log")
+        calls.append(rc)
+        assert rc == 0, f"{kill}\nthe next call {calls} did not finish:\n{text[-3000:]}"
     context = f"{kill}\nsaved at the kill: {at_kill} env steps, rows then: {len(rows_at_kill)}; next calls: {calls}"
-    # The parent's signal reaches the worker (or its death does): the running run is saved.
+    # The parent's signal reaches the worker (or its death does): the running run is saved (at 0 env steps
+    # too, when the signal came in the evaluation before training).
     if "Interrupted: saved" in worker_log:
-        assert at_kill > 0, context
+        assert final_steps_at_kill is not None, context
     assert int(zip_data(final_zip)["num_timesteps"]) == BENCH_BUDGET, context
     final, straight = bench_rows(out, wall=False), bench_rows(ref["out"], wall=False)
     grid = lambda rows: [(r["env_steps"], r["mode"]) for r in rows]  # noqa: E731
@@ -472,3 +481,34 @@ def test_train_stopped_between_a_checkpoint_and_its_evaluation_keeps_its_grid(tm
     assert "Loaded replay buffer" in capsys.readouterr().out
     assert list(evaluations(run)["timesteps"]) == [10, 20, 30, 40]
     assert sorted(checkpoints(run)) == [10, 20, 30, 40]
+
+
+#: ``train`` with its final save replaced by ``kill -9`` of itself: killed after its last checkpoint and evaluation.
+KILLED_BEFORE_THE_FINAL_SAVE = """\
+import os, signal, sys
+from sb3_helios.training import experiment
+experiment._save_final = lambda *args: os.kill(os.getpid(), signal.SIGKILL)
+from sb3_helios.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_train_killed_between_its_last_checkpoint_and_its_final_save_finishes_on_resume(train_reference: dict[str, Any],
+                                                                                       tmp_path: Path) -> None:  # fmt: skip
+    """The moment a random SIGKILL found on a loaded machine: the run had its checkpoint at the budget, not its
+    final zip. ``--resume`` makes that save from the checkpoint, training no more (the uninterrupted run's zip
+    also has the gradient step SB3 takes after the last step's callbacks)."""
+    ref, logs = train_reference, tmp_path / "logs"
+    command = [sys.executable, "-c", KILLED_BEFORE_THE_FINAL_SAVE, *train_command(ref["prior"], logs)[3:]]
+    rc, text = run_call(command, tmp_path / "killed.log")
+    run = logs / "helios" / f"{ENV}_1"
+    assert rc == -signal.SIGKILL and max(checkpoints(run)) == TRAIN_ENV_STEPS // 3, text[-3000:]
+    assert not (run / f"{ENV}.zip").exists()
+    resume = cli("train", "--algo", "helios", "-f", str(logs), "--resume", "--verbose", "1")
+    rc, text = run_call(resume, tmp_path / "again.log")
+    assert rc == 0 and "for 0 skills" in text, text[-3000:]
+    last = TRAIN_ENV_STEPS // 3
+    assert same_weights(run / f"{ENV}.zip", checkpoints(run)[last])
+    assert same_weights(checkpoints(run)[last], checkpoints(ref["run"])[last])
+    assert list(evaluations(run)["timesteps"]) == list(evaluations(ref["run"])["timesteps"])
+    assert sorted(checkpoints(run)) == sorted(checkpoints(ref["run"]))

@@ -121,7 +121,7 @@ def test_config_defaults_schedule_and_packaged_files():
     # the reference's schedule: the gap after a refit at epoch e is int(exp(4 e / 100))
     assert fits == list(range(19)) + [20, 22, 24, 26, 28, 31, 34, 37, 41, 46, 52, 60, 71, 88]
     assert defaults.loss.rec_loss == "nll" and load_config("kitchen").loss.rec_loss == "nll"
-    # Phase I's DPM: a birth earns 0.1 nats per datum, merges only when the ELBO rises (issue 16)
+    # Phase I's DPM: a birth earns 0.1 nats per datum, merges only when the ELBO rises (the settling rules)
     from sb3_helios.skills.pretrain import _fit_dpm
 
     dpm_cfg = load_config("kitchen").dpm

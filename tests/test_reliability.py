@@ -1,4 +1,4 @@
-"""Reliability (issue 20): bad input is one line before any work, artifacts are checked by content,
+"""Reliability: bad input is one line before any work, artifacts are checked by content,
 interrupted runs resume on their own schedule, and the benchmark survives a signal race.
 
 Real FrankaKitchen-v1, tiny budgets and networks (seconds per run).
@@ -412,3 +412,128 @@ def test_atomic_files_get_the_umask_mode_and_leftovers_are_cleaned(tmp_path: Pat
     (run / f"{ENV}.zip").unlink()
     assert main(["train", "--algo", "helios", "-f", str(tmp_path), "--resume", "-n", "90", "--verbose", "0"]) == 0
     assert not dead.exists() and not old.exists()
+
+
+# --------------------------------------------------------------------------- 7. counts, levels, dataset lists, foreign zips
+def test_thread_counts_verbosity_and_checkpoint_periods_out_of_range_are_refused_up_front(
+    tmp_path: Path, trained: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_helios.common.validate import check_num_threads
+
+    logs, out = tmp_path / "logs", tmp_path / "bench"
+    for bad in ("0", "-5"):
+        one_line_error(train_args("sac", logs, None, 60, "--num-threads", bad), capsys,
+                       f"--num-threads must be a whole number of threads >= 1 (-1 keeps torch's default); got {bad}")  # fmt: skip
+    one_line_error(train_args("sac", logs, None, 60, "--verbose", "5"), capsys, "--verbose must be 0 (quiet), 1 (info) or 2")
+    one_line_error(["evaluate", str(trained), "--episodes", "1", "--num-threads", "0"], capsys, "--num-threads must be")
+    bench = ["bench", "--out", str(out), "--methods", "sac", "-n", "100"]
+    one_line_error(bench + ["--num-threads", "0"], capsys, "--num-threads must be a whole number of threads >= 1")
+    one_line_error(bench + ["--verbose", "5"], capsys, "--verbose must be 0 (quiet), 1 (info) or 2 (debug); got 5")
+    one_line_error(bench + ["--checkpoint-freq", "-5"], capsys, "--checkpoint-freq must be a whole number of env steps >= 1")
+    one_line_error(["pretrain", "--out", str(tmp_path / "p"), "--threads", "0", "--dataset", "x"], capsys,
+                   "--threads must be a whole number of threads >= 1 (leave it out for torch's default)")  # fmt: skip
+    assert not list(tmp_path.iterdir())  # no log folder, bench folder or run directory
+    assert check_num_threads(-1) == -1 and check_num_threads(None, "--threads", torch_default=None) is None
+
+
+def test_a_dataset_list_with_a_missing_member_is_refused_before_any_folder_or_collection(
+    tmp_path: Path, kitchen_dataset, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sb3_helios.data.collect as collect
+
+    def no_default(*args, **kwargs):
+        raise AssertionError("the default dataset was collected before the missing one was refused")
+
+    monkeypatch.setattr(collect, "ensure_default_dataset", no_default)
+    work = tmp_path / "work"
+    work.mkdir()
+    missing = str(tmp_path / "missing")
+    both = [str(kitchen_dataset.path), missing]
+    expected = f"--dataset {str(kitchen_dataset.path)!r} + {missing!r}: Minari dataset {missing!r} not found"
+    one_line_error(train_args("bc", work / "logs", None, 60, "--dataset", *both), capsys, expected)
+    one_line_error(["bench", "--out", str(work / "bench"), "--methods", "bc", "-n", "100", "--dataset", *both], capsys,
+                   expected)  # fmt: skip
+    one_line_error(["pretrain", "--out", str(work / "p"), "--dataset", collect.DEFAULT_DATASET_ID, missing], capsys,
+                   f"Minari dataset {missing!r} not found")  # fmt: skip
+    one_line_error(["pretrain", "--out", str(work / "flat"), "--config", "flat_prior", "--dataset", *both], capsys, expected)
+    # --resume without a run is refused before the default dataset it would otherwise need is collected.
+    one_line_error(["pretrain", "--out", str(work / "none"), "--resume"], capsys, "nothing to resume: ")
+    assert not list(work.iterdir())
+
+
+def _pendulum_sac_zip(folder: Path) -> Path:
+    """A plain SB3 SAC zip of Pendulum-v1 (3-D observations, 1-D actions), trained for a few steps."""
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=16, buffer_size=100,
+                policy_kwargs={"net_arch": [8]}, seed=0)  # fmt: skip
+    model.learn(20)
+    model.save(folder / "pendulum_sac.zip")
+    return folder / "pendulum_sac.zip"
+
+
+def test_evaluate_refuses_a_zip_of_another_env_naming_both_shapes(tmp_path: Path, trained: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.training.zips import check_zip_spaces
+
+    pendulum = _pendulum_sac_zip(tmp_path)
+    one_line_error(["evaluate", str(pendulum), "--episodes", "1"], capsys,
+                   f"observations of shape (3,) and actions of shape (1,), but {ENV} has (59,) and (9,) (a zip of another "
+                   f"env); pass a zip trained on {ENV} by `helios-sb3 train`")  # fmt: skip
+    assert [p.name for p in tmp_path.iterdir()] == ["pendulum_sac.zip"]  # no chart, no report
+    # A skill model acts in its latent space: its observations are compared, not its actions.
+    check_zip_spaces(trained, (59,), (9,), ENV)
+    with pytest.raises(HeliosError, match=rf"observations of shape \(59,\), but {ENV} has \(60,\) "):
+        check_zip_spaces(trained, (60,), (9,), ENV)
+
+
+def test_an_interrupted_pretrain_says_how_to_continue(
+    tmp_path: Path, synthetic_dataset, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sb3_helios.skills.pretrain as pretrain_module
+    from sb3_helios.common.io import Terminated
+
+    write_metrics = pretrain_module._write_metrics
+    config = tmp_path / "tiny.yml"
+    config.write_text(TINY_PRETRAIN)
+
+    def stop_at(epoch: int, signal: type[BaseException]):
+        def _write(rows, path):
+            if len(rows) == epoch:  # before the epoch's checkpoint
+                raise signal
+            write_metrics(rows, path)
+
+        return _write
+
+    def pretrain_until(out: Path, epoch: int, signal: type[BaseException]) -> list[str]:
+        monkeypatch.setattr(pretrain_module, "_write_metrics", stop_at(epoch, signal))
+        capsys.readouterr()
+        assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", str(config),
+                     "--epochs", "2", "--no-progress"]) == (143 if signal is Terminated else 130)  # fmt: skip
+        return capsys.readouterr().err.strip().splitlines()
+
+    out = tmp_path / "p"
+    err = pretrain_until(out, 2, Terminated)  # `kill`, in epoch 2
+    assert err[-1] == "terminated" and f"continue with `helios-sb3 pretrain --out {out} --resume`" in err[-2], err
+    monkeypatch.setattr(pretrain_module, "_write_metrics", write_metrics)
+    assert main(["pretrain", "--out", str(out), "--resume", "--no-progress"]) == 0  # what it says: epoch 2 done
+    assert len((out / "metrics.csv").read_text().splitlines()) == 1 + 2
+    err = pretrain_until(tmp_path / "q", 1, KeyboardInterrupt)  # Ctrl-C in epoch 1: no checkpoint yet
+    assert err[-1] == "interrupted" and "nothing to resume; run the same call again with --force" in err[-2], err
+
+
+def test_pretrain_resume_of_a_finished_run_is_refused_and_leaves_its_files(
+    tmp_path: Path, synthetic_dataset, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "tiny.yml"
+    config.write_text(TINY_PRETRAIN)
+    out = tmp_path / "p"
+    assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--out", str(out), "--config", str(config),
+                 "--no-progress"]) == 0  # fmt: skip
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(out.rglob("*")) if p.is_file()}
+    for extra in ([], ["--epochs", "1"]):
+        one_line_error(["pretrain", "--out", str(out), "--resume", "--no-progress", *extra], capsys,
+                       f"the run in {str(out)!r} already finished its 1 epochs (skill_model.pt is written); "
+                       "pass --epochs larger than 1 to continue it")  # fmt: skip
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(out.rglob("*")) if p.is_file()} == before

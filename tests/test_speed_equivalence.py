@@ -4,7 +4,7 @@
 HeliosSAC's update written the SB3-SAC way (two regulariser calls, one prior forward per batch,
 ``.item()`` per loss, weight gradients of the critic in the actor's backward pass, for-loop Adam,
 ``polyak_update``); ``plain_pretrain_step`` (``bench/_reference.py``, shared with
-``bench/pretrain_throughput.py``) is one Phase I step as before issue 17: the
+``bench/pretrain_throughput.py``) is one Phase I step as before the speed work: the
 networks' forward passes as they were then (normalise then select, the decoder on concatenated,
 repeated inputs, out-of-place LeakyReLU), for-loop RAdam. Each test runs the library's path and
 the plain one from the same weights, data and random streams and compares every parameter afterwards.

@@ -110,3 +110,24 @@ def test_rl_zoo3_train_enjoy_optimize(tmp_path: Path, prior: Path) -> None:
     study = optuna.load_study(study_name="helios_tiny", storage=storage)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2 and all("target_divergence" in t.params for t in complete)
+
+
+def test_the_zoo_refuses_a_missing_or_unreadable_prior_before_rl_zoo3_starts(tmp_path, monkeypatch, capsys) -> None:
+    """No rl_zoo3 traceback and no log folder: one line, exit 2, for an unset, missing or foreign HELIOS_PRIOR."""
+    from sb3_helios.zoo.__main__ import check_prior
+
+    argv = ["train", "--algo", "helios", "--env", "HeliosKitchenSkill-v0", "-f", str(tmp_path / "logs")]
+    monkeypatch.delenv("HELIOS_PRIOR", raising=False)
+    (tmp_path / "notes.txt").write_text("not a model")
+    for prior, message in ((None, "needs a skill model: set HELIOS_PRIOR"), ("missing.pt", "does not exist"),
+                           (str(tmp_path / "notes.txt"), "not a readable skill model")):  # fmt: skip
+        if prior is not None:
+            monkeypatch.setenv("HELIOS_PRIOR", prior)
+        with pytest.raises(SystemExit) as exit_info:
+            check_prior(argv)
+        err = capsys.readouterr().err.strip()
+        assert exit_info.value.code == 2 and err.startswith("error: ") and message in err and "\n" not in err
+    monkeypatch.setenv("HELIOS_PRIOR", "missing.pt")  # --env-kwargs prior wins over the variable
+    check_prior([*argv, "--env-kwargs", "prior:'kitchen-helios'"])
+    check_prior(["train", "--algo", "sac", "--env", "Pendulum-v1"])  # not the skill env: nothing to check
+    assert not (tmp_path / "logs").exists()

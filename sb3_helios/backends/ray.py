@@ -24,6 +24,18 @@ def _execute(job: Job) -> Any:
     return job_function(job)(job)
 
 
+def check_address(address: str | None) -> None:
+    """Refuse a ``--ray-address`` that is none of Ray's forms (``auto``, ``local``, ``host:port``, ``ray://host:port``)."""
+    if address is None or address in ("auto", "local"):
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    bracketed = host.startswith("[") and host.endswith("]")  # an IPv6 host: [::1]:6379
+    if not sep or not host or (":" in host and not bracketed) or not port.isdigit() or not 0 < int(port) < 65536:
+        raise HeliosError(f"--ray-address {address!r} is not auto, local, HOST:PORT or ray://HOST:PORT "
+                          "(e.g. 10.0.0.5:6379); fix it or leave it out for a local Ray instance")  # fmt: skip
+
+
 class RayBackend(Backend):
     """Jobs as Ray tasks of ``num_cpus`` CPUs (and ``num_gpus`` GPUs) each.
 
@@ -42,6 +54,7 @@ class RayBackend(Backend):
         for flag, value, low in (("--ray-num-cpus", num_cpus, 0), ("--ray-num-gpus", num_gpus, 0), ("--workers", workers, 1)):
             if not float(value) >= low or (flag == "--ray-num-cpus" and float(value) <= 0):
                 raise HeliosError(f"{flag} must be {'> 0' if flag == '--ray-num-cpus' else f'>= {low}'}; got {value}")
+        check_address(address)
         self.address, self.num_cpus, self.num_gpus = address, float(num_cpus), float(num_gpus)
         self.workers, self.max_retries = int(workers), int(max_retries)
         self._started = False

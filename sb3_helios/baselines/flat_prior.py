@@ -172,6 +172,7 @@ class FlatActionPrior(nn.Module):
             f"pass the {PRIOR_NAME} written by pretrain_flat_prior",
             title="flat action prior",
             foreign_hints={SKILL_MODEL_FORMAT: " (it is a skill model: use it with --algo helios/spirl/ssp)"},
+            damaged_hint=f"re-run `helios-sb3 pretrain --config flat_prior` to write it again (or use a copy of {PRIOR_NAME})",
         )
         try:
             prior = cls.from_spec(payload["spec"])

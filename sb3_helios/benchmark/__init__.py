@@ -1,4 +1,4 @@
-"""The learning benchmark (issue #5): methods x seeds x env-step budget on FrankaKitchen-v1, one protocol for all.
+"""The learning benchmark: methods x seeds x env-step budget on FrankaKitchen-v1, one protocol for all.
 
 Each method is trained by :func:`sb3_helios.train.train` (its ``zoo_configs/<method>.yml``) with
 the priors it needs pretrained first, once per benchmark with seed 0 (``helios``: config

@@ -29,7 +29,7 @@ from sb3_helios.common.io import atomic_write_csv, exit_if_orphaned
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
-from sb3_helios.train import CHECKPOINT_PREFIX, latest_snapshot, read_yaml, zip_data
+from sb3_helios.train import CHECKPOINT_PREFIX, latest_snapshot, read_yaml, zip_data, zip_problem
 
 
 @dataclass
@@ -89,13 +89,20 @@ def run_dir_of(folder: str | os.PathLike, method: str) -> Path:
 
 
 def final_zip_steps(run_dir: Path) -> int | None:
-    """Agent steps held by the run's final zip (``None`` without one)."""
+    """Agent steps held by the run's final zip (``None`` without an intact one: missing, truncated or overwritten)."""
     final = run_dir / f"{KITCHEN_ENV_ID}.zip"
-    return int(zip_data(final).get("num_timesteps", 0)) if final.is_file() else None
+    if not final.is_file() or zip_problem(final) is not None:
+        return None
+    return int(zip_data(final).get("num_timesteps", 0))
 
 
 def run_state(spec: RunSpec) -> str:
-    """``'done'`` (the final zip holds the budget), ``'resume'`` (a snapshot to continue) or ``'new'``."""
+    """``'done'`` (an intact final zip holds the budget), ``'resume'`` (a snapshot to continue) or ``'new'``.
+
+    A run without its final save (killed after its last checkpoint, or its final zip damaged)
+    resumes: ``train(resume=True)`` makes its end from the newest intact snapshot, at the budget
+    without training more.
+    """
     run_dir = spec.run_dir
     args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
     if not args_path.is_file():
@@ -103,10 +110,7 @@ def run_state(spec: RunSpec) -> str:
     try:
         args = read_yaml(args_path, "run arguments")
         horizon = int(args.get("skill_horizon", 1))
-        try:
-            steps = final_zip_steps(run_dir)
-        except HeliosError:  # a damaged final zip: resume from the newest intact checkpoint
-            steps = None
+        steps = final_zip_steps(run_dir)
         if steps is not None and steps >= spec.n_timesteps // horizon:
             return "done"
         return "resume" if latest_snapshot(run_dir, KITCHEN_ENV_ID) is not None else "new"

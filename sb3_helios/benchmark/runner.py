@@ -29,6 +29,7 @@ from sb3_helios.benchmark.settings import (
     prior_overrides,
     read_settings,
 )
+from sb3_helios.common.io import writer_lock
 from sb3_helios.methods import METHODS as METHOD_SPECS
 
 
@@ -98,25 +99,29 @@ def run_learning_benchmark(
     inputs = dict(locals())  # the parameters: nothing else is bound yet
     del inputs["backend"], inputs["backend_options"]
     config = check_inputs(**inputs)
-    if report_only:
-        return report_from_disk(config)
-    from sb3_helios.backends import make_backend
+    runner = None
+    if not report_only:
+        from sb3_helios.backends import make_backend
 
-    options = dict(backend_options or {})
-    if backend in ("local", "ray"):
-        options.setdefault("workers", int(workers))
-    runner = make_backend(backend, **options)  # its options checked too, before anything is written
+        options = dict(backend_options or {})
+        if backend in ("local", "ray"):
+            options.setdefault("workers", int(workers))
+        runner = make_backend(backend, **options)  # its options checked too, before anything is written
     config.out.mkdir(parents=True, exist_ok=True)
-    check_settings(config.out, config.settings())
-    needs_data = any(METHOD_SPECS[m].needs_dataset for m in config.methods) or any(
-        p not in config.given for p in config.needed
-    )
-    if needs_data:
-        from sb3_helios.data.collect import ensure_named_default
+    with writer_lock(config.out, "bench folder"):  # one bench at a time in a folder: two would train the same runs
+        if runner is None:
+            return report_from_disk(config)
+        check_settings(config.out, config.settings())
+        needs_data = any(METHOD_SPECS[m].needs_dataset for m in config.methods) or any(
+            p not in config.given for p in config.needed
+        )
+        if needs_data:
+            from sb3_helios.data.collect import ensure_named_default
 
-        ensure_named_default(config.dataset, progress=verbose >= 1)  # collected once if missing (a few minutes)
-    outcomes, prior_paths = schedule(config, runner)
-    return write_report(config.out, outcomes, prior_paths, config.n_timesteps, config.eval_kwargs["tasks"], set(config.given))
+            ensure_named_default(config.dataset, progress=verbose >= 1)  # collected once if missing (a few minutes)
+        outcomes, prior_paths = schedule(config, runner)
+        return write_report(config.out, outcomes, prior_paths, config.n_timesteps, config.eval_kwargs["tasks"],
+                            set(config.given))  # fmt: skip
 
 
 def report_from_disk(config: BenchConfig) -> BenchResult:

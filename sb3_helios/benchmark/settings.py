@@ -18,13 +18,22 @@ import yaml
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text, yaml_safe
-from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir
+from sb3_helios.common.validate import (
+    check_datasets,
+    check_device,
+    check_env_kwargs,
+    check_frequency,
+    check_num_threads,
+    check_output_dir,
+    check_verbose,
+)
 from sb3_helios.data.collect import DEFAULT_DATASET_ID
 from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
 from sb3_helios.methods import method_names
+from sb3_helios.priors import prior_record, resolve_prior, shipped_names
 from sb3_helios.train import (
     check_hyperparam_values,
     check_refill,
@@ -53,7 +62,8 @@ PAPER_BUDGET = 1_500_000
 #: Episode length of the paper, SPIRL and FrankaKitchen-v1.
 PAPER_EPISODE_STEPS = 280
 DEFAULT_DATASET = DEFAULT_DATASET_ID
-DEFAULT_OUT = Path("bench") / "results" / "learning"
+#: Bench folders are run state (replay buffers, checkpoints): outside git, as train's logs/ are.
+DEFAULT_OUT = Path("runs") / "bench"
 DEFAULT_BUDGET = PAPER_BUDGET
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 DEFAULT_EVAL_FREQ = 25_000
@@ -230,6 +240,8 @@ def check_inputs(
     if not report_only:
         check_output_dir(out, "--out")
     device = check_device(device)
+    checkpoint_freq = check_frequency(checkpoint_freq, "--checkpoint-freq")
+    num_threads, verbose = check_num_threads(num_threads), check_verbose(verbose)
     for name, path in given.items():
         check_given_prior(name, path)
     env_kwargs = bench_env_kwargs(check_env_kwargs(env_kwargs))
@@ -240,6 +252,8 @@ def check_inputs(
     needed = sorted({PRIOR_OF[m] for m in methods} - {None}, key=PRIORS.index)  # type: ignore[arg-type]
     if not report_only:
         _check_pretrain_configs([name for name in needed if name not in given], overrides)
+        if _needs_dataset(out, methods, needed, given):
+            check_datasets(dataset, collected=(DEFAULT_DATASET,))  # the default is collected when missing
     dataset_text = dataset_record(dataset)
     return BenchConfig(
         out, methods, seeds, n_timesteps, dataset_text, pretrain_epochs, overrides, given, needed, per_method, train_kwargs,
@@ -267,14 +281,20 @@ def _check_grid(methods: list[str], seeds: list[int], n_timesteps: int, workers:
     return n_timesteps
 
 
+def _needs_dataset(out: Path, methods: Sequence[str], needed: Sequence[str], given: Mapping[str, str]) -> bool:
+    """Whether this call reads the dataset: a method clones from it (bc) or a prior is still to pretrain on it."""
+    to_pretrain = [name for name in needed if name not in given and not (out / "priors" / name / PRIOR_FILES[name]).is_file()]
+    return bool(to_pretrain) or any(METHOD_SPECS[m].needs_dataset for m in methods)
+
+
 def _given_priors(priors: Mapping[str, str | os.PathLike] | None) -> dict[str, str]:
-    """``{prior: resolved path}`` of the artifacts given; each must name a prior and exist."""
-    given = {k: str(Path(v).resolve()) for k, v in (priors or {}).items() if v is not None}
+    """``{prior: recorded path or shipped name}`` of the artifacts given; each must name a prior and exist."""
+    given = {k: prior_record(v) for k, v in (priors or {}).items() if v is not None}
     for name, path in given.items():
         if name not in PRIORS:
             raise HeliosError(f"unknown prior {name!r}; priors are: {', '.join(PRIORS)}")
-        if not Path(path).is_file():
-            raise HeliosError(f"the given {name} prior {path!r} does not exist")
+        if not resolve_prior(path).is_file():
+            raise HeliosError(f"the given {name} prior {path!r} does not exist (shipped priors: {shipped_names()})")
     return given
 
 

@@ -72,7 +72,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="Minari id(s) or directories for the pretraining and BC; several are used as one (their episodes "
         "concatenated) (default helios/kitchen-scripted-v2, collected if missing)",
     )
-    parser.add_argument("--out", default="bench/results/learning", help="bench folder (default bench/results/learning)")
+    parser.add_argument("--out", default=None, help="bench folder (default runs/bench, the library's DEFAULT_OUT)")
     parser.add_argument(
         "--workers",
         type=int,
@@ -195,14 +195,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from sb3_helios.benchmark import parse_method_params, parse_pretrain_params, run_learning_benchmark
+    from sb3_helios.benchmark import DEFAULT_OUT, parse_method_params, parse_pretrain_params, run_learning_benchmark
     from sb3_helios.data.minari_data import dataset_arg
     from sb3_helios.train import int_like, parse_key_values
 
     options = backend_options(args)
     priors = {"helios": args.prior_helios, "spirl": args.prior_spirl, "flat_prior": args.prior_flat}
     result = run_learning_benchmark(
-        out_dir=args.out,
+        out_dir=DEFAULT_OUT if args.out is None else args.out,
         methods=args.methods,
         seeds=args.seeds,
         n_timesteps=int_like(args.n_timesteps, "-n"),

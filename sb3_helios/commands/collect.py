@@ -49,7 +49,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed (the data is identical for any --workers)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes")
     parser.add_argument("--force", action="store_true", help="overwrite an existing dataset at --out")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar or summary table")
+    parser.add_argument(
+        "--no-progress", action="store_true",
+        help="no progress bar (off a terminal: progress lines) or summary table; the one-line summary is still printed",
+    )  # fmt: skip
     return parser
 
 

@@ -1,12 +1,19 @@
-"""``helios-sb3 evaluate``: subtasks, success rate and DPM skill usage of a trained agent."""
+"""``helios-sb3 evaluate``: subtasks, success rate and DPM skill usage of a trained agent; its pictures (video, snapshots, skill gallery)."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sb3_helios.rendering import RenderSettings
 
 #: The protocol's first evaluation seed, :data:`sb3_helios.training.evaluation.EVAL_SEED` (written out to keep
 #: this parser light; tests/test_evaluate.py checks that they agree).
 EVAL_SEED = 1_000_000
+#: sb3_helios.rendering's defaults, written out for the same reason (and checked the same way).
+FRAME_SIZE, FRAME_STRIDE, STRIP_FRAMES = 320, 2, 8
 
 EPILOG = """\
 The kind of model (HeliosSAC in skill space, FlatPriorSAC or SAC on raw actions; a BC +
@@ -14,10 +21,17 @@ fine-tune zip is a SAC zip) is read from the zip. Tasks and
 episode length default to those of the training run (<run>/<env>/args.yml), else to the
 default kitchen tasks and 280 steps. Episode i is seeded SEED + i.
 
+Pictures render headless on a CPU: without a display, MUJOCO_GL is set to an installed
+backend (EGL with Mesa's llvmpipe: apt-get install libegl1 libgl1-mesa-dri; or OSMesa:
+libosmesa6). Shadows are off unless --shadows (they cost most of a CPU frame); a 280-step
+episode at the default size and stride renders in about a minute. Without ffmpeg
+(pip install imageio-ffmpeg, the [video] extra) the video is a GIF.
+
 examples:
   helios-sb3 evaluate logs/helios/FrankaKitchen-v1_1/best_model.zip --episodes 20 --json eval.json
   helios-sb3 evaluate logs/sac/FrankaKitchen-v1_1/FrankaKitchen-v1.zip --stochastic
-  MUJOCO_GL=egl helios-sb3 evaluate model.zip --episodes 0 --video rollout.mp4
+  helios-sb3 evaluate model.zip --episodes 0 --video rollout.mp4   # + rollout_strip.png
+  helios-sb3 evaluate runs/prior/skill_model.pt --gallery skills.png
 """
 
 
@@ -32,9 +46,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("model", help="a model zip written by `helios-sb3 train` (<env>.zip, best_model.zip, a checkpoint)")
     parser.add_argument(
-        "--episodes", type=int, default=10, help="evaluation episodes (default 10; 0 with --video: video only)"
+        "model",
+        help="a model zip written by `helios-sb3 train` (<env>.zip, best_model.zip, a checkpoint); "
+        "with --gallery also a skill_model.pt or a shipped prior's name",
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=10, help="evaluation episodes (default 10; 0 with --video or --gallery: pictures only)"
     )
     parser.add_argument(
         "--seed",
@@ -52,8 +70,36 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--json", default=None, metavar="OUT.json", help="write the report as JSON (the pie chart goes beside it)"
     )
     parser.add_argument(
-        "--video", default=None, metavar="OUT.mp4", help="render one episode (needs a MuJoCo GL backend: egl / osmesa)"
+        "--video",
+        default=None,
+        metavar="OUT.mp4",
+        help="render one episode to a video (a .gif without ffmpeg) and a strip of snapshots, OUT_strip.png",
     )
+    parser.add_argument(
+        "--gallery",
+        default=None,
+        metavar="OUT.png",
+        help="a skill gallery: each DPM component's mean skill decoded from the reset state, one row each "
+        "(MODEL: a HeliosSAC zip, or a skill_model.pt / shipped prior, which needs no episodes)",
+    )
+    parser.add_argument(
+        "--frame-size", type=int, default=FRAME_SIZE, metavar="PX", help=f"square frame size (default {FRAME_SIZE})"
+    )
+    parser.add_argument(
+        "--frame-stride",
+        type=int,
+        default=FRAME_STRIDE,
+        metavar="N",
+        help=f"a frame every N env steps (default {FRAME_STRIDE}; the video plays in real time)",
+    )
+    parser.add_argument(
+        "--strip-frames",
+        type=int,
+        default=STRIP_FRAMES,
+        metavar="N",
+        help=f"snapshots in the video's strip (default {STRIP_FRAMES}; 0: none)",
+    )
+    parser.add_argument("--shadows", action="store_true", help="render the kitchen's shadows (several times slower on a CPU)")
     parser.add_argument(
         "--algo",
         default="auto",
@@ -70,53 +116,118 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from sb3_helios.common.errors import HeliosError
-    from sb3_helios.evaluate import check_video_path, evaluate_model, find_gl_backend, print_report, record_video
-    from sb3_helios.train import parse_key_values
+    from pathlib import Path
 
-    if args.num_threads > 0:
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.common.validate import (
+        check_device,
+        check_env_kwargs,
+        check_num_threads,
+        check_output_dir,
+        check_output_file,
+        check_seed,
+    )
+    from sb3_helios.evaluate import evaluate_model, find_gl_backend, is_model_zip, print_report
+    from sb3_helios.train import check_zip, parse_key_values
+
+    if check_num_threads(args.num_threads) > 0:
         import torch
 
         torch.set_num_threads(args.num_threads)
-    from pathlib import Path
-
-    from sb3_helios.common.validate import check_device, check_env_kwargs, check_output_dir, check_output_file, check_seed
-    from sb3_helios.train import check_zip
-
     env_kwargs = check_env_kwargs(parse_key_values(args.env_kwargs, "--env-kwargs"))
-    if args.episodes < 0 or (args.episodes == 0 and args.video is None):
-        raise HeliosError(f"--episodes must be >= 1 (or 0 together with --video); got {args.episodes}")
+    # A skill model (skill_model.pt, a shipped prior's name) makes a gallery only: no episodes, no video.
+    skills_only = args.gallery is not None and not is_model_zip(args.model)
+    episodes = 0 if skills_only else args.episodes
+    if episodes < 0 or (episodes == 0 and args.video is None and args.gallery is None):
+        raise HeliosError(f"--episodes must be >= 1 (or 0 together with --video or --gallery); got {args.episodes}")
     # The shared validation path, before the model loads: every input and every output place.
     check_seed(args.seed)
     args.device = check_device(args.device)
-    if Path(args.model).is_file():
+    if Path(args.model).is_file() and not skills_only:
         check_zip(args.model)
+        _check_env_fit(args.model, args.tasks, env_kwargs)
     if args.json is not None:
         check_output_file(args.json, "--json")
-    elif args.episodes > 0 and not args.no_plot and Path(args.model).is_file():
+    elif episodes > 0 and not args.no_plot and Path(args.model).is_file():
         check_output_dir(
             Path(args.model).parent, "the model's folder (where the skill-usage chart goes; or pass --json or --no-plot)"
         )
-    if args.video is not None:
-        check_output_file(args.video, "--video")
+    settings = _check_pictures(args, skills_only)
     # Check the video writer and find a GL backend before the episodes: no evaluation time is
-    # lost when the video cannot be made.
+    # lost when the pictures cannot be made.
     backend = None
-    if args.video is not None:
-        check_video_path(args.video)
-        print("video: looking for a MuJoCo GL backend (egl, osmesa, ...) in a child process", flush=True)
+    if args.video is not None or args.gallery is not None:
+        print("pictures: looking for a MuJoCo GL backend (egl, osmesa) in a child process", flush=True)
         backend = find_gl_backend()
     common = dict(seed=args.seed, tasks=args.tasks, deterministic=args.deterministic, algo=args.algo,
                   device=args.device, env_kwargs=env_kwargs)  # fmt: skip
-    if args.episodes > 0:
-        print(f"evaluating {args.model}: {args.episodes} episode(s) ...", flush=True)
-        report = evaluate_model(args.model, episodes=args.episodes, json_path=args.json, plot=not args.no_plot, **common)
+    if episodes > 0:
+        print(f"evaluating {args.model}: {episodes} episode(s) ...", flush=True)
+        report = evaluate_model(args.model, episodes=episodes, json_path=args.json, plot=not args.no_plot, **common)
         print_report(report)
         if args.json:
             print(f"report: {args.json}")
     if args.video is not None:
-        print(f"video: rendering one episode with MUJOCO_GL={backend} (every env step is a frame; minutes on a CPU) ...",
-              flush=True)  # fmt: skip
-        path = record_video(args.model, args.video, backend=backend, **common)
-        print(f"video: {path}")
+        _video(args, backend, settings, common)
+    if args.gallery is not None:
+        _gallery(args, backend, settings, env_kwargs)
     return 0
+
+
+def _check_pictures(args: argparse.Namespace, skills_only: bool) -> RenderSettings:
+    """The picture flags and places, checked before any work: the render settings, the output files, a skill model's file."""
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.common.validate import check_output_file
+    from sb3_helios.evaluate import check_skill_zip, load_skill_model
+    from sb3_helios.rendering import RenderSettings, video_output_path
+
+    if skills_only and args.video is not None:
+        raise HeliosError("--video needs a model zip; a skill model makes a --gallery only")
+    settings = RenderSettings(size=args.frame_size, stride=args.frame_stride, shadows=args.shadows)
+    if args.strip_frames < 0:
+        raise HeliosError(f"--strip-frames must be >= 0; got {args.strip_frames}")
+    if args.video is not None:
+        check_output_file(video_output_path(args.video), "--video")
+    if args.gallery is not None:
+        check_output_file(args.gallery, "--gallery")
+    if skills_only:
+        load_skill_model(args.model, device=args.device)  # a missing or damaged skill model: refused before rendering
+    elif args.gallery is not None and Path(args.model).is_file():
+        check_skill_zip(args.model)
+    return settings
+
+
+def _video(args: argparse.Namespace, backend: str, settings: RenderSettings, common: dict) -> None:
+    """Render the episode's video and snapshot strip, saying where they went and how long it took."""
+    from sb3_helios.evaluate import record_video
+    from sb3_helios.rendering import video_output_path
+
+    path = video_output_path(args.video)
+    if path != Path(args.video):
+        print(f"video: ffmpeg is unavailable (pip install imageio-ffmpeg): writing {path} instead", flush=True)
+    print(f"video: rendering one episode with MUJOCO_GL={backend}, {args.frame_size} px, a frame every "
+          f"{args.frame_stride} env step(s) ...", flush=True)  # fmt: skip
+    video = record_video(args.model, path, backend=backend, settings=settings, strip_frames=args.strip_frames, **common)
+    print(f"video: {video.video} ({len(video.steps)} frames, {video.seconds:.0f} s)")
+    if video.strip is not None:
+        print(f"snapshots: {video.strip}")
+
+
+def _gallery(args: argparse.Namespace, backend: str, settings: RenderSettings, env_kwargs: dict) -> None:
+    """Render the skill gallery, saying where it went."""
+    from sb3_helios.evaluate import record_skill_gallery
+
+    print(f"gallery: decoding each DPM component's mean skill with MUJOCO_GL={backend} ...", flush=True)
+    path, rows = record_skill_gallery(args.model, args.gallery, seed=args.seed, algo=args.algo, device=args.device,
+                                      env_kwargs=env_kwargs, backend=backend, settings=settings)  # fmt: skip
+    print(f"gallery: {path} ({len(rows)} row(s), one per component)")
+
+
+def _check_env_fit(model: str, tasks: list[str] | None, env_kwargs: dict[str, object]) -> None:
+    """Refuse a zip of another env (an SB3 zip trained on Pendulum, say) before it loads: no traceback from its first step."""
+    from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+    from sb3_helios.train import default_env_kwargs, kitchen_dims
+    from sb3_helios.training.zips import check_zip_spaces
+
+    obs_dim, action_dim = kitchen_dims(default_env_kwargs(tasks, env_kwargs))
+    check_zip_spaces(model, (obs_dim,), (action_dim,), KITCHEN_ENV_ID)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 #: The packaged pretraining config the CLI uses without --config: the HELIOS one, made for the
@@ -62,10 +63,14 @@ def run(args: argparse.Namespace) -> int:
     kind = config_kind(args.config)
     if kind == "flat_action_prior" and args.resume:
         raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")
-    from sb3_helios.common.validate import check_output_dir, check_seed
+    from sb3_helios.common.validate import check_datasets, check_device, check_num_threads, check_output_dir, check_seed
 
     check_output_dir(args.out, "--out")
     check_seed(args.seed)
+    check_device(args.device, allow_auto=False)
+    check_num_threads(args.threads, "--threads", torch_default=None)
+    _check_resumable(args)
+    from sb3_helios.data.collect import DEFAULT_DATASET_ID
     from sb3_helios.data.minari_data import dataset_arg
 
     dataset = dataset_arg(args.dataset)
@@ -81,21 +86,26 @@ def run(args: argparse.Namespace) -> int:
     else:
         from sb3_helios.data.collect import ensure_named_default
 
+        check_datasets(dataset, collected=(DEFAULT_DATASET_ID,))  # every other one is there before any is collected
         ensure_named_default(dataset)  # named (alone or in a list) but missing: collected once, as without --dataset
-    if kind == "flat_action_prior":
-        return _run_flat_prior(args, dataset)
-    model = pretrain(
-        dataset,
-        args.out,
-        config=args.config,
-        epochs=args.epochs,
-        seed=args.seed,
-        device=args.device,
-        resume=args.resume,
-        force=args.force,
-        progress=not args.no_progress,
-        threads=args.threads,
-    )
+    try:
+        if kind == "flat_action_prior":
+            return _run_flat_prior(args, dataset)
+        model = pretrain(
+            dataset,
+            args.out,
+            config=args.config,
+            epochs=args.epochs,
+            seed=args.seed,
+            device=args.device,
+            resume=args.resume,
+            force=args.force,
+            progress=not args.no_progress,
+            threads=args.threads,
+        )
+    except KeyboardInterrupt:
+        print(_interrupted_note(args.out, kind), file=sys.stderr)
+        raise
     print(
         f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} "
         f"(metrics.csv, plots/ beside it)"
@@ -114,13 +124,10 @@ def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise HeliosError(f"output path {str(out)!r} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
-    from sb3_helios.common.validate import check_device, dataset_read_errors
-    from sb3_helios.data.minari_data import load_episodes
+    from sb3_helios.common.validate import check_device
 
     device = check_device(args.device, allow_auto=False)
-    with dataset_read_errors(dataset):  # read once up front: a truncated file is one line, not a traceback
-        load_episodes(dataset)
+    # No folder made up front: the data is read and checked (a damaged file is one line) before the prior is written.
     prior = pretrain_flat_prior(
         dataset, out / PRIOR_NAME, config=args.config, epochs=args.epochs, seed=0 if args.seed is None else args.seed,
         device=device, force=args.force, threads=args.threads,
@@ -131,3 +138,31 @@ def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
         f"written to {out / PRIOR_NAME}"
     )
     return 0
+
+
+def _check_resumable(args: argparse.Namespace) -> None:
+    """``--resume`` needs the run's checkpoint: refused before any dataset is looked for or collected (minutes)."""
+    from pathlib import Path
+
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.skills.pretrain import CHECKPOINT_NAME
+
+    checkpoint = Path(args.out) / CHECKPOINT_NAME
+    if args.resume and not checkpoint.is_file():
+        raise HeliosError(f"nothing to resume: {str(checkpoint)!r} does not exist; run without --resume")
+
+
+def _interrupted_note(out: str, kind: str) -> str:
+    """What an interrupted pretraining left in ``out`` and the call that goes on from it (the line before ``interrupted``)."""
+    import shlex
+    from pathlib import Path
+
+    from sb3_helios.skills.pretrain import CHECKPOINT_NAME, CONFIG_NAME
+
+    if kind == "flat_action_prior":
+        return "Interrupted: the flat action prior is fit in one go (no checkpoint); run the same call again to fit it"
+    if (Path(out) / CHECKPOINT_NAME).is_file():
+        return (f"Interrupted: the finished epochs are saved in {str(Path(out) / CHECKPOINT_NAME)!r}; continue with "
+                f"`helios-sb3 pretrain --out {shlex.quote(str(out))} --resume` (--resume with the same --out)")  # fmt: skip
+    again = " with --force" if (Path(out) / CONFIG_NAME).is_file() else ""
+    return f"Interrupted before the first epoch ended: nothing to resume; run the same call again{again} to start over"

@@ -121,15 +121,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "policy's actions (default) or with a new run's warm-up actions (the prior for the skill methods)",
     )  # fmt: skip
     parser.add_argument("--log-interval", type=int, default=-1, help="episodes between log dumps (default: SB3's)")
-    parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training logs (default 1)")
+    parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training logs (default 1), 2: debug")
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
+    from sb3_helios.common.validate import check_num_threads
     from sb3_helios.data.minari_data import dataset_arg
     from sb3_helios.train import int_like, parse_key_values, train
 
-    if args.num_threads > 0:
+    if check_num_threads(args.num_threads) > 0:
         import torch
 
         torch.set_num_threads(args.num_threads)

@@ -1,4 +1,4 @@
-"""Shared helpers: errors, atomic file writes, seeding, input validation."""
+"""Shared helpers: errors, atomic file writes, seeding, input validation, the headless GL backend."""
 
 
 def _quiet_farama_notifications() -> None:
@@ -17,3 +17,13 @@ def _quiet_farama_notifications() -> None:
 
 
 _quiet_farama_notifications()
+
+
+def _select_headless_gl() -> None:
+    """Where no display exists and MUJOCO_GL is unset, set it to an installed headless backend (before MuJoCo is imported)."""
+    from sb3_helios.common.gl import select_gl_backend
+
+    select_gl_backend()
+
+
+_select_headless_gl()

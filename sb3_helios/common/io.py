@@ -1,14 +1,17 @@
-"""Artifact files: atomic writes (an artifact is either complete on disk or not there at all) and checked loads."""
+"""Artifact files: atomic writes (an artifact is either complete on disk or not there at all), checked loads, writer locks."""
 
 from __future__ import annotations
 
 import contextlib
 import csv
 import io
+import json
 import os
 import pickle
 import re
 import secrets
+import socket
+import sys
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -18,6 +21,11 @@ import numpy as np
 import torch
 
 from sb3_helios.common.errors import HeliosError
+
+try:
+    import fcntl
+except ImportError:  # (Windows) the recorded pid tells a live holder
+    fcntl = None  # type: ignore[assignment]
 
 
 @contextlib.contextmanager
@@ -89,6 +97,138 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+#: The first bytes of a zip archive (SB3 model zips and ``torch.save`` files are zip archives).
+ZIP_MAGIC = b"PK\x03\x04"
+
+
+def is_zip_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` starts as a zip archive does: a damaged zip still does, a file of another kind does not."""
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(4) == ZIP_MAGIC
+    except OSError:
+        return False
+
+
+def zip_crc_problem(path: str | os.PathLike) -> str | None:
+    """Why the zip archive ``path`` is damaged (truncated, unreadable, a member failing its CRC check); None if intact.
+
+    A content check: every member is read and checked against its CRC, so a zip with a few bytes
+    overwritten is caught as well as a truncated one (neither ``torch.load`` nor SB3 checks the CRCs).
+    """
+    import zlib
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, ValueError, RuntimeError, NotImplementedError) as exc:
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'unreadable'}"
+    return None if bad is None else f"member {bad!r} fails its CRC check"
+
+
+def check_torch_file(path: str | os.PathLike, what: str, fix: str) -> None:
+    """Refuse a damaged ``torch.save`` file (:func:`zip_crc_problem`) with a one-line error before it is loaded.
+
+    A file that is no zip at all (an older torch format, a file of another kind) is left to
+    ``torch.load`` and the caller's own message for it.
+    """
+    if is_zip_file(path):
+        problem = zip_crc_problem(path)
+        if problem is not None:
+            raise HeliosError(f"{what} {str(path)!r} is damaged ({problem}); {fix}")
+
+
+#: The lock file of a folder's one writer (:func:`writer_lock`): a run folder's (``train``), a bench folder's (``bench``).
+LOCK_NAME = "writer.lock"
+
+
+def _lock_owner(fd: int) -> tuple[int, str] | None:
+    """The (pid, host) a lock file records; None if it records none (new, or cut short)."""
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        record = json.loads(os.read(fd, 4096).decode())
+        return int(record["pid"]), str(record["host"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def _held_error(path: Path, what: str, owner: tuple[int, str] | None, hint: str = "") -> HeliosError:
+    who = "an unknown process" if owner is None else f"pid {owner[0]} on {owner[1]}"
+    return HeliosError(f"{what} {str(path.parent)!r} is being written by {who} (lock {path.name}); wait for it to end "
+                       f"or stop it{hint}")  # fmt: skip
+
+
+def _flock(fd: int) -> bool:
+    """Lock ``fd`` without waiting: True, False where there is no ``flock`` (platform, file system); BlockingIOError if held."""
+    if fcntl is None:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise
+    except OSError:
+        return False
+    return True
+
+
+def _acquire_lock(path: Path, what: str) -> int:
+    """Open and lock ``path`` for this process; returns its descriptor. HeliosError if a live process holds it.
+
+    ``flock`` tells a live holder (the kernel releases a dead one's); without it, a recorded pid
+    on this host that is still running (or any on another host) does.
+    """
+    me = (os.getpid(), socket.gethostname())
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            flocked = _flock(fd)
+        except BlockingIOError:
+            owner = _lock_owner(fd)
+            os.close(fd)
+            raise _held_error(path, what, owner) from None
+        try:
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)  # locked a file its holder removed on release: lock the new one
+    owner = _lock_owner(fd)
+    if owner is not None and owner != me:
+        if not flocked and (owner[1] != me[1] or _pid_alive(owner[0])):
+            os.close(fd)
+            raise _held_error(path, what, owner, " (delete the lock file if that process is gone)")
+        print(f"warning: {what} {str(path.parent)!r} was locked by pid {owner[0]} on {owner[1]}, which ended without "
+              "releasing it; taking the lock over", file=sys.stderr)  # fmt: skip
+    os.ftruncate(fd, 0)
+    os.lseek(fd, 0, os.SEEK_SET)
+    os.write(fd, json.dumps({"pid": me[0], "host": me[1]}).encode())
+    return fd
+
+
+@contextlib.contextmanager
+def writer_lock(folder: str | os.PathLike, what: str) -> Iterator[Path]:
+    """Hold ``folder``'s :data:`LOCK_NAME` (owner pid and host) inside the block: one writer per folder.
+
+    A second writer gets a HeliosError naming the owner; the lock of a process that died without
+    releasing it (``kill -9``) is taken over with a one-line warning. Released (the file removed)
+    when the block ends, also on an error or Ctrl-C.
+
+    :param what: the folder's name in messages (``"run folder"``, ``"bench folder"``).
+    """
+    path = Path(folder) / LOCK_NAME
+    fd = _acquire_lock(path, what)
+    try:
+        yield path
+    finally:
+        try:
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                path.unlink()  # while still locked: no one else can hold this file
+        except FileNotFoundError:
+            pass  # (the folder was removed: a new run that never started)
+        finally:
+            os.close(fd)
+
+
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` through a temporary file and a rename."""
     with atomic_path(path) as tmp:
@@ -137,6 +277,7 @@ def load_artifact(
     missing_hint: str,
     title: str | None = None,
     foreign_hints: Mapping[str, str] | None = None,
+    damaged_hint: str = "write it again (a damaged artifact cannot be repaired)",
 ) -> dict[str, Any]:
     """The payload dict of a ``torch.save``d artifact, after checking it exists, reads, has ``fmt`` and ``version``.
 
@@ -146,10 +287,12 @@ def load_artifact(
     :param missing_hint: the fix named when the file does not exist (e.g. which file to pass).
     :param title: its name in the wrong-header message (default ``what``).
     :param foreign_hints: for other artifacts' headers, a hint appended to the wrong-header message.
+    :param damaged_hint: the fix named when the file's content is damaged (:func:`check_torch_file`).
     """
     path = Path(path)
     if not path.is_file():
         raise HeliosError(f"{what} {str(path)!r} does not exist; {missing_hint}")
+    check_torch_file(path, what, damaged_hint)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:

@@ -13,7 +13,7 @@ import numbers
 import os
 import re
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +184,27 @@ def check_frequency(value: Any, name: str) -> int:
     return int(value)
 
 
+def check_num_threads(value: Any, name: str = "--num-threads", torch_default: Any = -1) -> Any:
+    """Torch CPU threads: a whole number >= 1, or ``torch_default`` (torch's own count); 0 or -5 never mean a count."""
+    if value == torch_default and not isinstance(value, bool):
+        return value
+    if not (_is_int(value) and value >= 1):
+        keep = f"{torch_default} keeps torch's default" if torch_default is not None else "leave it out for torch's default"
+        raise HeliosError(f"{name} must be a whole number of threads >= 1 ({keep}); got {value!r}")
+    return int(value)
+
+
+#: Stable-Baselines3's verbosity levels: 0 quiet, 1 info, 2 debug.
+VERBOSE_LEVELS = (0, 1, 2)
+
+
+def check_verbose(value: Any, name: str = "--verbose") -> int:
+    """A verbosity level SB3 knows (0, 1 or 2): another value would pass silently as one of them."""
+    if not (_is_int(value) and value in VERBOSE_LEVELS):
+        raise HeliosError(f"{name} must be 0 (quiet), 1 (info) or 2 (debug); got {value!r}")
+    return int(value)
+
+
 # --------------------------------------------------------------------------- output paths
 def check_output_dir(path: str | os.PathLike, name: str = "--out") -> Path:
     """A directory this process can create or write into; nothing is created.
@@ -227,6 +248,23 @@ def dataset_name(dataset: Any) -> str:
     if isinstance(dataset, (list, tuple)):
         return " + ".join(dataset_name(d) for d in dataset)
     return repr(str(getattr(dataset, "spec", None) and dataset.spec.dataset_id or dataset))
+
+
+def check_datasets(dataset: Any, collected: Sequence[str] = (), name: str = "--dataset") -> None:
+    """Each dataset named (one, or every one of a list) is there and opens: a missing one is refused up front, not in a run.
+
+    :param collected: Minari ids that are made when missing (the default dataset): not looked for.
+    """
+    from sb3_helios.data.minari_data import _resolve_minari_dataset, is_several
+
+    members = list(dataset) if is_several(dataset) else [dataset]
+    for member in members:
+        if isinstance(member, (str, os.PathLike)) and os.fspath(member) in collected:
+            continue
+        try:
+            _resolve_minari_dataset(member)
+        except HeliosError as exc:
+            raise HeliosError(f"{name} {dataset_name(dataset)}: {exc}" if len(members) > 1 else str(exc)) from None
 
 
 @contextlib.contextmanager

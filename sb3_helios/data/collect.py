@@ -13,7 +13,8 @@ Output layout. ``out`` is either
   ``-vN`` suffix): a directory holding ``data/`` that loads with
   ``minari.MinariDataset(Path(out) / "data")`` (or :func:`load_collected`).
 
-Either way ``collect_summary.json`` lies beside ``data/``. Each episode stores its reset seed
+Either way ``collect_summary.json`` and ``checksums.sha256`` (the sha256 of the files in
+``data/``, verified by every load) lie beside ``data/``. Each episode stores its reset seed
 (Minari's episode ``seed``) so that ``env.reset(seed=seed)`` and the stored actions replay it
 exactly; per-episode metadata (``tasks_attempted``, ``tasks_completed``, JSON lists) is in the
 episode attributes (``dataset.storage.get_episode_metadata``), and per-step infos hold the
@@ -36,6 +37,7 @@ import multiprocessing as mp
 import os
 import re
 import shutil
+import sys
 import time
 import uuid
 from collections.abc import Iterator, Sequence
@@ -47,11 +49,12 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import die_with_parent, temporary_env
+from sb3_helios.common.io import _pid_alive, die_with_parent, temporary_env
+from sb3_helios.common.validate import check_output_dir
 from sb3_helios.data.d4rl_plans import MIXED_PLANS
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill, task_done
-from sb3_helios.data.minari_data import is_several
+from sb3_helios.data.minari_data import is_several, write_checksums
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
 DEFAULT_DATASET_ID = "helios/kitchen-scripted-v2"
@@ -527,7 +530,8 @@ def collect_dataset(
     :param out: a Minari id (under ``MINARI_DATASETS_PATH``) or a directory path.
     :param workers: processes generating episodes (the data is identical for any count).
     :param force: replace an existing dataset at ``out``.
-    :param progress: show a rich progress bar and the summary table.
+    :param progress: show a rich progress bar (off a terminal: a line every ~10 % of the episodes) and the
+        summary table; the one-line summary is printed either way.
     :param episode_steps: episode length (default: the profile's).
     :param config: overrides ``profile``, ``tasks`` and ``episode_steps`` when given.
     :param profile: play profile in :data:`PLAY_PROFILES` (default: ``out``'s version, see
@@ -543,6 +547,7 @@ def collect_dataset(
         config = play_config(profile, tasks=tasks, episode_steps=episode_steps)
     config = check_config(config)
     dataset_id, final, is_id = resolve_output(out)
+    check_output_dir(final, "--out")  # a file in the way or an unwritable place: one line, before any work
     if final.exists():
         if dataset_exists(final):
             if not force:
@@ -554,7 +559,9 @@ def collect_dataset(
 
     env = make_play_env(config.tasks, config.episode_steps)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp_root = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
+    remove_stale_tmp(final)
+    # The owner's pid in the name: a later collection to the same place removes it once that process is gone.
+    tmp_root = final.parent / f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     stats = _Stats(played_tasks(config))
     start = time.perf_counter()
     try:
@@ -599,6 +606,7 @@ def collect_dataset(
             },
         )
         (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
+        write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
         _install(tmp_dataset, final)
     finally:
         env.close()
@@ -607,7 +615,28 @@ def collect_dataset(
         _ensure_namespace(dataset_id)
     if progress:
         print_summary(summary)
+    else:  # the summary's last line, without the table: a log still says what was made
+        print(summary_line(summary), flush=True)
     return summary
+
+
+def remove_stale_tmp(final: Path) -> list[Path]:
+    """Remove the temporary folders beside ``final`` of collections whose process is gone (killed, crashed); returns them.
+
+    A collection builds its dataset in ``.<name>.tmp-<pid>-<hex>`` and removes it itself, unless it
+    is killed outright; a folder whose process still runs is another collection at work and is kept.
+    """
+    pattern = re.compile(rf"^\.{re.escape(final.name)}\.tmp-(?P<pid>\d+)-[0-9a-f]{{8}}$")
+    removed = []
+    for child in sorted(final.parent.iterdir()) if final.parent.is_dir() else ():
+        match = pattern.match(child.name)
+        if match is None or not child.is_dir() or int(match["pid"]) == os.getpid() or _pid_alive(int(match["pid"])):
+            continue
+        shutil.rmtree(child, ignore_errors=True)
+        removed.append(child)
+        print(f"warning: removed {child}, left by a collection (process {match['pid']}) that did not finish",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return removed
 
 
 def played_tasks(config: PlayConfig) -> list[str]:
@@ -632,9 +661,11 @@ def _description(config: PlayConfig) -> str:
 
 
 def _progress(enabled: bool, total: int):
-    """A rich progress bar (or a null context)."""
+    """A rich progress bar on a terminal, plain progress lines elsewhere (a log file, a pipe), or a null context."""
     if not enabled:
         return contextlib.nullcontext(None)
+    if not sys.stdout.isatty():
+        return _PlainProgress(total)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(
@@ -644,6 +675,31 @@ def _progress(enabled: bool, total: int):
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
+
+
+class _PlainProgress:
+    """The progress bar's calls as a flushed line every ~10 % of the episodes: rich draws a bar off a terminal only at its end."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.every = int(total), 0, max(1, -(-int(total) // 10))
+        self.start = time.perf_counter()
+
+    def __enter__(self) -> _PlainProgress:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+    def add_task(self, description: str, total: int) -> int:
+        """The one task's id (the bar's interface; the total is the one given at construction)."""
+        return 0
+
+    def update(self, task_id: int, advance: int = 1, description: str = "collecting") -> None:
+        """Count ``advance`` more episodes; print a line at each tenth of the total and at the end."""
+        self.done += advance
+        if self.done % self.every == 0 or self.done == self.total:
+            elapsed = time.perf_counter() - self.start
+            print(f"{description}: {self.done}/{self.total} episodes, {elapsed:.0f} s", flush=True)
 
 
 def _install(tmp_dataset: Path, final: Path) -> None:
@@ -681,10 +737,16 @@ def print_summary(summary: dict[str, Any]) -> None:
         table.add_row(task, str(row["attempts"]), str(row["successes"]), rate, steps)
     console = Console()
     console.print(table)
-    console.print(
-        f"failed attempts: {summary['failures']}  |  episodes by #tasks completed: "
-        f"{summary['episodes_by_tasks_completed']}  |  wall {summary['wall_time_s']:.1f} s "
-        f"({summary['steps_per_s']:.0f} steps/s, {summary['workers']} worker(s))  |  {summary['path']}"
+    print(summary_line(summary), flush=True)  # one line, not wrapped to the console's width
+
+
+def summary_line(summary: dict[str, Any]) -> str:
+    """The collection in one line: episodes, steps, failed attempts, tasks completed, wall time, where it went."""
+    return (
+        f"{summary['dataset_id']}: {summary['episodes']} episodes, {summary['steps']} steps  |  failed attempts: "
+        f"{summary['failures']}  |  episodes by #tasks completed: {summary['episodes_by_tasks_completed']}  |  wall "
+        f"{summary['wall_time_s']:.1f} s ({summary['steps_per_s']:.0f} steps/s, {summary['workers']} worker(s))  |  "
+        f"{summary['path']}"
     )
 
 

@@ -8,10 +8,16 @@ uniformly, then a start uniformly) from a seeded ``torch.Generator``.
 Wherever a dataset is accepted, a list of datasets is too: their episodes are concatenated
 (for example play data plus a few demonstrations of new tasks). ``minari.combine_datasets``
 cannot do this for kitchen data, since it refuses datasets whose env specs (task lists) differ.
+
+What is loaded is checked: a dataset written by ``helios-sb3 collect`` carries the sha256 of its
+files (:data:`CHECKSUM_NAME` beside ``data/``), verified on every load; any dataset's episodes
+must be finite, of its spaces' sizes, of sane magnitude and inside its action space
+(:func:`check_episode`), and a file that cannot be read is a one-line error, not a traceback.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import warnings
 from collections.abc import Sequence
@@ -77,6 +83,109 @@ class Episodes:
         """Per-dimension mean and std of all stored states (float32)."""
         obs = np.concatenate(self.observations, axis=0).astype(np.float64)
         return obs.mean(axis=0).astype(np.float32), obs.std(axis=0).astype(np.float32)
+
+
+#: Beside a collected dataset's ``data/``: the sha256 of each file in it at collect time, in
+#: ``sha256sum`` format (``sha256sum -c checksums.sha256`` in the dataset directory checks it too).
+CHECKSUM_NAME = "checksums.sha256"
+#: Observations or actions larger than this in magnitude are damage (a flipped exponent), not data.
+MAX_MAGNITUDE = 1e6
+#: How far (a fraction of the bounds' width, at least 1) an action may lie outside its space's bounds.
+ACTION_SLACK = 1e-3
+_DAMAGED_FIX = "the file is damaged or not this dataset's: recreate it (`helios-sb3 collect --force`) or download it again"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 hex digest of a file, read in 1 MiB blocks (a ~100 MB dataset takes ~0.3 s)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_checksums(dataset_dir: str | os.PathLike) -> Path:
+    """Record the sha256 of every file under ``dataset_dir/data`` beside it, so that a load can tell a damaged copy."""
+    root = Path(dataset_dir)
+    files = sorted(path for path in (root / "data").rglob("*") if path.is_file())
+    record = root / CHECKSUM_NAME
+    record.write_text("".join(f"{file_sha256(path)}  {path.relative_to(root).as_posix()}\n" for path in files))
+    return record
+
+
+def verify_checksums(data_path: str | os.PathLike, dataset_id: str) -> None:
+    """Refuse a dataset whose files differ from the sha256 recorded at collect time; one without a record loads as before."""
+    root = Path(data_path).parent
+    record = root / CHECKSUM_NAME
+    if not record.is_file():
+        return
+    fix = f"recreate the dataset (`helios-sb3 collect --force`), or delete {str(record)!r} if it was changed on purpose"
+    for line in record.read_text().splitlines():
+        digest, _, name = line.partition("  ")
+        if len(digest) != 64 or not name:
+            raise HeliosError(f"dataset {dataset_id!r}: {str(record)!r} is not a sha256sum record ({line[:40]!r}); {fix}")
+        path = root / name
+        if not path.is_file():
+            raise HeliosError(f"dataset {dataset_id!r}: {str(path)!r}, listed in {CHECKSUM_NAME}, is missing; {fix}")
+        if file_sha256(path) != digest:
+            raise HeliosError(
+                f"dataset {dataset_id!r}: {str(path)!r} does not match the sha256 recorded when it was collected "
+                f"(damaged or changed since); {fix}"
+            )
+
+
+def _box_size(space: Any, key: str | None = None) -> tuple[int | None, np.ndarray | None, np.ndarray | None]:
+    """(size, flat low, flat high) of a Box space (``space[key]`` of a Dict space); Nones where it is none."""
+    import gymnasium as gym
+
+    if key is not None and isinstance(space, gym.spaces.Dict):
+        space = space.spaces.get(key)
+    if not isinstance(space, gym.spaces.Box):
+        return None, None, None
+    return int(np.prod(space.shape)), space.low.astype(np.float64).reshape(-1), space.high.astype(np.float64).reshape(-1)
+
+
+def _check_sizes(obs: np.ndarray, act: np.ndarray, ds: Any, obs_key: str | None, dataset_id: str, eid: int) -> None:
+    """An episode's observation and action widths must be its dataset's spaces' sizes (a damaged file can differ)."""
+    obs_size, _, _ = _box_size(getattr(ds, "observation_space", None), obs_key)
+    act_size, _, _ = _box_size(getattr(ds, "action_space", None))
+    for what, size, array in (("observations", obs_size, obs), ("actions", act_size, act)):
+        if size is not None and array.shape[1] != size:
+            raise HeliosError(
+                f"episode {eid} of {dataset_id!r} has {array.shape[1]}-D {what} but its space has {size}; {_DAMAGED_FIX}"
+            )
+
+
+def check_episode(obs: np.ndarray, act: np.ndarray, action_space: Any, dataset_id: str, eid: int) -> None:
+    """Refuse an episode that cannot be real data (NaN/inf, values of absurd magnitude); warn of actions outside their space.
+
+    A few overwritten bytes of a file without a checksum show up here (an observation of 2.5e29).
+    Actions beyond their space's bounds (by more than :data:`ACTION_SLACK` of their width, rounding)
+    get a warning, not a refusal: replayed teleoperation data may hold them, and the env clips.
+    """
+    for what, array in (("observations", obs), ("actions", act)):
+        if not np.isfinite(array).all():
+            raise HeliosError(f"episode {eid} of {dataset_id!r} has NaN/inf {what}; clean or regenerate the dataset")
+        peak = float(np.abs(array).max()) if array.size else 0.0
+        if peak > MAX_MAGNITUDE:
+            step = int(np.argmax(np.abs(array).max(axis=1)))
+            raise HeliosError(
+                f"episode {eid} of {dataset_id!r} has {what} of {peak:.3g} in magnitude at step {step} "
+                f"(more than {MAX_MAGNITUDE:.0e}); {_DAMAGED_FIX}"
+            )
+    _, low, high = _box_size(action_space)
+    if low is None or high is None or act.shape[1] != len(low):
+        return
+    width = np.where(np.isfinite(high - low), np.maximum(high - low, 1.0), 1.0)
+    excess = np.maximum(low - act, act - high) - ACTION_SLACK * width
+    if (excess > 0).any():
+        step, dim = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        warnings.warn(
+            f"episode {eid} of {dataset_id!r} has action {act[step, dim]:.4g} at step {step} (dimension {dim}) outside "
+            f"its action space's [{low[dim]:g}, {high[dim]:g}] ({int((excess > 0).sum())} value(s)); the env clips them, "
+            "but a damaged file can look like this too",
+            stacklevel=2,
+        )
 
 
 def _resolve_minari_dataset(dataset: Any) -> Any:
@@ -195,37 +304,27 @@ def load_episodes(
 
     :param dataset: a Minari id (under ``MINARI_DATASETS_PATH``), a dataset directory
         (``<dir>`` or ``<dir>/data``), an open ``minari.MinariDataset``, or a list of these
-        (their episodes concatenated in order; observation and action sizes must agree).
+        (their episodes concatenated in order; observation and action sizes must agree); or
+        :class:`Episodes` loaded before (only their sizes are checked again).
     :param obs_key: the entry of dict observations to use; flat Box observations are used as is.
     :param min_length: episodes with fewer actions are skipped with a warning (use L).
     :param obs_dim: if given, the observation size the config expects.
     :param action_dim: if given, the action size the config expects.
     """
+    if isinstance(dataset, Episodes):
+        return _check_dims(dataset, obs_dim, action_dim)
     if is_several(dataset):
         if not dataset:
             raise HeliosError("an empty list of datasets; pass at least one Minari id or dataset directory")
         parts = [load_episodes(d, obs_key, min_length, obs_dim, action_dim) for d in dataset]
         return parts[0] if len(parts) == 1 else _concatenate(parts)
-    ds = _resolve_minari_dataset(dataset)
-    dataset_id = str(getattr(ds.spec, "dataset_id", None) or dataset)
-    observations, actions, ids, skipped = [], [], [], []
-    for episode in ds.iterate_episodes():
-        eid = int(episode.id)
-        obs = _flat_array(episode.observations, obs_key, "observations", eid)
-        act = _flat_array(episode.actions, None, "actions", eid)
-        if len(obs) != len(act) + 1:
-            raise HeliosError(
-                f"episode {eid} of {dataset_id!r} has {len(obs)} observations for {len(act)} actions (expected one more)"
-            )
-        if not (np.isfinite(obs).all() and np.isfinite(act).all()):
-            bad = "observations" if not np.isfinite(obs).all() else "actions"
-            raise HeliosError(f"episode {eid} of {dataset_id!r} has NaN/inf {bad}; clean or regenerate the dataset")
-        if len(act) < min_length:
-            skipped.append(eid)
-            continue
-        observations.append(obs)
-        actions.append(act)
-        ids.append(eid)
+    from sb3_helios.common.validate import dataset_read_errors
+
+    with dataset_read_errors(dataset):  # a truncated or damaged HDF5 file: one line naming it, not a traceback
+        ds = _resolve_minari_dataset(dataset)
+        dataset_id = str(getattr(ds.spec, "dataset_id", None) or dataset)
+        verify_checksums(ds.storage.data_path, dataset_id)
+        observations, actions, ids, skipped = _read_episodes(ds, dataset_id, obs_key, min_length)
     if skipped:
         warnings.warn(
             f"skipped {len(skipped)} episode(s) of {dataset_id!r} shorter than {min_length} steps: {skipped[:10]}"
@@ -237,19 +336,50 @@ def load_episodes(
             f"no episode of {dataset_id!r} has the {min_length} steps a skill window needs"
             f" ({len(skipped)} too short); use longer episodes or a smaller horizon"
         )
-    episodes = Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped})
+    episodes = _check_dims(
+        Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped}), obs_dim, action_dim
+    )
+    if any(o.shape[1] != episodes.obs_dim for o in observations) or any(a.shape[1] != episodes.action_dim for a in actions):
+        raise HeliosError(f"episodes of {dataset_id!r} have differing observation or action sizes")
+    return episodes
+
+
+def _read_episodes(
+    ds: Any, dataset_id: str, obs_key: str, min_length: int
+) -> tuple[list[np.ndarray], list[np.ndarray], list[int], list[int]]:
+    """(observations, actions, ids, skipped ids) of an open dataset's episodes, each checked as it is read."""
+    observations, actions, ids, skipped = [], [], [], []
+    for episode in ds.iterate_episodes():
+        eid = int(episode.id)
+        obs = _flat_array(episode.observations, obs_key, "observations", eid)
+        act = _flat_array(episode.actions, None, "actions", eid)
+        if len(obs) != len(act) + 1:
+            raise HeliosError(
+                f"episode {eid} of {dataset_id!r} has {len(obs)} observations for {len(act)} actions (expected one more)"
+            )
+        _check_sizes(obs, act, ds, obs_key, dataset_id, eid)
+        check_episode(obs, act, getattr(ds, "action_space", None), dataset_id, eid)
+        if len(act) < min_length:
+            skipped.append(eid)
+            continue
+        observations.append(obs)
+        actions.append(act)
+        ids.append(eid)
+    return observations, actions, ids, skipped
+
+
+def _check_dims(episodes: Episodes, obs_dim: int | None, action_dim: int | None) -> Episodes:
+    """``episodes`` if their sizes are those the caller expects; a one-line error naming the config key if not."""
     if obs_dim is not None and episodes.obs_dim != int(obs_dim):
         raise HeliosError(
-            f"dataset {dataset_id!r} has {episodes.obs_dim}-D observations but the config expects data.obs_dim={obs_dim}; "
+            f"dataset {episodes.dataset_id!r} has {episodes.obs_dim}-D observations but the config expects data.obs_dim={obs_dim}; "
             "pass a config made for this data (data.obs_dim: null takes the dataset's size, net.obs_features: null all its entries)"
         )
     if action_dim is not None and episodes.action_dim != int(action_dim):
         raise HeliosError(
-            f"dataset {dataset_id!r} has {episodes.action_dim}-D actions but the config expects data.action_dim={action_dim}; "
+            f"dataset {episodes.dataset_id!r} has {episodes.action_dim}-D actions but the config expects data.action_dim={action_dim}; "
             "pass a config made for this data (data.action_dim: null takes the dataset's size)"
         )
-    if any(o.shape[1] != episodes.obs_dim for o in observations) or any(a.shape[1] != episodes.action_dim for a in actions):
-        raise HeliosError(f"episodes of {dataset_id!r} have differing observation or action sizes")
     return episodes
 
 

@@ -1,6 +1,6 @@
 """Phase II: HeliosSAC, prior-regularised SAC in the skill space of a pretrained SkillModel."""
 
-from sb3_helios.helios_sac.buffers import SkillReplayBuffer
+from sb3_helios.helios_sac.buffers import SkillReplayBuffer, save_replay_buffer_at_fill
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.helios_sac.helios_sac import HeliosSAC
 from sb3_helios.helios_sac.policies import (
@@ -26,4 +26,5 @@ __all__ = [
     "SkillStatsCallback",
     "analytic_kl",
     "monte_carlo_kl",
+    "save_replay_buffer_at_fill",
 ]

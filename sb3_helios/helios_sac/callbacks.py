@@ -31,7 +31,8 @@ class SkillStatsCallback(BaseCallback):
         self._running_lengths = np.zeros(1, dtype=np.int64)
 
     def _init_callback(self) -> None:
-        self.num_env_steps = int(getattr(self.model, "num_env_steps", 0))
+        # A model without the count (SB3's SAC, BCSAC) is flat: its agent steps so far are its env steps.
+        self.num_env_steps = int(getattr(self.model, "num_env_steps", self.model.num_timesteps))
         self._running_lengths = np.zeros(self.training_env.num_envs, dtype=np.int64)
 
     def _on_step(self) -> bool:

@@ -19,7 +19,7 @@ of one update earlier than in the exact loop (an SB3 run with more envs or a lar
 actions (before ``learning_starts``) are unaffected, and so is everything else: each stored
 transition is the action that was executed, the updates see the same replay data, callbacks run
 at the same points. It is exact mode (SB3's loop, the default) that reproduces the runs before
-issue 17; overlapped runs are deterministic under a seed, but draw their random numbers in a
+the speed work; overlapped runs are deterministic under a seed, but draw their random numbers in a
 different order, so they are not the exact runs.
 
 Use :func:`enable_overlap` on a model (any SB3 off-policy algorithm: SAC, HeliosSAC and its

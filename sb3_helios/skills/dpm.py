@@ -975,7 +975,7 @@ class DirichletProcessMixture:
                     state.get("k_history", np.full(len(model.elbo_history_), len(model._Nk))), dtype=np.int64
                 )
                 model.n_iter_ = int(state["n_iter"])
-                # (absent in states saved before issue 16: no delete tried yet)
+                # (absent in states saved before delete moves were tracked: no delete tried yet)
                 tried = np.asarray(state.get("delete_tried", np.zeros((0, 2))), dtype=np.int64)
                 model._delete_tried = {int(c): int(t) for c, t in tried.reshape(-1, 2)}
                 model._delete_clock = int(state.get("delete_clock", 0))

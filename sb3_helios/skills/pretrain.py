@@ -29,7 +29,7 @@ import torch
 import yaml
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, clean_stale_tmp
+from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, check_torch_file, clean_stale_tmp
 from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import (
     Episodes,
@@ -471,6 +471,27 @@ def resume_dataset(out_dir: str | Path) -> str | list[str] | None:
     return checkpoint_dataset(_load_checkpoint(path)) if path.is_file() else None
 
 
+def _refuse_finished_run(out_dir: Path, ckpt: dict[str, Any], n_epochs: int) -> None:
+    """Refuse to resume a run that finished its epochs (its model written): it would only write its files again."""
+    done = int(ckpt["epochs_done"])
+    if n_epochs != done or not _holds_final_model(out_dir / MODEL_NAME, ckpt):  # fewer: the "already has" refusal
+        return
+    raise HeliosError(f"the run in {str(out_dir)!r} already finished its {done} epochs ({MODEL_NAME} is written); "
+                      f"pass --epochs larger than {done} to continue it")  # fmt: skip
+
+
+def _holds_final_model(path: Path, ckpt: dict[str, Any]) -> bool:
+    """Whether ``path`` is the model the checkpoint's run wrote at its end (not an older run's, which --force keeps)."""
+    if not path.is_file():
+        return False
+    try:
+        meta = SkillModel.load(path).metadata
+    except HeliosError:
+        return False  # a damaged model: resuming writes it again
+    return (meta.get("epochs") == int(ckpt["epochs_done"]) and meta.get("seed") == ckpt.get("seed")
+            and meta.get("dataset_fingerprint") == ckpt.get("dataset_fingerprint") and meta.get("config") == ckpt.get("config"))  # fmt: skip
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
     if isinstance(device, str):
         device = check_device(device, allow_auto=False)
@@ -661,6 +682,8 @@ class _Trainer:
 
 
 def _load_checkpoint(path: Path) -> dict[str, Any]:
+    """The checkpoint at ``path``, after its content check; a damaged or foreign file is a one-line error."""
+    check_torch_file(path, "checkpoint", "it cannot be resumed: rerun with --force to start over")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # truncated or foreign files: name the file, not the traceback
@@ -787,6 +810,8 @@ def pretrain(
             raise HeliosError(f"epochs must be >= 1, not {epochs}")
         cfg.optim.epochs = int(epochs)
     n_epochs = cfg.optim.epochs
+    if ckpt is not None:
+        _refuse_finished_run(out_dir, ckpt, n_epochs)
 
     horizon = cfg.net.horizon
     with dataset_read_errors(dataset):

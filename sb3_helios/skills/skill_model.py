@@ -247,13 +247,17 @@ class SkillModel(nn.Module):
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> "SkillModel":
-        """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
+        """Load and validate an artifact written by :meth:`save` (or a shipped prior's name); returns it in eval mode."""
+        from sb3_helios.priors import resolve_prior, shipped_names
+
+        path = resolve_prior(path)
         payload = load_artifact(
             path,
             ARTIFACT_FORMAT,
             FORMAT_VERSION,
             "skill model",
-            "pass the skill_model.pt written by `helios-sb3 pretrain`",
+            f"pass the skill_model.pt written by `helios-sb3 pretrain`, or a shipped prior: {shipped_names()}",
+            damaged_hint="re-run `helios-sb3 pretrain` to write it again (or use a copy of skill_model.pt)",
         )
         try:
             model = cls.from_spec(payload["spec"])

@@ -97,7 +97,7 @@ class SubtaskEvalCallback(EvalEnvCallback):
             self.best_mean_reward = float(max(np.mean(r) for r in self.evaluations_results))
 
     def _on_training_start(self) -> None:
-        # --resume keeps the run's grid (issue 20, fault injection): points after the resumed
+        # --resume keeps the run's grid (a run killed at any moment): points after the resumed
         # snapshot (a run killed past its last checkpoint) are trained again, so they are dropped
         # rather than doubled; a point the interruption cut short (killed during its evaluation,
         # or between its checkpoint and its evaluation) is evaluated now rather than lost.

@@ -156,18 +156,19 @@ def write_evaluations_npz(path: str | os.PathLike, arrays: Mapping[str, Any]) ->
 
 # --------------------------------------------------------------------------- the env
 def make_eval_env(model: Any, family: str, env_kwargs: Mapping[str, Any], render_mode: str | None = None,
-                  frames: list | None = None) -> gym.Env:  # fmt: skip
-    """Kitchen (+ frame capture after every env step) -> SubtaskInfo -> the model's skill wrapper (skill models).
+                  frames: list | None = None, frame_stride: int = 1, frame_steps: list | None = None) -> gym.Env:  # fmt: skip
+    """Kitchen (+ frame capture after env steps) -> SubtaskInfo -> the model's skill wrapper (skill models).
 
     :param family: the model's load family (:attr:`sb3_helios.methods.MethodSpec.load_family`):
         ``'helios'`` (any HeliosSAC) acts through ``model.wrap_env``; the others on the raw env.
-    :param frames: a list that receives a rendered frame after reset and after every env step.
+    :param frames: a list that receives a rendered frame after reset and after every ``frame_stride``-th env step.
+    :param frame_steps: a list that receives the env step of each frame.
     """
     # No Gymnasium passive checker: its shared-object warnings about the kitchen's dict observations
     # are noise behind the flat view (as in training).
     env: gym.Env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
     if frames is not None:
-        env = FrameCapture(env, frames)
+        env = FrameCapture(env, frames, stride=frame_stride, steps=frame_steps)
     env = SubtaskInfo(env)
     if family == "helios":
         env = model.wrap_env(env, return_actions=False)
@@ -175,20 +176,32 @@ def make_eval_env(model: Any, family: str, env_kwargs: Mapping[str, Any], render
 
 
 class FrameCapture(gym.Wrapper):
-    """Render after reset and after every env step (inside the skill wrapper, so every env step is a frame)."""
+    """Render after reset, every ``stride``-th env step and the episode's last (inside the skill wrapper, so any env step can be a frame).
 
-    def __init__(self, env: gym.Env, frames: list) -> None:
+    :param steps: a list that receives the env step of each frame (0 for the reset frame).
+    """
+
+    def __init__(self, env: gym.Env, frames: list, stride: int = 1, steps: list | None = None) -> None:
         super().__init__(env)
-        self.frames = frames
+        self.frames, self.stride, self.steps = frames, max(int(stride), 1), steps
+        self._t = 0
+
+    def _capture(self) -> None:
+        self.frames.append(self.env.render())
+        if self.steps is not None:
+            self.steps.append(self._t)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         out = self.env.reset(**kwargs)
-        self.frames.append(self.env.render())
+        self._t = 0
+        self._capture()
         return out
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         out = self.env.step(action)
-        self.frames.append(self.env.render())
+        self._t += 1
+        if self._t % self.stride == 0 or out[2] or out[3]:
+            self._capture()
         return out
 
 

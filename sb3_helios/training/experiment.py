@@ -35,18 +35,22 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import clean_stale_tmp, terminate_as_interrupt
+from sb3_helios.common.io import clean_stale_tmp, terminate_as_interrupt, writer_lock
 from sb3_helios.common.validate import (
+    check_datasets,
     check_device,
     check_env_kwargs,
     check_frequency,
     check_hyperparam_values,
     check_output_dir,
     check_seed,
+    check_verbose,
 )
+from sb3_helios.data.minari_data import load_episodes
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.methods import METHODS, get_method, prior_kind
+from sb3_helios.priors import prior_record
 from sb3_helios.training.callbacks import AtomicCheckpointCallback, SubtaskEvalCallback, make_logger
 from sb3_helios.training.envs import (
     check_skill_model_dims,
@@ -73,12 +77,12 @@ from sb3_helios.training.run_folders import (
     CHECKPOINT_PREFIX,
     Snapshot,
     _dump_yaml,
-    _grid_point_missing,
     check_resume_matches,
     dataset_record,
-    latest_run_id,
+    latest_run_dir,
     latest_snapshot,
     new_run_dir,
+    run_end_missing,
 )
 from sb3_helios.training.zips import (
     atomic_save_model,
@@ -105,7 +109,7 @@ class TrainResult:
     save_path: Path
     model_path: Path
     num_timesteps: int  # agent steps (skills for skill algos)
-    env_steps: int  # env steps of the whole run (for flat SAC: of this process)
+    env_steps: int  # env steps of the whole run
     horizon: int
     elapsed_s: float
 
@@ -138,7 +142,7 @@ class RunPlan:
     replay_buffer: Path | None
     previous_eval: Path | None
     flat_prior: Any | None = None  # the FlatActionPrior of a fresh flat_prior model
-    dataset: Any | None = None  # the Minari id / directory a fresh bc model is cloned from
+    dataset: Any | None = None  # the episodes a fresh bc model is cloned from (read and checked by plan_run)
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,7 @@ def plan_run(config: RunConfig) -> RunPlan:
     check_output_dir(log_folder, "-f/--log-folder")
     device = check_device(device)
     seed = check_seed(seed)
+    verbose = check_verbose(verbose)
     env_kwargs = check_env_kwargs(env_kwargs) if env_kwargs is not None else None
     eval_freq, save_freq = check_frequency(eval_freq, "--eval-freq"), check_frequency(save_freq, "--save-freq")
     save_path: Path | None = None
@@ -193,11 +198,9 @@ def plan_run(config: RunConfig) -> RunPlan:
     if resume:
         if trained_agent is not None:
             raise HeliosError("--resume and -i exclude each other: -i starts a new run from a zip")
-        log_path = Path(log_folder) / algo
-        run_id = latest_run_id(log_path, env_id)
-        if run_id == 0:
-            raise HeliosError(f"nothing to resume: no {env_id}_<N> run in {str(log_path)!r}")
-        save_path = log_path / f"{env_id}_{run_id}"
+        save_path = latest_run_dir(log_folder, algo, env_id)
+        if save_path is None:
+            raise HeliosError(f"nothing to resume: no {env_id}_<N> run in {str(Path(log_folder) / algo)!r}")
         saved = read_yaml(save_path / env_id / "args.yml", "run arguments")
         config = read_yaml(save_path / env_id / "config.yml", "run hyperparameters")
         if not isinstance(saved, dict) or not isinstance(config, dict):
@@ -257,11 +260,17 @@ def plan_run(config: RunConfig) -> RunPlan:
         raise HeliosError(
             f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)"
         )
+    elif spec.needs_dataset:
+        check_datasets(dataset)  # each one of a list: a missing one is refused here, not after the run folder is made
     if kind is None and prior is not None and start_from is None:
         with_prior = ", ".join(name for name in METHODS if METHODS[name].prior is not None)
         raise HeliosError(f"--algo {algo} uses no prior; drop --prior (it is for {with_prior})")
     horizon = int(skill_model.horizon) if skill_model is not None else 1
     rh = resolve_hyperparams(merged, horizon)
+    clone_from = dataset if model is None else None
+    if spec.needs_dataset and clone_from is not None:
+        # Read and checked once, here (checksums, content), so damaged data is refused before a run folder is made.
+        clone_from = load_episodes(clone_from, rh.algo_kwargs.get("obs_key", "observation"), 1, obs_dim, action_dim)
     merged["n_timesteps"] = int_like(merged["n_timesteps"], "n_timesteps (-n)")
     # learn(reset_num_timesteps=False) counts on from the model's steps: --resume tops up to the
     # budget, -i trains the budget on top of the zip's steps (as RL Zoo's -i does).
@@ -280,9 +289,9 @@ def plan_run(config: RunConfig) -> RunPlan:
         and not (
             resume
             and remaining == 0
-            and _grid_point_missing(save_path, snapshot.num_timesteps, eval_calls, save_calls, rh.n_envs)
+            and run_end_missing(save_path, env_id, snapshot.num_timesteps, eval_calls, save_calls, rh.n_envs)
         )
-    ):  # (a run stopped in its last step's callbacks resumes with no steps left: its last point is made)
+    ):  # (a run stopped in its last step's callbacks or before its final save resumes with no steps left: its end is made)
         raise HeliosError(
             f"run {str(save_path)!r} is already at {snapshot.num_timesteps} of {rh.total_timesteps} agent steps "
             f"({merged['n_timesteps']} env steps); pass a larger -n to extend it"
@@ -291,7 +300,7 @@ def plan_run(config: RunConfig) -> RunPlan:
         args_record = dict(saved, n_timesteps=merged["n_timesteps"], agent_timesteps=rh.total_timesteps)
     else:
         args_record = {
-            "algo": algo, "env": env_id, "prior": None if prior is None else str(Path(prior).resolve()),
+            "algo": algo, "env": env_id, "prior": None if prior is None else prior_record(prior),
             "n_timesteps": merged["n_timesteps"], "agent_timesteps": rh.total_timesteps, "skill_horizon": horizon,
             "seed": seed, "eval_freq": int(eval_freq), "eval_episodes": int(eval_episodes),
             "save_freq": int(save_freq), "save_replay_buffer": bool(save_replay_buffer),
@@ -312,7 +321,7 @@ def plan_run(config: RunConfig) -> RunPlan:
         args_record=args_record, skill_model=skill_model if model is None else None, model=model,
         replay_buffer=buffer if buffer is not None and buffer.is_file() else None,
         previous_eval=None if save_path is None else save_path / "evaluations.npz",
-        flat_prior=flat_prior if model is None else None, dataset=dataset if model is None else None,
+        flat_prior=flat_prior if model is None else None, dataset=clone_from,
     )  # fmt: skip
 
 
@@ -377,15 +386,28 @@ def train(
 
 
 def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallback] | None = None) -> TrainResult:
-    """Run one Phase II experiment of ``config`` (:func:`train` with its settings in one object)."""
+    """Run one Phase II experiment of ``config`` (:func:`train` with its settings in one object), its run folder's one writer."""
     check_refill(config.refill)
-    plan = plan_run(config)
+    resumed = latest_run_dir(config.log_folder, config.algo, config.env_id) if config.resume else None
+    if resumed is not None:  # locked before it is read: the plan is made from no other writer's unfinished work
+        with writer_lock(resumed, "run folder"):
+            return _learn_and_save(config, plan_run(config), resumed, callback)
+    plan = plan_run(config)  # (refuses a --resume with no run to continue)
+    save_path = new_run_dir(config.log_folder, config.algo, config.env_id)
+    with writer_lock(save_path, "run folder"):
+        return _learn_and_save(config, plan, save_path, callback)
+
+
+def _learn_and_save(
+    config: RunConfig, plan: RunPlan, save_path: Path, callback: BaseCallback | Sequence[BaseCallback] | None
+) -> TrainResult:
+    """Build the envs, the model and the callbacks of ``plan``, learn and save in ``save_path`` (a new run's is removed if
+    it fails before training starts)."""
     algo, env_id, device, verbose, resume = config.algo, config.env_id, config.device, config.verbose, config.resume
     set_random_seed(plan.seed, using_cuda=torch.cuda.is_available())
     if plan.save_path is not None:  # a resumed run: the leftovers of its interrupted atomic writes go
         clean_stale_tmp(plan.save_path)
         clean_stale_tmp(plan.save_path / env_id)
-    save_path = plan.save_path if plan.save_path is not None else new_run_dir(config.log_folder, algo, env_id)
     rh, model = plan.resolved, plan.model
     started = False
     train_env, evaluator = None, None
@@ -398,7 +420,7 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
             wrap = model_wrapper(model)  # the latent map the loaded policy was trained with
         else:
             wrap = skill_wrapper(plan.skill_model, **rh.wrapper_kwargs)
-        # --- overlap (issue 17): the train env in worker processes ---
+        # --- overlap: the train env in worker processes ---
         from sb3_helios.helios_sac.overlap import enable_overlap, subproc_vec_env
 
         train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume,
@@ -425,7 +447,7 @@ def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallba
                     print(f"No replay buffer to load: {warmup} steps of {source} actions refill it before training "
                           f"resumes (at {model.learning_starts} agent steps)")  # fmt: skip
         if config.overlap:
-            enable_overlap(model)  # --- overlap (issue 17) ---
+            enable_overlap(model)  # --- overlap ---
         model.set_logger(make_logger(save_path, verbose, continued=resume))
 
         # 3. The record of the run, then the callbacks.

@@ -17,6 +17,7 @@ from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_text, yaml_safe
 from sb3_helios.common.validate import dataset_name
 from sb3_helios.data.minari_data import dataset_record
+from sb3_helios.priors import prior_record
 from sb3_helios.training.hyperparams import int_like
 from sb3_helios.training.zips import zip_data, zip_problem
 
@@ -51,9 +52,39 @@ class Snapshot:
     replay_buffer_path: Path | None
 
 
+def latest_run_dir(log_folder: str | os.PathLike, algo: str, env_id: str) -> Path | None:
+    """The run ``--resume`` continues: the latest ``<log_folder>/<algo>/<env_id>_<N>`` (None if there is none)."""
+    log_path = Path(log_folder) / algo
+    run_id = latest_run_id(log_path, env_id)
+    return log_path / f"{env_id}_{run_id}" if run_id > 0 else None
+
+
+def final_save_missing(run_dir: Path, env_id: str, num_timesteps: int) -> bool:
+    """Whether the run lacks its final save at ``num_timesteps`` agent steps: no intact ``<env>.zip`` that holds them.
+
+    The final save is the last point of the run's grid: a run killed after its last checkpoint,
+    before (or during) that save, is at its budget without it, and ``--resume`` makes it.
+    """
+    final = run_dir / f"{env_id}.zip"
+    if not final.is_file() or zip_problem(final) is not None:
+        return True
+    return int(zip_data(final).get("num_timesteps", 0)) < num_timesteps
+
+
+def run_end_missing(
+    run_dir: Path | None, env_id: str, num_timesteps: int, eval_calls: int, save_calls: int, n_envs: int
+) -> bool:
+    """Whether a run at its budget (``num_timesteps``) lacks part of its end: its last evaluation, checkpoint or final save."""
+    if run_dir is None:
+        return False
+    return _grid_point_missing(run_dir, num_timesteps, eval_calls, save_calls, n_envs) or final_save_missing(
+        run_dir, env_id, num_timesteps
+    )
+
+
 def _grid_point_missing(run_dir: Path | None, num_timesteps: int, eval_calls: int, save_calls: int, n_envs: int) -> bool:
     """Whether the run's evaluation or checkpoint at ``num_timesteps`` (a grid point) is missing: a run
-    stopped during that step's callbacks (issue 20), which :class:`SubtaskEvalCallback` and
+    stopped during that step's callbacks (a kill at any moment), which :class:`SubtaskEvalCallback` and
     :class:`AtomicCheckpointCallback` then make at the start of the resumed training."""
     if run_dir is None or num_timesteps <= 0:
         return False
@@ -129,7 +160,7 @@ def check_resume_matches(
 ) -> None:
     """Refuse ``--resume`` settings that differ from the run's own (``args.yml`` / ``config.yml``), as pretrain does."""
     diffs: list[str] = []
-    if prior is not None and str(Path(prior).resolve()) != saved.get("prior"):
+    if prior is not None and prior_record(prior) != saved.get("prior"):
         diffs.append(f"--prior {str(prior)!r} (the run's: {saved.get('prior')!r})")
     if seed is not None and int(seed) != saved.get("seed"):
         diffs.append(f"--seed {seed} (the run's: {saved.get('seed')})")

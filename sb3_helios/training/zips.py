@@ -15,7 +15,8 @@ from typing import Any
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_path
+from sb3_helios.common.io import atomic_path, is_zip_file, zip_crc_problem
+from sb3_helios.helios_sac.buffers import save_replay_buffer_at_fill
 from sb3_helios.methods import METHOD_ATTR, METHODS, get_method, method_of_data
 
 
@@ -31,14 +32,14 @@ def zip_data(path: str | os.PathLike) -> dict[str, Any]:
 def zip_problem(path: str | os.PathLike) -> str | None:
     """Why ``path`` is not a complete SB3 zip (a member fails its CRC check, no ``data`` record, ...); None if it is.
 
-    A content check: every member is read and checked against its CRC, so a zip with a few
-    bytes overwritten is caught as well as a truncated one.
+    A content check (:func:`~sb3_helios.common.io.zip_crc_problem`, shared with the ``torch.save``
+    artifacts): a zip with a few bytes overwritten is caught as well as a truncated one.
     """
+    problem = zip_crc_problem(path)
+    if problem is not None:
+        return problem
     try:
         with zipfile.ZipFile(path) as archive:
-            bad = archive.testzip()
-            if bad is not None:
-                return f"member {bad!r} fails its CRC check"
             json.loads(archive.read("data"))
     except (OSError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError, ValueError,
             RuntimeError, NotImplementedError) as exc:  # fmt: skip
@@ -52,11 +53,7 @@ def check_zip(
     """Refuse a damaged SB3 zip with a one-line error (:func:`zip_problem`)."""
     problem = zip_problem(path)
     if problem is not None:
-        try:
-            with open(path, "rb") as handle:
-                is_zip = handle.read(4) == b"PK\x03\x04"
-        except OSError:
-            is_zip = False
+        is_zip = is_zip_file(path)
         if is_zip:
             try:
                 with zipfile.ZipFile(path) as archive:
@@ -68,6 +65,34 @@ def check_zip(
         raise HeliosError(f"model zip {str(path)!r} is damaged ({problem}); {fix}")
 
 
+def zip_space_shapes(path: str | os.PathLike) -> tuple[tuple[int, ...] | None, tuple[int, ...] | None]:
+    """The observation and action shapes an SB3 zip was trained with, read from its ``data`` record (None: not recorded)."""
+    data = zip_data(path)
+    return _space_shape(data.get("observation_space")), _space_shape(data.get("action_space"))
+
+
+def _space_shape(space: Any) -> tuple[int, ...] | None:
+    """The ``_shape`` SB3 writes beside a serialised space (a Box's), as a tuple."""
+    shape = space.get("_shape") if isinstance(space, dict) else None
+    return tuple(int(n) for n in shape) if isinstance(shape, list) else None
+
+
+def check_zip_spaces(path: str | os.PathLike, obs_shape: tuple[int, ...], action_shape: tuple[int, ...], env_id: str) -> None:
+    """Refuse a zip of another env (its observation or action shape is not ``env_id``'s), naming both shapes.
+
+    A HeliosSAC zip acts in its skill model's latent space, not on the env's actions: only its observations are compared.
+    """
+    zip_obs, zip_act = zip_space_shapes(path)
+    skill = detect_algo_family(path) == "helios"
+    obs_shape, action_shape = tuple(obs_shape), tuple(action_shape)
+    if (zip_obs is None or zip_obs == obs_shape) and (skill or zip_act is None or zip_act == action_shape):
+        return
+    theirs = f"observations of shape {zip_obs}" + ("" if skill else f" and actions of shape {zip_act}")
+    ours = f"{obs_shape}" + ("" if skill else f" and {action_shape}")
+    raise HeliosError(f"model zip {str(path)!r} was trained on {theirs}, but {env_id} has {ours} (a zip of another env); "
+                      f"pass a zip trained on {env_id} by `helios-sb3 train`")  # fmt: skip
+
+
 def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> None:
     """``model.save`` through a temporary file: a crash never leaves a truncated zip."""
     with atomic_path(path) as tmp:
@@ -75,8 +100,9 @@ def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> None:
 
 
 def atomic_save_replay_buffer(model: BaseAlgorithm, path: str | os.PathLike) -> None:
+    """The model's replay buffer pickled at its fill (``load_replay_buffer`` restores its capacity), through a temporary file."""
     with atomic_path(path) as tmp:
-        model.save_replay_buffer(tmp)  # type: ignore[attr-defined]
+        save_replay_buffer_at_fill(model.replay_buffer, tmp)  # type: ignore[attr-defined]
 
 
 def load_replay_buffer_checked(model: BaseAlgorithm, path: Path) -> None:

@@ -28,6 +28,7 @@ import gymnasium as gym
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.helios_sac import HeliosSAC
+from sb3_helios.priors import shipped_names
 
 #: The gymnasium id of the skill-level kitchen.
 SKILL_ENV_ID = "HeliosKitchenSkill-v0"
@@ -58,7 +59,7 @@ def make_skill_env(prior: str | os.PathLike | None = None, episode_steps: int = 
     prior = prior if prior is not None else os.environ.get(PRIOR_ENV_VAR)
     if not prior:
         raise HeliosError(f"{SKILL_ENV_ID} needs a skill model: set {PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
-                          "or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\"")  # fmt: skip
+                          f"(or a shipped prior: {shipped_names()}) or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\"")  # fmt: skip
     kwargs = {"disable_env_checker": True, **kitchen_kwargs, "max_episode_steps": int(episode_steps)}
     env = SubtaskInfo(make_kitchen_env(**kwargs))
     return SkillActionWrapper(env, SkillModel.load(prior), latent_bound=latent_bound, latent_map=latent_map,
@@ -70,7 +71,7 @@ def sample_helios_params(trial: Any, n_actions: int, n_envs: int, additional_arg
     params = {
         "target_divergence": trial.suggest_float("target_divergence", 1.0, 10.0),
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
-        # The temperature's own step: how fast alpha tracks the divergence (issue 15's switch).
+        # The temperature's own step: how fast alpha tracks the divergence (the switch found when spirl's numbers were checked against the published ones).
         "temperature_lr": trial.suggest_float("temperature_lr", 1e-4, 1e-2, log=True),
         "tau": trial.suggest_float("tau", 1e-3, 0.05, log=True),
         "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 9),

@@ -23,6 +23,45 @@ def _with_defaults(argv: list[str]) -> list[str]:
     return argv
 
 
+def _given_prior(argv: list[str]) -> str | None:
+    """The skill model a call names: ``--env-kwargs prior:"'PATH'"``, else ``$HELIOS_PRIOR``."""
+    import ast
+    import os
+
+    if "--env-kwargs" in argv:
+        for token in argv[argv.index("--env-kwargs") + 1 :]:
+            if token.startswith("-"):
+                break
+            key, _, value = token.partition(":")
+            if key == "prior":
+                try:
+                    return str(ast.literal_eval(value))
+                except (ValueError, SyntaxError):
+                    return value
+    return os.environ.get(plugin.PRIOR_ENV_VAR) or None
+
+
+def check_prior(argv: list[str]) -> None:
+    """Refuse a missing, unreadable or wrong-kind skill model before rl_zoo3 starts (and makes its folders)."""
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.priors import shipped_names
+    from sb3_helios.skills.skill_model import SkillModel
+
+    if "--env" not in argv or argv[argv.index("--env") + 1 :][:1] != [plugin.SKILL_ENV_ID]:
+        return
+    prior = _given_prior(argv)
+    try:
+        if prior is None:
+            raise HeliosError(
+                f"{plugin.SKILL_ENV_ID} needs a skill model: set {plugin.PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
+                f"(or a shipped prior: {shipped_names()}) or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\""
+            )
+        SkillModel.load(prior)
+    except HeliosError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 def main() -> None:
     """Run ``rl_zoo3 train`` / ``enjoy`` / ``plot_train`` ... with ``sys.argv[1]`` naming the script, as ``rl_zoo3``'s CLI does."""
     import importlib
@@ -33,6 +72,8 @@ def main() -> None:
     if len(sys.argv) < 2 or sys.argv[1] not in scripts:
         raise SystemExit(f"usage: python -m sb3_helios.zoo {{{','.join(scripts)}}} [rl_zoo3 arguments]")
     argv = _with_defaults(sys.argv[1:])
+    if argv[0] in ("train", "enjoy"):
+        check_prior(argv)
     module, _, name = scripts[argv[0]].partition(":")
     sys.argv = [f"rl_zoo3 {argv[0]}", *argv[1:]]
     getattr(importlib.import_module(module), name)()

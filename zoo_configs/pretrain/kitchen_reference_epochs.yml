@@ -56,7 +56,7 @@ dpm:
   sF_later: 0.01          # ... and for every warm refit after it
   n_laps: 2
   min_birth_atoms: 800
-  component_margin: 0.1   # nats per datum a new component must earn (issue 16; the mixture's own default: 0.3)
+  component_margin: 0.1   # nats per datum a new component must earn (the settling rules; the mixture's own default: 0.3)
   merge_margin: 0.0       # merges and deletes only when the ELBO rises (hysteresis): 8 components on the v2 data
   refit_schedule: reference  # gap int(exp(4 e / 100)) after a refit at epoch e: 0-18, 20, 22, ..., 71, 88 (33 fits)
   refit_dense_epochs: 19  # refit_schedule: dense_then_every (the former default): epochs 0-18 ...
