@@ -2,7 +2,7 @@
 
 For one-change-at-a-time studies (a setting on or off, e.g. ``--overlap``): the runs of
 ``--method`` in folder A against those in folder B, the mean over seeds at each common budget
-and the difference with its 95 % Welch interval over seeds (``sb3_helios.bench_stats``, as the
+and the difference with its 95 % Welch interval over seeds (``sb3_helios.benchmark.stats``, as the
 benchmark report compares helios with spirl), then the same for each seed's mean over its last
 ``--late`` points. Writes markdown to stdout (and ``--out``).
 
@@ -17,9 +17,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from sb3_helios.bench_stats import gap_table, late_gap, method_gaps
 from sb3_helios.benchmark import read_rows
 from sb3_helios.benchmark.evaluations import MODES
+from sb3_helios.benchmark.stats import gap_table, late_gap, method_gaps
 from sb3_helios.common.io import atomic_write_text
 
 

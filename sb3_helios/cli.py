@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import Terminated, terminate_as_interrupt
 
-COMMANDS = ("collect", "pretrain", "train", "evaluate", "bench")
+COMMANDS = ("collect", "pretrain", "train", "evaluate", "export", "bench")
 #: OSErrors of an output place that cannot be written: a one-line error, not a traceback.
 _WRITE_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
 

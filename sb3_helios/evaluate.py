@@ -18,7 +18,7 @@ import json
 import os
 import time
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,8 @@ import numpy as np
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.gl import find_gl_backend, use_gl_backend
 from sb3_helios.common.io import atomic_write_text
-from sb3_helios.methods import METHODS
+from sb3_helios.export import InferencePolicy, export_family, export_run_args, is_export_file, load_export
+from sb3_helios.methods import METHODS, SKILL_LOAD_FAMILY
 from sb3_helios.rendering import (
     DEFAULT_STRIP_FRAMES,
     GalleryRow,
@@ -42,7 +43,7 @@ from sb3_helios.rendering import (
     video_output_path,
     write_video,
 )
-from sb3_helios.train import default_env_kwargs, detect_algo_family, load_algorithm, method_of_zip, read_yaml
+from sb3_helios.training.envs import default_env_kwargs, env_domain
 
 # The protocol (episodes, seeds, the env) is the training runs' and the benchmark's; its pieces keep
 # their names here (`from sb3_helios.evaluate import make_eval_env, run_episode`).
@@ -56,6 +57,8 @@ from sb3_helios.training.evaluation import (
 )
 from sb3_helios.training.evaluation import FrameCapture as FrameCapture
 from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrapper
+from sb3_helios.training.hyperparams import read_yaml
+from sb3_helios.training.zips import detect_algo_family, load_algorithm, method_of_zip
 
 #: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
 #: registered later are accepted too.
@@ -137,7 +140,10 @@ class EvaluationReport:
 
 # --------------------------------------------------------------------------- model + env
 def run_args(model_path: Path) -> dict[str, Any]:
-    """The ``args.yml`` of the RL Zoo run folder holding ``model_path`` ({} if it is not in one)."""
+    """The ``args.yml`` of the RL Zoo run folder holding ``model_path`` ({} if it is not in one); an export's own record first."""
+    saved = export_run_args(model_path) if is_export_file(model_path) else {}
+    if saved:
+        return saved
     for candidate in sorted(model_path.parent.glob("*/args.yml")):
         try:
             data = read_yaml(candidate, "run arguments")
@@ -148,13 +154,34 @@ def run_args(model_path: Path) -> dict[str, Any]:
     return {}
 
 
+def run_env(model_path: str | os.PathLike, env_id: str | None = None, tasks: Sequence[str] | None = None,
+            env_kwargs: Mapping[str, Any] | None = None) -> tuple[str, dict[str, Any]]:  # fmt: skip
+    """The env a zip is evaluated on: ``env_id`` (default: its run's, else the default domain's) and its kwargs.
+
+    The kwargs are the run's (``args.yml``) updated by ``env_kwargs``, then ``tasks``; without a run
+    folder, the domain's defaults (the kitchen's 4 tasks and 280 steps).
+    """
+    from sb3_helios.domains import default_domain
+
+    saved = run_args(Path(model_path))
+    env_id = env_id or saved.get("env") or default_domain().env_id
+    base_kwargs = dict(saved.get("env_kwargs") or {}) if saved.get("env", env_id) == env_id else {}
+    base_kwargs.update(env_kwargs or {})
+    return str(env_id), default_env_kwargs(tasks, base_kwargs, env_id)
+
+
 def load_for_evaluation(model_path: str | os.PathLike, algo: str = "auto", device: str = "cpu") -> tuple[Any, str]:
-    """Load a HeliosSAC, FlatPriorSAC or SAC zip; returns (model, family), family ``'helios'``, ``'flat_prior'`` or ``'sac'``."""
+    """Load a HeliosSAC, FlatPriorSAC or SAC zip, or an inference export of one (:mod:`sb3_helios.export`); returns (model, family).
+
+    The family is ``'helios'``, ``'flat_prior'`` or ``'sac'``; an export is told by its content and loads as an :class:`InferencePolicy`.
+    """
     if algo != "auto" and algo not in METHODS:
         raise HeliosError(f"unknown --algo {algo!r}; choose one of: auto, {', '.join(METHODS)}")
     path = Path(model_path)
     if not path.is_file():
         raise HeliosError(f"model {str(path)!r} does not exist; pass a zip written by `helios-sb3 train`")
+    if is_export_file(path):
+        return load_export(path, algo, device)
     family = detect_algo_family(path)
     if algo == "auto":
         # The method saved in the zip; an older zip's family name is also a method that loads it.
@@ -174,6 +201,7 @@ def evaluate_model(
     env_kwargs: dict[str, Any] | None = None,
     json_path: str | os.PathLike | None = None,
     plot: bool = True,
+    env_id: str | None = None,
 ) -> EvaluationReport:
     """Evaluate ``model_path`` for ``episodes`` episodes (episode i seeded ``seed + i``).
 
@@ -181,8 +209,8 @@ def evaluate_model(
     episodes of ``train``'s and ``bench``'s evaluations, so a final zip scores what its run's last
     point recorded.
 
-    Tasks and episode length default to those of the training run (its ``args.yml``), else to
-    DEFAULT_TASKS and 280 steps. Writes ``json_path`` and, for skill models with a DPM, the pie
+    The env, its tasks and episode length default to those of the training run (its ``args.yml``),
+    else to the default domain's (:func:`run_env`). Writes ``json_path`` and, for skill models with a DPM, the pie
     chart ``<json or model stem>_skill_usage.png`` beside the JSON (or the model).
     """
     if episodes < 1:
@@ -190,22 +218,20 @@ def evaluate_model(
     model_path = Path(model_path)
     model, family = load_for_evaluation(model_path, algo, device)
     saved = run_args(model_path)
-    base_kwargs = dict(saved.get("env_kwargs") or {})
-    base_kwargs.update(env_kwargs or {})
-    kwargs = default_env_kwargs(tasks, base_kwargs)
+    env_id, kwargs = run_env(model_path, env_id, tasks, env_kwargs)
+    eval_tasks = list(env_domain(env_id).task_names(kwargs))
     # The method saved in the zip, else (an older zip) the run's args.yml, else the family.
-    run_algo = method_of_zip(model_path) or (saved.get("algo") if saved.get("algo") in METHODS else family)
+    saved_method = model.method if isinstance(model, InferencePolicy) else method_of_zip(model_path)
+    run_algo = saved_method or (saved.get("algo") if saved.get("algo") in METHODS else family)
     if run_algo not in METHODS or METHODS[run_algo].load_family != family:
         run_algo = family  # a zip moved next to another run's args.yml
-    env = make_eval_env(model, family, kwargs)
-    skills: list[np.ndarray] | None = [] if family == "helios" else None
+    env = make_eval_env(model, family, kwargs, env_id=env_id)
+    skills: list[np.ndarray] | None = [] if family == SKILL_LOAD_FAMILY else None
     try:
-        result = evaluate_episodes(model, env, episodes, len(kwargs["tasks"]), deterministic, seed=seed, skills=skills)
+        result = evaluate_episodes(model, env, episodes, len(eval_tasks), deterministic, seed=seed, skills=skills)
     finally:
         env.close()
-    report = EvaluationReport(
-        model_path, str(run_algo), list(kwargs["tasks"]), int(seed), bool(deterministic), result.episodes
-    )
+    report = EvaluationReport(model_path, str(run_algo), eval_tasks, int(seed), bool(deterministic), result.episodes)
     if skills is not None:
         report.n_skills = len(skills)
         dpm = model.skill_model.dpm
@@ -294,28 +320,28 @@ def render_episode(
     env_kwargs: dict[str, Any] | None = None,
     backend: str | None = None,
     settings: RenderSettings | None = None,
+    env_id: str | None = None,
 ) -> RenderedEpisode:
     """Run one episode of the evaluation protocol's env, rendering a frame every ``settings.stride`` env steps (and the last)."""
     settings = settings or RenderSettings()
     backend = backend or find_gl_backend()
     use_gl_backend(backend)
     model, family = load_for_evaluation(model_path, algo, device)
-    saved = run_args(Path(model_path))
-    base_kwargs = dict(saved.get("env_kwargs") or {})
-    base_kwargs.update(env_kwargs or {})
-    kwargs = {**default_env_kwargs(tasks, base_kwargs), **settings.env_kwargs()}
+    env_id, kwargs = run_env(model_path, env_id, tasks, env_kwargs)
+    eval_tasks = list(env_domain(env_id).task_names(kwargs))
+    kwargs.update(settings.env_kwargs())
     frames: list[np.ndarray] = []
     steps: list[int] = []
     with gl_errors(backend):
         env = make_eval_env(model, family, kwargs, render_mode="rgb_array", frames=frames, frame_stride=settings.stride,
-                            frame_steps=steps)  # fmt: skip
+                            frame_steps=steps, env_id=env_id)  # fmt: skip
         try:
             apply_render_settings(env, settings)
             result = run_episode(model, env, seed, deterministic, None)
             fps = frames_per_second(env, settings.stride)
         finally:
             env.close()
-    return RenderedEpisode(frames, steps, result, fps, list(kwargs["tasks"]))
+    return RenderedEpisode(frames, steps, result, fps, eval_tasks)
 
 
 def model_name(path: str | os.PathLike) -> str:
@@ -358,18 +384,18 @@ def record_video(
 
 
 def is_model_zip(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is an SB3 model zip (a torch.save file is a zip too, without SB3's ``data`` record)."""
+    """Whether ``path`` is an SB3 model zip (a torch.save file is a zip too, without SB3's ``data`` record) or an inference export."""
     try:
         with zipfile.ZipFile(path) as archive:
-            return "data" in archive.namelist()
+            return "data" in archive.namelist() or is_export_file(path)
     except (OSError, zipfile.BadZipFile, ValueError):
         return False
 
 
 def check_skill_zip(model_path: str | os.PathLike) -> None:
     """Refuse a zip of a flat method (FlatPriorSAC, SAC) for a gallery, before it loads: it has no skills."""
-    family = detect_algo_family(Path(model_path))
-    if family != "helios":
+    family = export_family(model_path) if is_export_file(model_path) else detect_algo_family(Path(model_path))
+    if family != SKILL_LOAD_FAMILY:
         raise HeliosError(f"{str(model_path)!r} is a {family} model: it has no skills for a gallery")
 
 

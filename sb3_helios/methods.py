@@ -22,6 +22,8 @@ if TYPE_CHECKING:  # the registry stays light: CLI parsers list its names withou
 #: Model attribute holding the method name; SB3 saves it in the zip's ``data`` and ``load`` restores it.
 METHOD_ATTR = "helios_method"
 
+#: The load family of every skill-space zip (a HeliosSAC acting through its own skill wrapper).
+SKILL_LOAD_FAMILY = "helios"
 #: ``build_model(env, policy, prior, dataset, verbose, **algo_kwargs)``: a new model of the method.
 ModelBuilder = Callable[..., "BaseAlgorithm"]
 
@@ -32,12 +34,17 @@ class PriorSpec:
 
     :param kind: ``"skill"`` (a :class:`~sb3_helios.skills.skill_model.SkillModel`, ``pretrain``)
         or ``"flat"`` (a :class:`~sb3_helios.baselines.FlatActionPrior`, ``pretrain --config flat_prior``).
+    :param dpm: whether its methods use the skill model's DPM (helios); a prior without one is a single
+        Gaussian (spirl), and a given artifact without a DPM is refused for a ``dpm`` prior.
+    :param flag: ``bench``'s option for a given artifact is ``--prior-<flag>`` (empty: the name, ``_`` as ``-``).
     """
 
     name: str
     config: str
     artifact: str
     kind: str
+    dpm: bool = False
+    flag: str = ""
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,8 @@ class MethodSpec:
     :param extra_keys: config keys beyond the algorithm's constructor arguments (bc's cloning keys).
     :param build_model: makes a new model (:data:`ModelBuilder`); None: ``algo_class(policy, env, ...)``.
     :param paper_result: the paper's Franka Kitchen figure (subtasks of 4 at 1.5 M env steps).
+    :param compare_to: the method the benchmark report tests this one against, budget by budget, with Welch
+        intervals over seeds (helios against spirl: the paper's claim); None: none.
     """
 
     name: str
@@ -64,6 +73,7 @@ class MethodSpec:
     needs_dataset: bool = False
     label: str = ""
     paper_result: str = "–"
+    compare_to: str | None = None
     model_kwargs: Mapping[str, Any] = field(default_factory=dict)
     extra_keys: tuple[str, ...] = ()
     build_model: ModelBuilder | None = None
@@ -166,13 +176,13 @@ def method_of_data(data: Mapping[str, Any]) -> str | None:
     return name if isinstance(name, str) and name in METHODS else None
 
 
-register_prior(PriorSpec("helios", config="kitchen", artifact="skill_model.pt", kind="skill"))
+register_prior(PriorSpec("helios", config="kitchen", artifact="skill_model.pt", kind="skill", dpm=True))
 register_prior(PriorSpec("spirl", config="spirl", artifact="skill_model.pt", kind="skill"))
-register_prior(PriorSpec("flat_prior", config="flat_prior", artifact="flat_prior.pt", kind="flat"))
+register_prior(PriorSpec("flat_prior", config="flat_prior", artifact="flat_prior.pt", kind="flat", flag="flat"))
 
 _HELIOS = "sb3_helios.helios_sac:HeliosSAC"
 register_method(MethodSpec("helios", _HELIOS, "skill", "helios", prior="helios", label="HELIOS", paper_result="> 3.7",
-                           model_kwargs={"regularization": "prior"}))  # fmt: skip
+                           compare_to="spirl", model_kwargs={"regularization": "prior"}))  # fmt: skip
 register_method(MethodSpec("spirl", _HELIOS, "skill", "helios", prior="spirl", label="SPIRL (closed loop)",
                            paper_result="below HELIOS", model_kwargs={"regularization": "prior"}))  # fmt: skip
 # SSP runs in the skill space of the SPIRL model (no DPM) without using its prior network.

@@ -269,17 +269,17 @@ def curves(rows: Sequence[Mapping[str, Any]], method: str, mode: str, key: str) 
     return steps, np.array([np.mean(v) for v in values]), np.array([np.std(v) for v in values])
 
 
-def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks: int, modes: Sequence[str],
-                         colours: Mapping[str, str]) -> Path:  # fmt: skip
+def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, panels: Sequence[tuple[str, str, float]],
+                         modes: Sequence[str], colours: Mapping[str, str]) -> Path:  # fmt: skip
     """Mean +- std over seeds against env steps, one colour per method; the first mode solid, the second dashed.
 
     :param rows: the benchmark's evaluation rows (``method``, ``mode``, ``env_steps``, ``mean_subtasks``, ``success_rate``).
+    :param panels: ``(row key, y label, top of the axis)`` per panel, side by side (the kitchen: subtasks of 4, success rate).
     :param modes: the policies, deterministic first.
     """
-    fig, axes = _figure_row(11.0, 4.2, 2)
+    fig, axes = _figure_row(max(8.0, 5.5 * len(panels)), 4.2, len(panels))  # the title fits one panel too
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    for ax, key, label, top in ((axes[0, 0], "mean_subtasks", f"subtasks completed (of {n_tasks})", n_tasks),
-                                (axes[0, 1], "success_rate", "success rate (all tasks)", 1.0)):  # fmt: skip
+    for ax, (key, label, top) in zip(axes[0], panels):
         for method in methods:
             for mode, style in zip(modes, ("-", "--")):
                 steps, mean, std = curves(rows, method, mode, key)
@@ -301,26 +301,30 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], path: Path, n_tasks:
     if not rows:
         axes[0, 0].text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=axes[0, 0].transAxes)
     else:
-        axes[0, 1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, handlelength=3.5)
+        axes[0, -1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, handlelength=3.5)
     fig.suptitle("Learning curves: mean ± std over seeds (solid: deterministic, dashed: stochastic)", fontsize=10)
     return _save_tight(fig, path)
 
 
 def plot_performance_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray], Mapping[str, np.ndarray]]],
-                              taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], path: Path) -> Path:  # fmt: skip
-    """One panel per policy of :func:`sb3_helios.bench_stats.performance_profiles`, drawn with ``rliable.plot_utils``.
+                              taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], path: Path,
+                              xlabel: str | None = None) -> Path:  # fmt: skip
+    """One panel per policy of :func:`sb3_helios.benchmark.stats.performance_profiles`, drawn with ``rliable.plot_utils``.
 
     :param panels: ``(title, profiles, cis)`` per panel.
+    :param xlabel: the score's axis label (default: subtasks completed of ``n_tasks``).
     """
     fig, axes = _figure_row(11.0, 4.0, len(panels))
+    xlabel = r"subtasks completed $\tau$ (of " + str(n_tasks) + ")" if xlabel is None else xlabel
     for ax, (title, profiles, cis) in zip(axes[0], panels):
-        _draw_performance_profiles(ax, profiles, cis, taus, n_tasks, colours, title)
+        _draw_performance_profiles(ax, profiles, cis, taus, n_tasks, colours, title, xlabel)
     fig.suptitle("Performance profiles: each seed's last point, 95 % stratified-bootstrap bands (rliable)", fontsize=10)
     return _save_tight(fig, path)
 
 
 def _draw_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis: Mapping[str, np.ndarray],
-                               taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], title: str) -> Any:  # fmt: skip
+                               taus: np.ndarray, n_tasks: int, colours: Mapping[str, Any], title: str,
+                               xlabel: str) -> Any:  # fmt: skip
     """Draw profiles on ``ax`` with ``rliable.plot_utils`` (a note on an empty axis)."""
     if not profiles:
         ax.text(0.5, 0.5, "no finished run yet", ha="center", va="center", transform=ax.transAxes)
@@ -335,7 +339,7 @@ def _draw_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis:
         ax=ax,
         colors={k: colours.get(k, "k") for k in profiles},
         xticks=list(range(n_tasks + 1)),
-        xlabel=r"subtasks completed $\tau$ (of " + str(n_tasks) + ")",
+        xlabel=xlabel,
         ylabel=r"fraction of runs with score $> \tau$",
         labelsize="medium",
         ticklabelsize="medium",
@@ -348,10 +352,12 @@ def _draw_performance_profiles(ax: Any, profiles: Mapping[str, np.ndarray], cis:
     return ax
 
 
-def plot_phase1(facts: Sequence[Any], path: Path) -> Path:
+def plot_phase1(facts: Sequence[Any], path: Path, paper: bool = True) -> Path:
     """The paper's Fig. 3 for each prior: skill-model loss, flat-prior NLL and DPM clusters per epoch.
 
-    :param facts: one per prior, with ``name`` and ``metrics`` (its rows per epoch; :class:`sb3_helios.benchmark.report.PriorFacts`).
+    :param facts: one per prior, with ``name``, ``kind`` (``"skill"`` or ``"flat"``), ``dpm`` (whether its clusters
+        are drawn) and ``metrics`` (its rows per epoch; :class:`sb3_helios.benchmark.report.PriorFacts`).
+    :param paper: mark the DPM counts the paper reports (its domain's priors only).
     """
     fig, axes = _figure_row(13.0, 3.8, 3)
     ax_loss, ax_nll, ax_k = axes[0]
@@ -359,20 +365,21 @@ def plot_phase1(facts: Sequence[Any], path: Path) -> Path:
         if not f.metrics:
             continue
         epochs = [r.get("epoch", i) for i, r in enumerate(f.metrics)]
-        if f.name == "flat_prior":
+        if f.kind == "flat":
             ax_nll.plot(epochs, [float(r["nll"]) for r in f.metrics], marker=".", label="train")
             val = [float(r.get("val_nll", math.nan)) for r in f.metrics]
             if np.isfinite(val).any():
                 ax_nll.plot(epochs, val, marker=".", label="validation")
             continue
         ax_loss.plot(epochs, [float(r["loss"]) for r in f.metrics], marker=".", label=f.name)
-        if f.name != "spirl" and "num_clusters" in f.metrics[0]:  # SPIRL's prior is one Gaussian
+        if f.dpm and "num_clusters" in f.metrics[0]:  # a prior without a DPM (SPIRL's) is one Gaussian
             ax_k.plot(epochs, [int(r["num_clusters"]) for r in f.metrics], marker=".", drawstyle="steps-post", label=f.name)
     ax_loss.set_title("skill models: Phase I loss")
     ax_nll.set_title("flat action prior: NLL per step")
     ax_k.set_title("DPM clusters")
-    if ax_k.get_lines():  # beside the counts the paper reports
-        mark_paper_cluster_counts(ax_k)
+    if ax_k.get_lines():
+        if paper:  # beside the counts the paper reports
+            mark_paper_cluster_counts(ax_k)
         ax_k.set_ylim(bottom=0)
     for ax in (ax_loss, ax_nll, ax_k):
         ax.set_xlabel("epoch")

@@ -260,3 +260,48 @@ def test_a_ray_address_of_no_known_form_is_refused_at_once() -> None:
     for bad in ("garbage:::1", "host", "host:port", "ray://:10001", "host:0", "host:70000"):
         with pytest.raises(HeliosError, match="is not auto, local, HOST:PORT or ray://HOST:PORT"):
             check_address(bad)
+
+
+def test_an_unreachable_ray_cluster_is_refused_before_anything_is_written(tmp_path: Path, monkeypatch, capsys) -> None:
+    ray = pytest.importorskip("ray")
+
+    def unreachable(*args, **kwargs):
+        raise ConnectionError("Could not find any running Ray instance at 10.0.0.5:6379")
+
+    monkeypatch.setattr(ray, "init", unreachable)
+    out = tmp_path / "bench"
+    assert main(["bench", "--out", str(out), "--methods", "sac", "--seeds", "0", "-n", "100", "--backend", "ray",
+                 "--ray-address", "10.0.0.5:6379"]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--ray-address 10.0.0.5:6379: Could not find any running Ray instance" in err[0]
+    assert not out.exists()  # no bench.yml, no folder
+
+
+def test_the_backends_import_nothing_of_the_benchmark() -> None:
+    """The dependency points one way, benchmark -> backends: the backends know jobs by their protocol only."""
+    import ast
+
+    import sb3_helios.backends
+
+    folder = Path(sb3_helios.backends.__file__).parent
+    for path in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or "", *(f"{node.module}.{a.name}" for a in node.names)]
+            assert not any(n == "sb3_helios.benchmark" or n.startswith("sb3_helios.benchmark.") for n in names), (path, names)
+    # Nor through another module: every backend imported in a fresh interpreter loads no benchmark module.
+    backends = [
+        name for name, (_, _, package) in sb3_helios.backends.BACKENDS.items() if package is None or _importable(package)
+    ]
+    code = ("import importlib, sys; import sb3_helios.backends as b; "
+            f"[importlib.import_module(b.BACKENDS[n][0]) for n in {backends!r}]; "
+            "print(sorted(m for m in sys.modules if m.startswith('sb3_helios.benchmark')))")  # fmt: skip
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "[]", loaded
+
+
+def _importable(package: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(package) is not None

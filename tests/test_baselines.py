@@ -24,7 +24,7 @@ from sb3_helios.baselines import (
     make_flat_prior_model,
     pretrain_flat_prior,
 )
-from sb3_helios.baselines.flat_prior import evaluate_nll
+from sb3_helios.baselines.flat_action_prior import evaluate_nll
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import make_kitchen_env
 from sb3_helios.envs.skill_wrapper import SkillActionWrapper

@@ -56,3 +56,10 @@ def test_publish_learning_finds_the_final_zip_of_a_finished_run(tmp_path: Path) 
     assert list(found) == [("spirl", 0)] and found["spirl", 0].name == f"{KITCHEN_ENV_ID}.zip"
     with pytest.raises(SystemExit, match=r"seed\(s\) \[1\]"):
         publish.final_zips(tmp_path, {0, 1})
+
+
+def test_compare_curves_takes_its_statistics_from_the_benchmark() -> None:
+    from sb3_helios.benchmark import stats
+
+    compare = _load("compare_curves")  # its imports resolve (sb3_helios.benchmark.stats, not the old bench_stats)
+    assert compare.method_gaps is stats.method_gaps and compare.gap_table is stats.gap_table

@@ -9,8 +9,9 @@ import pytest
 import yaml
 from scipy import stats
 
-from sb3_helios import bench_stats
-from sb3_helios.bench_stats import (
+from sb3_helios.benchmark import read_rows, write_rows
+from sb3_helios.benchmark import stats as bench_stats
+from sb3_helios.benchmark.stats import (
     PUBLISHED_SPIRL_CL,
     gap_table,
     iqm,
@@ -22,7 +23,6 @@ from sb3_helios.bench_stats import (
     published_spirl,
     welch_interval,
 )
-from sb3_helios.benchmark import read_rows, write_rows
 from sb3_helios.cli import main
 from sb3_helios.envs.kitchen import DEFAULT_TASKS
 
@@ -204,12 +204,12 @@ def test_performance_profile_is_the_fraction_of_runs_above_tau() -> None:
     assert cis["a"][0, at[2.0]] < 0.5 < cis["a"][1, at[2.0]]  # 4 runs: the band is wide
 
 
-def _published_bench(out: Path, finals: dict[str, list[float]], budget: int = 200_000) -> None:
+def _published_bench(out: Path, finals: dict[str, list[float]], budget: int = 200_000, **settings: object) -> None:
     """A bench folder as bench/publish_learning.py commits it: bench.yml, each run's curve and config/args.yml."""
     out.mkdir(parents=True)
     (out / "bench.yml").write_text(yaml.safe_dump({"tasks": list(DEFAULT_TASKS), "eval_tasks": list(DEFAULT_TASKS),
                                                    "n_timesteps": budget, "eval_freq": 100_000, "eval_episodes": 10,
-                                                   "methods": list(finals), "seeds": [0, 1, 2, 3]}))  # fmt: skip
+                                                   "methods": list(finals), "seeds": [0, 1, 2, 3], **settings}))  # fmt: skip
     for method, values in finals.items():
         for seed, final in enumerate(values):
             folder = out / "runs" / method / f"seed_{seed}"
@@ -254,3 +254,31 @@ def test_the_report_says_so_when_rliable_does_not_import(tmp_path: Path, monkeyp
     md = (out / "results.md").read_text()
     assert "Not computed: rliable does not import here (TypeError: deprecate_kwarg()" in md and ".[report]" in md
     assert "| helios | 2 | 200,000 | 2.50 ± 0.50 |" in md and not (out / "performance_profile.png").exists()
+
+
+def test_a_report_off_the_papers_domain_draws_the_registrys_comparison_without_the_paper(tmp_path: Path) -> None:
+    """On PointMaze (no task list, not the paper's domain): helios against spirl (MethodSpec.compare_to) without the
+    paper's claim or the published SPIRL curve, scores as success rates, no paper column and no per-task tables."""
+    out = tmp_path / "maze"
+    _published_bench(out, {"helios": [1.0, 1.0, 0.0], "spirl": [0.0, 0.0, 1.0], "sac": [0.0, 0.0, 0.0]},
+                     env_id="PointMaze_Large-v3", tasks=["success"], eval_tasks=["success"],
+                     env_kwargs={"max_episode_steps": 800})  # fmt: skip
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0  # the recorded env, not --env's
+    md = (out / "results.md").read_text()
+    assert md.startswith("# Learning benchmark: PointMaze_Large-v3\n") and "Task: PointMaze (Large, far corners)" in md
+    assert "Pointmaze settings: `max_episode_steps: 800`." in md
+    assert "## helios against spirl, budget by budget\n" in md and "the paper's claim" not in md
+    assert "published" not in md and "paper (1.5M" not in md and "> 3.7" not in md and "Paper (HELIOS" not in md
+    assert "| method | seeds | env steps | success det. (%) | success stoch. (%) | last 5 points, det. (%) |" in md
+    # (these curves record no success rates: the late column is the score, each seed's mean of 0, f / 2 and f)
+    assert "| helios | 3 | 200,000 | 0.0 ± 0.0 | 0.0 ± 0.0 | 33.3 ± 23.6 |" in md and "subtasks" not in md
+    assert "| helios | 3 | 0.67 [0.00, 1.00] | 0.67 [0.00, 1.00] |" in md  # the IQM of the final success rates
+    assert "(for helios against spirl, the Welch interval below is the test)" in md
+    assert "## Each task along the curve" not in md and "zero-shot" not in md
+    # Without spirl there is nothing to compare helios with: no such section, nor a pointer to one.
+    other = tmp_path / "maze_no_spirl"
+    _published_bench(other, {"helios": [1.0, 0.0], "sac": [0.0, 0.0]}, env_id="PointMaze_Large-v3",
+                     tasks=["success"], eval_tasks=["success"])  # fmt: skip
+    assert main(["bench", "--report-only", "--out", str(other), "--verbose", "0"]) == 0
+    md = (other / "results.md").read_text()
+    assert "against spirl" not in md and "Welch interval below" not in md

@@ -15,11 +15,13 @@ import yaml
 
 from sb3_helios.benchmark import (
     CSV_COLUMNS,
-    METHODS,
+    SETTINGS_NAME,
     WALL_TIME_ATTR,
     RunSpec,
-    bench_env_kwargs,
+    check_inputs,
+    check_settings,
     curve_callback,
+    default_methods,
     late_means,
     parse_method_params,
     parse_pretrain_params,
@@ -36,6 +38,8 @@ from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.evaluate import load_for_evaluation
 from sb3_helios.train import zip_data
 from sb3_helios.training.evaluation import (
+    EVAL_SEED,
+    MODES,
     EpisodeResult,
     PolicyEvaluation,
     episode_arrays,
@@ -44,6 +48,8 @@ from sb3_helios.training.evaluation import (
 )
 
 ENV = "FrankaKitchen-v1"
+MAZE = "PointMaze_Large-v3"
+METHODS = tuple(default_methods())  # every registered method, in registration order
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 BUDGET, EVAL_FREQ = 60, 30
 # Tiny priors (1 epoch of 3 steps) and networks: the pipeline, not the learning, is under test.
@@ -57,12 +63,16 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
+#: Held-out episodes per mode of the final evaluation (the library's 50 would be most of the bench's time here).
+FINAL_EPISODES = 2
+
+
 def bench_kwargs(out: Path, dataset: Path, **changes: Any) -> dict[str, Any]:
     kwargs = dict(
         out_dir=out, methods=METHODS, seeds=[0], n_timesteps=BUDGET, dataset=dataset, workers=2, pretrain_epochs=1,
         pretrain_overrides=PRETRAIN, eval_freq=EVAL_FREQ, eval_episodes=1, env_kwargs={"max_episode_steps": 30},
         hyperparams={m: dict(TINY, **({"bc_epochs": 1} if m == "bc" else {})) for m in METHODS},
-        checkpoint_freq=EVAL_FREQ, verbose=0,
+        checkpoint_freq=EVAL_FREQ, verbose=0, final_episodes=FINAL_EPISODES,
     )  # fmt: skip
     kwargs.update(changes)
     return kwargs
@@ -130,12 +140,33 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
     )
     settings = yaml.safe_load((out / "bench.yml").read_text())
     assert settings["eval_tasks"] == settings["tasks"] and settings["hyperparams"]["bc"]["bc_epochs"] == 1
+    assert "final_episodes" not in settings  # it changes no run: a later call may ask for more
+
+
+def test_every_final_model_is_evaluated_on_held_out_episodes(bench: tuple[Path, Any, Path]) -> None:
+    from sb3_helios.benchmark.final import FINAL_CSV, FINAL_SEED, read_final_rows
+    from sb3_helios.evaluate import evaluate_model
+
+    out, _, _ = bench
+    rows = read_final_rows(out / FINAL_CSV)
+    assert sorted((r["method"], r["mode"]) for r in rows) == sorted((m, mode) for m in METHODS for mode in MODES)
+    assert {(r["episodes"], r["first_seed"], r["seed"]) for r in rows} == {(FINAL_EPISODES, FINAL_SEED, 0)}
+    assert FINAL_SEED >= EVAL_SEED + 10_000  # away from every curve episode (EVAL_SEED + i)
+    # A row is the final zip's score on those episodes, as `evaluate --seed FINAL_SEED` gives it.
+    sac = next(r for r in rows if r["method"] == "sac" and r["mode"] == "deterministic")
+    report = evaluate_model(final_zip(out, "sac"), episodes=FINAL_EPISODES, seed=FINAL_SEED, plot=False,
+                            env_kwargs={"max_episode_steps": 30})  # fmt: skip
+    assert sac["mean_subtasks"] == pytest.approx(float(report.subtasks.mean()))
+    md = (out / "results.md").read_text()
+    table = md.split("## Final scores on held-out episodes (subtasks of 4)")[1].split("##")[0]
+    assert f"| helios | stochastic | 1 | {FINAL_EPISODES} |" in table and "last 5 points" in table
 
 
 def test_a_second_invocation_redoes_nothing(bench: tuple[Path, Any, Path]) -> None:
     out, _, dataset = bench
     stamps = {m: final_zip(out, m).stat().st_mtime_ns for m in METHODS}
     prior_stamp = (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns
+    final_stamp = (out / "final_evaluations.csv").stat().st_mtime_ns
     before = read_rows(out / "evaluations.csv")
     start = time.perf_counter()
     result = run_learning_benchmark(**bench_kwargs(out, dataset))
@@ -144,6 +175,7 @@ def test_a_second_invocation_redoes_nothing(bench: tuple[Path, Any, Path]) -> No
     assert {m: final_zip(out, m).stat().st_mtime_ns for m in METHODS} == stamps
     assert (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns == prior_stamp
     assert read_rows(out / "evaluations.csv") == before
+    assert (out / "final_evaluations.csv").stat().st_mtime_ns == final_stamp  # evaluated once
 
 
 def test_a_larger_budget_resumes_the_run_and_keeps_its_curve(bench: tuple[Path, Any, Path]) -> None:
@@ -394,8 +426,8 @@ def test_the_final_point_is_the_final_zips_policy(tmp_path: Path) -> None:
             updates_at[point] = self.model._n_updates
             super()._evaluate(point, wall)
 
-    callback = RecordingCurve("sac", 0, tmp_path / "curve.csv", "flat", {**bench_env_kwargs({"max_episode_steps": 30}),
-                              "tasks": ["microwave"]}, EVAL_FREQ, 1, budget=BUDGET)  # fmt: skip
+    callback = RecordingCurve("sac", 0, tmp_path / "curve.csv", "flat", {"max_episode_steps": 30, "tasks": ["microwave"]},
+                              EVAL_FREQ, 1, budget=BUDGET)  # fmt: skip
     result = train(algo="sac", env_id=ENV, n_timesteps=BUDGET, seed=0, eval_freq=-1, save_freq=-1,
                    hyperparams=TINY, log_folder=str(tmp_path / "logs"), env_kwargs={"max_episode_steps": 30},
                    verbose=0, callback=callback)  # fmt: skip
@@ -406,11 +438,25 @@ def test_the_final_point_is_the_final_zips_policy(tmp_path: Path) -> None:
     assert sorted({r["env_steps"] for r in read_rows(tmp_path / "curve.csv")}) == [0, EVAL_FREQ, BUDGET]
 
 
-def test_the_benchmark_kitchen_has_the_papers_280_step_episodes() -> None:
+def default_inputs(out: Path, **changes: Any) -> dict[str, Any]:
+    """``check_inputs``'s arguments: run_learning_benchmark's defaults (report-only: nothing checked on disk), then ``changes``."""
+    import inspect
+
+    from sb3_helios.benchmark import run_learning_benchmark
+
+    inputs = {name: p.default for name, p in inspect.signature(run_learning_benchmark).parameters.items()}
+    del inputs["backend_options"]
+    return {**inputs, "out_dir": out, "report_only": True, **changes}
+
+
+def test_the_benchmark_kitchen_has_the_papers_280_step_episodes(tmp_path: Path) -> None:
     from sb3_helios.envs.kitchen import make_kitchen_env
 
-    assert bench_env_kwargs() == {"max_episode_steps": 280}
-    env = make_kitchen_env(**bench_env_kwargs())
+    config = check_inputs(**default_inputs(tmp_path))  # the domain's default_env_kwargs: the env's own episodes
+    assert config.env_id == ENV and config.env_kwargs == {"max_episode_steps": 280}
+    assert config.train_kwargs == config.eval_kwargs == {"tasks": list(DEFAULT_TASKS), "max_episode_steps": 280}
+    assert config.settings()["env_kwargs"] == {"max_episode_steps": 280} and config.dataset == "helios/kitchen-scripted-v2"
+    env = make_kitchen_env(**config.env_kwargs)
     env.reset(seed=0)
     steps, truncated = 0, False
     while not truncated:
@@ -419,7 +465,8 @@ def test_the_benchmark_kitchen_has_the_papers_280_step_episodes() -> None:
         assert not terminated
     assert steps == 280
     env.close()
-    assert bench_env_kwargs({"max_episode_steps": 280, "tasks": ["kettle"]}) == {"max_episode_steps": 280, "tasks": ["kettle"]}
+    kettle = check_inputs(**default_inputs(tmp_path, env_kwargs={"max_episode_steps": 280, "tasks": ["kettle"]}))
+    assert kettle.train_kwargs == {"tasks": ["kettle"], "max_episode_steps": 280} and kettle.tasks == ["kettle"]
 
 
 def test_parameter_parsing() -> None:
@@ -511,3 +558,110 @@ def test_late_means_average_each_seeds_last_points() -> None:
     assert late_means(rows, "helios", "deterministic", points=2) == [5.5, 6.5]
     assert late_means(rows, "spirl", "deterministic") == [9.0]  # fewer points than asked: all of them
     assert late_means(rows, "sac", "deterministic") == []
+
+
+# --------------------------------------------------------------------------- other domains, the registry at run time
+def test_a_pointmaze_bench_runs_the_same_flow_and_reports_no_paper_figures(tmp_path: Path, monkeypatch) -> None:
+    """``bench --env PointMaze_Large-v3``: the domain's prior config and env, runs named by its env id, a report that
+    names PointMaze and scores success, with no paper column; the folder records its env and holds calls to it."""
+    from sb3_helios.data.pointmaze_play import MazePlayConfig, collect_pointmaze_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    data = tmp_path / "maze_play"
+    collect_pointmaze_dataset(data, episodes=3, progress=False, config=MazePlayConfig(episode_steps=150))
+    out, budget = tmp_path / "maze_bench", 200
+    tiny_prior = [f"{section}.{key}:{value}" for section, values in PRETRAIN.items() for key, value in values.items()]
+    argv = ["bench", "--out", str(out), "--methods", "helios", "sac", "--seeds", "0", "-n", str(budget), "--dataset",
+            str(data), "--workers", "2", "--pretrain-epochs", "1", "--pretrain-params", *tiny_prior, "--eval-freq", "100",
+            "--eval-episodes", "1", "--env-kwargs", "max_episode_steps:50", "--checkpoint-freq", "100", "--verbose", "0",
+            "-params", *(f"{k}:{v}" for k, v in TINY.items())]  # fmt: skip
+    assert main([*argv, "--env", MAZE]) == 0
+    for method, agent_steps in (("helios", budget // 10), ("sac", budget)):  # skills of L = 10 for helios
+        run = out / "runs" / method / "seed_0" / method / f"{MAZE}_1"
+        assert zip_data(run / f"{MAZE}.zip")["num_timesteps"] == agent_steps
+        assert yaml.safe_load((run / MAZE / "args.yml").read_text())["env"] == MAZE
+    assert "config pointmaze)" in (out / "logs" / "pretrain_helios.log").read_text()  # the domain's prior config
+    rows = read_rows(out / "evaluations.csv")
+    assert sorted({r["env_steps"] for r in rows}) == [0, 100, 200] and {r["method"] for r in rows} == {"helios", "sac"}
+    assert all(r["mean_subtasks"] == r["success_rate"] for r in rows)  # one task: success
+    settings = yaml.safe_load((out / SETTINGS_NAME).read_text())
+    assert settings["env_id"] == MAZE and settings["tasks"] == settings["eval_tasks"] == ["success"]
+    assert settings["env_kwargs"] == {"max_episode_steps": 50}
+    md = (out / "results.md").read_text()
+    assert md.startswith(f"# Learning benchmark: {MAZE}\n") and "Task: PointMaze (Large, far corners)" in md
+    assert "| helios | 1 | 200 |" in md and "| sac | 1 | 200 |" in md and "success det. (%)" in md
+    for paper in ("paper (1.5M", "Paper (HELIOS", "> 3.7", "not comparable", "the paper's Fig. 3", "zero-shot", "subtasks"):
+        assert paper not in md, paper
+    assert "| helios | helios | pretrained here" in md
+    # The folder holds PointMaze runs: a call without --env (the kitchen) is refused, naming the env.
+    with pytest.raises(HeliosError, match=f"env_id: '{MAZE}' -> '{ENV}'"):
+        run_learning_benchmark(out, ["sac"], [0], budget, dataset=data, verbose=0)
+    # ... while --report-only reads the recorded env, as the same call with --env does.
+    assert main(["bench", "--out", str(out), "--report-only", "--verbose", "0"]) == 0
+    assert (out / "results.md").read_text() == md.split("\n\n## This invocation")[0] + "\n"
+    assert main([*argv, "--env", MAZE]) == 0  # a second invocation: both runs done
+    assert "| helios | 0 | done |" in (out / "results.md").read_text()
+
+
+def test_a_bench_yml_without_an_env_id_is_a_kitchen_bench(tmp_path: Path) -> None:
+    """Folders benchmarked before env ids were recorded: they resume as the kitchen, and refuse another env."""
+    out = tmp_path / "old"
+    (out / "runs" / "sac" / "seed_0").mkdir(parents=True)
+    write_rows([], out / "runs" / "sac" / "seed_0" / "evaluations.csv")  # a result made with these settings
+    old = {"dataset": "helios/kitchen-scripted-v2", "methods": ["sac"], "seeds": [0]}
+    (out / SETTINGS_NAME).write_text(yaml.safe_dump(old))
+    check_settings(out, {**old, "env_id": ENV})
+    assert yaml.safe_load((out / SETTINGS_NAME).read_text())["env_id"] == ENV  # recorded from now on
+    (out / SETTINGS_NAME).write_text(yaml.safe_dump(old))
+    with pytest.raises(HeliosError, match=f"env_id: '{ENV}' -> '{MAZE}'"):
+        check_settings(out, {**old, "env_id": MAZE})
+
+
+def test_inputs_follow_the_domain(tmp_path: Path) -> None:
+    """PointMaze: its kwargs and dataset by default, no --tasks, and a given prior must fit its dims."""
+    from sb3_helios.benchmark import check_given_prior
+
+    config = check_inputs(**default_inputs(tmp_path, env_id=MAZE, methods=["helios", "sac"]))
+    assert config.env_kwargs == config.train_kwargs == {"max_episode_steps": 800} and config.tasks == ["success"]
+    assert config.dataset == "helios/pointmaze-large-v0" and config.needed == ["helios"]
+    with pytest.raises(HeliosError, match=f"--eval-tasks is for envs with a task list; {MAZE} has none"):
+        check_inputs(**default_inputs(tmp_path, env_id=MAZE, eval_tasks=["kettle"]))
+    with pytest.raises(
+        HeliosError, match=f"--prior-helios 'kitchen-helios' has obs_dim=59, action_dim=9; {MAZE} needs 4 and 2"
+    ):
+        check_given_prior("helios", "kitchen-helios", MAZE)
+    with pytest.raises(HeliosError, match="unknown env id 'Nope-v0'"):
+        check_inputs(**default_inputs(tmp_path, env_id="Nope-v0"))
+
+
+def test_the_bench_reads_the_method_registry_when_it_runs(tmp_path: Path) -> None:
+    """A method registered after the benchmark was imported: a default method, -params, its prior, the CLI's list."""
+    from sb3_helios.benchmark import PRIOR_OF, prior_of
+    from sb3_helios.benchmark.report import method_colours
+    from sb3_helios.cli import build_parser
+    from sb3_helios.methods import MethodSpec, register_method, unregister_method
+
+    register_method(MethodSpec("toy_ssp", "sb3_helios.helios_sac:HeliosSAC", "skill", "helios", prior="spirl",
+                               model_kwargs={"regularization": "entropy"}))  # fmt: skip
+    try:
+        assert default_methods()[-1] == "toy_ssp" and prior_of("toy_ssp") == PRIOR_OF["toy_ssp"] == "spirl"
+        assert parse_method_params(["toy_ssp.batch_size:8"], ["toy_ssp"]) == {"toy_ssp": {"batch_size": 8}}
+        assert "toy_ssp" in method_colours()
+        args = build_parser().parse_args(["bench"])
+        assert args.methods == list(default_methods()) and args.env == ENV and args.n_timesteps == 1_500_000
+    finally:
+        unregister_method("toy_ssp")
+    assert "toy_ssp" not in default_methods() and "toy_ssp" not in PRIOR_OF
+
+
+def test_the_final_table_reads_seeds_with_sample_std_and_each_seeds_last_points() -> None:
+    from sb3_helios.benchmark.final import final_table
+
+    finals = [{"method": "helios", "seed": seed, "mode": "stochastic", "mean_subtasks": value, "episodes": 50}
+              for seed, value in ((0, 3.0), (1, 2.0), (2, 4.0))]  # fmt: skip
+    curve = [{"method": "helios", "seed": seed, "mode": "stochastic", "env_steps": step, "mean_subtasks": float(step + seed)}
+             for seed in (0, 1, 2) for step in range(8)]  # fmt: skip
+    (row,) = final_table(finals, curve, last=5)
+    assert row["seeds"] == [0, 1, 2] and row["final"] == pytest.approx((3.0, 1.0))  # std with ddof 1
+    # Seed k's last 5 points are steps 3..7 (+ k): mean 5 + k; over seeds 6 ± 1.
+    assert row["last"] == pytest.approx((6.0, 1.0))

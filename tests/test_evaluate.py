@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
+import sb3_helios.envs.kitchen as kitchen_module
 import sb3_helios.evaluate as evaluate_module
-import sb3_helios.training.envs as training_envs_module
 import sb3_helios.training.evaluation as evaluation_module
 from sb3_helios.cli import main
 from sb3_helios.envs.kitchen import make_kitchen_env
@@ -167,8 +167,9 @@ def test_completed_tasks_are_counted_in_reports_and_training_evals(
     def kitchen(**kwargs: Any) -> gym.Env:
         return OpenMicrowave(make_kitchen_env(**kwargs))
 
-    # The evaluation env of `evaluate`, `train` and `bench`: one protocol (sb3_helios.training.evaluation).
-    monkeypatch.setattr(evaluation_module, "make_kitchen_env", kitchen)
+    # The kitchen domain's factory makes the env of `evaluate`, `train` and `bench` (one protocol,
+    # sb3_helios.training.evaluation) and the training env: replaced in its one place.
+    monkeypatch.setattr(kitchen_module, "make_kitchen_env", kitchen)
     report = evaluate_model(runs["helios"], episodes=2, tasks=["microwave", "kettle"], plot=False)
     assert [e.tasks_completed for e in report.episodes] == [["microwave"], ["microwave"]]
     assert report.success_rate == 0.0 and report.subtasks.mean() == 1.0
@@ -176,7 +177,6 @@ def test_completed_tasks_are_counted_in_reports_and_training_evals(
     assert report.success_rate == 1.0 and report.episodes[0].env_steps == 1  # terminates when all are done
 
     # The same accounting in training: monitor CSV (the training env) and evaluations.npz (the protocol's env).
-    monkeypatch.setattr(training_envs_module, "make_kitchen_env", kitchen)
     logs = tmp_path / "logs"
     argv = ["train", "--algo", "sac", "-n", "20", "-f", str(logs), "--seed", "0", "--verbose", "0", "--tasks", "microwave",
             "kettle", "--eval-freq", "10", "--eval-episodes", "2", "--env-kwargs", "max_episode_steps:5", "-params", *TINY]  # fmt: skip

@@ -366,6 +366,22 @@ def test_resume_equals_uninterrupted_and_seed_repeats(synthetic_dataset, tmp_pat
         pretrain(synthetic_dataset.path, tmp_path / "b", None, epochs=3, resume=True, progress=False)
 
 
+def test_resume_keeps_the_runs_thread_count(synthetic_dataset, tmp_path):
+    # Two runs started with --threads 1 on 2 cores and resumed without it would each take torch's
+    # default (all cores) and fight for them, several times slower.
+    cfg = _config(tmp_path)
+    pretrain(synthetic_dataset.path, tmp_path / "run", cfg, epochs=1, seed=0, progress=False, threads=1)
+    try:
+        torch.set_num_threads(2)
+        pretrain(synthetic_dataset.path, tmp_path / "run", None, epochs=2, resume=True, progress=False)
+        assert torch.get_num_threads() == 1
+        torch.set_num_threads(2)  # a count given on resume wins
+        pretrain(synthetic_dataset.path, tmp_path / "run", None, epochs=3, resume=True, progress=False, threads=2)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+
+
 def test_reconstruction_improves_on_structured_data(synthetic_dataset, tmp_path):
     cfg = _config(tmp_path, {"optim": {"steps_per_epoch": 60, "batch_size": 64}})
     pretrain(synthetic_dataset.path, tmp_path / "run", cfg, epochs=6, seed=0, progress=False)
@@ -395,12 +411,13 @@ def test_data_that_does_not_fit_the_config(synthetic_dataset, tmp_path):
 def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monkeypatch):
     calls = []
 
-    def ensure_default_dataset():
+    def ensure_play_data(dataset=None, env_id=None, progress=True):
+        assert dataset is None  # nothing named: the domain's default play data is asked for
         calls.append(1)
         return str(synthetic_dataset.path)
 
-    collect = pytest.importorskip("sb3_helios.data.collect")
-    monkeypatch.setattr(collect, "ensure_default_dataset", ensure_default_dataset)
+    domains = pytest.importorskip("sb3_helios.domains")
+    monkeypatch.setattr(domains, "ensure_play_data", ensure_play_data)
     code = main(
         [
             "pretrain",
@@ -419,7 +436,7 @@ def test_cli_without_dataset_uses_the_default(synthetic_dataset, tmp_path, monke
     assert SkillModel.load(tmp_path / "run" / "skill_model.pt").metadata["dataset_id"] == "tests/synthetic-v0"
 
 
-def test_cli_without_config_uses_the_kitchen_config(kitchen_dataset, synthetic_dataset, tmp_path, capsys):
+def test_cli_without_config_uses_the_datas_domain_config(kitchen_dataset, synthetic_dataset, tmp_path, capsys):
     # The README's `helios-sb3 pretrain --out runs/prior` must train what the benchmark trains:
     # the kitchen config (positions only), not the generic defaults (all 59 entries).
     out = tmp_path / "run"
@@ -449,9 +466,16 @@ def test_cli_without_config_uses_the_kitchen_config(kitchen_dataset, synthetic_d
     assert main(base + ["--config", str(_config(tmp_path)), "--epochs", "1"]) == 0
     assert main(base + ["--epochs", "2", "--resume"]) == 0, capsys.readouterr().err
     assert len(_rows(tiny)) == 2
-    # Other data without --config: one line naming the mismatch and the fix.
+    # Data of no registered domain without --config: the generic defaults, the dims read from the data, and a note.
     capsys.readouterr()
-    assert main(base[:4] + [str(tmp_path / "other"), "--epochs", "1", "--no-progress"]) == 2
+    other = tmp_path / "other"
+    assert main(base[:4] + [str(other), "--epochs", "1", "--no-progress"]) == 0
+    assert "the data is of no registered domain" in capsys.readouterr().err
+    written = yaml.safe_load((other / "config.yml").read_text())
+    assert written["data"]["obs_dim"] is None and written["net"]["obs_features"] is None
+    assert SkillModel.load(other / "skill_model.pt").obs_dim == 6  # the synthetic data's
+    # The kitchen config on other data: one line naming the mismatch and the fix.
+    assert main(base[:4] + [str(tmp_path / "other2"), "--config", "kitchen", "--epochs", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "data.obs_dim=59" in err and "data.obs_dim: null" in err
 

@@ -232,13 +232,13 @@ def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path: 
 def test_pretrain_resume_defaults_to_the_runs_dataset_and_force_keeps_the_old_model(
     tmp_path: Path, synthetic_dataset, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import sb3_helios.data.collect as collect
+    import sb3_helios.domains as domains
     import sb3_helios.skills.pretrain as pretrain_module
 
     def no_default(*args, **kwargs):
         raise AssertionError("the default dataset was built")
 
-    monkeypatch.setattr(collect, "ensure_default_dataset", no_default)
+    monkeypatch.setattr(domains.DomainSpec, "collect", no_default)
     config = tmp_path / "tiny.yml"
     config.write_text(TINY_PRETRAIN)
     out = tmp_path / "p"
@@ -439,12 +439,12 @@ def test_thread_counts_verbosity_and_checkpoint_periods_out_of_range_are_refused
 def test_a_dataset_list_with_a_missing_member_is_refused_before_any_folder_or_collection(
     tmp_path: Path, kitchen_dataset, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import sb3_helios.data.collect as collect
+    import sb3_helios.domains as domains
 
     def no_default(*args, **kwargs):
         raise AssertionError("the default dataset was collected before the missing one was refused")
 
-    monkeypatch.setattr(collect, "ensure_default_dataset", no_default)
+    monkeypatch.setattr(domains.DomainSpec, "collect", no_default)
     work = tmp_path / "work"
     work.mkdir()
     missing = str(tmp_path / "missing")
@@ -453,7 +453,7 @@ def test_a_dataset_list_with_a_missing_member_is_refused_before_any_folder_or_co
     one_line_error(train_args("bc", work / "logs", None, 60, "--dataset", *both), capsys, expected)
     one_line_error(["bench", "--out", str(work / "bench"), "--methods", "bc", "-n", "100", "--dataset", *both], capsys,
                    expected)  # fmt: skip
-    one_line_error(["pretrain", "--out", str(work / "p"), "--dataset", collect.DEFAULT_DATASET_ID, missing], capsys,
+    one_line_error(["pretrain", "--out", str(work / "p"), "--dataset", domains.default_domain().dataset_id, missing], capsys,
                    f"Minari dataset {missing!r} not found")  # fmt: skip
     one_line_error(["pretrain", "--out", str(work / "flat"), "--config", "flat_prior", "--dataset", *both], capsys, expected)
     # --resume without a run is refused before the default dataset it would otherwise need is collected.

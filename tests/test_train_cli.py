@@ -295,7 +295,7 @@ def bad_inputs(tmp_path: Path, prior: Path) -> dict[str, tuple[list[str], str]]:
         "not a skill model": (base + ["--algo", "helios", "--prior", str(not_a_model), "-n", "100"], "skill model"),
         "missing prior": (base + ["--algo", "ssp", "-n", "100"], "needs --prior"),
         "unknown algo": (base + ["--algo", "ppo", "-n", "100"], "unknown algo 'ppo'"),
-        "unknown env": (base + ["--algo", "sac", "--env", "Hopper-v4", "-n", "100"], "unknown env id"),
+        "unknown env": (base + ["--algo", "sac", "--env", "NoSuchEnv-v0", "-n", "100"], "unknown env id"),
         "unknown key": (base + ["--algo", "sac", "-params", "batchsize:8"], "unknown hyperparameter(s) ['batchsize']"),
         "unknown key in -conf": (base + ["--algo", "sac", "-conf", str(bad_conf)], "learning_rte"),
         "-n below one skill": (base + ["--algo", "helios", "--prior", str(prior), "-n", "2"], "smaller than one skill"),

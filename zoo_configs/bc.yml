@@ -5,7 +5,7 @@
 # Units: n_timesteps and learning_starts count env steps (= agent steps for a flat agent).
 # bc_* keys configure the cloning (`sb3_helios.baselines.make_bc_model`); the rest are SAC's.
 # policy_kwargs: RL Zoo's Python string (nn = torch.nn) or a YAML mapping.
-FrankaKitchen-v1:
+FrankaKitchen-v1: &kitchen
   n_timesteps: !!float 1.5e6
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4
@@ -27,3 +27,8 @@ FrankaKitchen-v1:
   bc_batch_size: 256
   bc_learning_rate: !!float 1e-3  # RAdam, as Phase I
   bc_loss: 'nll'                  # maximum likelihood ('mse': squared error of the deterministic action)
+# PointMaze_Large-v3 (the far-corner target, 800-step episodes, sparse reward): the kitchen's
+# settings, untuned, with a 500 k env-step budget.
+PointMaze_Large-v3:
+  <<: *kitchen
+  n_timesteps: !!float 5e5

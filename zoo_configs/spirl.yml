@@ -6,7 +6,7 @@
 # buffer_size, batch_size, train_freq and gradient_steps count skill transitions (SB3's units).
 # policy_kwargs: RL Zoo's Python string (nn = torch.nn) or a YAML mapping. The actor is a copy of
 # the prior network (its architecture cannot be set); net_arch sets the critic.
-FrankaKitchen-v1:
+FrankaKitchen-v1: &kitchen
   n_timesteps: !!float 1.5e6
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4     # Adam, actor, critic and temperature
@@ -25,3 +25,8 @@ FrankaKitchen-v1:
   n_kl_samples: 10                # as HELIOS's; 'analytic' gives the closed form (same value, less noise)
   latent_bound: 2.0               # the latent action box [-2, 2]
   policy_kwargs: "dict(net_arch=dict(qf=[256, 256, 256, 256, 256, 256]))"  # critic 256 x 6, LeakyReLU(0.2)
+# PointMaze_Large-v3 (the far-corner target, 800-step episodes, sparse reward): the kitchen's
+# settings, untuned, with a 500 k env-step budget.
+PointMaze_Large-v3:
+  <<: *kitchen
+  n_timesteps: !!float 5e5

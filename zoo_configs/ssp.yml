@@ -5,7 +5,7 @@
 # RL Zoo format: one entry per env id. `helios-sb3 train --algo ssp --prior skill_model.pt`.
 # Units: n_timesteps and learning_starts count ENV steps (divided by the skill horizon L);
 # buffer_size, batch_size, train_freq and gradient_steps count skill transitions (SB3's units).
-FrankaKitchen-v1:
+FrankaKitchen-v1: &kitchen
   n_timesteps: !!float 1.5e6
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4
@@ -20,3 +20,8 @@ FrankaKitchen-v1:
   target_entropy: 'auto'
   latent_bound: 2.0
   policy_kwargs: "dict(net_arch=dict(qf=[256, 256, 256, 256, 256, 256]))"  # critic 256 x 6, LeakyReLU(0.2)
+# PointMaze_Large-v3 (the far-corner target, 800-step episodes, sparse reward): the kitchen's
+# settings, untuned, with a 500 k env-step budget.
+PointMaze_Large-v3:
+  <<: *kitchen
+  n_timesteps: !!float 5e5

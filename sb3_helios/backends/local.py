@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_helios.backends.base import Backend, Job, job_function, stop_is_not_cut_short
+from sb3_helios.backends.base import Backend, Job, execute, stop_is_not_cut_short
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import die_with_parent
 
@@ -37,7 +37,7 @@ class LocalBackend(Backend):
 
     def submit(self, job: Job) -> cf.Future:
         assert self._pool is not None, "open() first"
-        return self._pool.submit(job_function(job), job)
+        return self._pool.submit(execute, job)
 
     def wait(self, handles: Sequence[cf.Future]) -> list[cf.Future]:
         done, _ = cf.wait(handles, return_when=cf.FIRST_COMPLETED)
@@ -53,8 +53,8 @@ class LocalBackend(Backend):
         this process only, and ``timeout -s INT`` signals this process a moment before its group: so
         the interrupt is always passed on (SIGTERM; a worker takes the first of the two signals and
         ignores the rest while it saves, :func:`~sb3_helios.common.io.terminate_as_interrupt`). A
-        job the pool had queued ahead of a busy worker ends at once in it, unstarted
-        (:func:`~sb3_helios.benchmark.jobs.execute_run`). Further signals to this process are ignored
+        job the pool had queued ahead of a busy worker ends at once in it, unstarted (the benchmark's
+        jobs refuse to start in a worker that was interrupted). Further signals to this process are ignored
         until the workers are done (a cut-short wait left them saving into closed pipes, and lost
         their runs); only a Ctrl-C after :data:`~sb3_helios.common.io.REPEAT_GRACE_S` stops waiting.
         """

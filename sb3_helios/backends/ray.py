@@ -15,13 +15,13 @@ from typing import Any
 
 import ray
 
-from sb3_helios.backends.base import Backend, Job, job_function, job_name, stop_is_not_cut_short
+from sb3_helios.backends.base import Backend, Job, execute, stop_is_not_cut_short
 from sb3_helios.common.errors import HeliosError
 
 
 def _execute(job: Job) -> Any:
-    """The task body: the job's library call (Ray's own KeyboardInterrupt on ``ray.cancel`` saves the run)."""
-    return job_function(job)(job)
+    """The task body: :meth:`Job.execute` (Ray's own KeyboardInterrupt on ``ray.cancel`` saves the run)."""
+    return execute(job)
 
 
 def check_address(address: str | None) -> None:
@@ -65,21 +65,31 @@ class RayBackend(Backend):
         where = f"the Ray cluster at {self.address}" if self.address else local
         return f"{where}, {self.num_cpus:g} CPU(s)" + (f" and {self.num_gpus:g} GPU(s)" if self.num_gpus else "") + " per run"
 
+    def preflight(self) -> None:
+        """Connect to a ``--ray-address`` cluster now: an unreachable one is refused before the bench writes anything."""
+        if self.address:
+            self._connect()
+
     def open(self, out: Path, n_jobs: int) -> None:
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {"address": self.address} if self.address else {
-                "num_cpus": self.workers * self.num_cpus, "include_dashboard": False}  # fmt: skip
-            try:
-                ray.init(log_to_driver=False, configure_logging=False, **kwargs)
-            except ConnectionError as exc:
-                raise HeliosError(f"--ray-address {self.address}: {exc}; start the cluster (`ray start --head`) "
-                                  "or leave --ray-address out for a local Ray instance") from None  # fmt: skip
-            self._started = True
+        self._connect()
         self._task = ray.remote(_execute)
+
+    def _connect(self) -> None:
+        """``ray.init`` once: the cluster at ``address``, else a local instance of ``workers`` runs' CPUs."""
+        if ray.is_initialized():
+            return
+        kwargs: dict[str, Any] = {"address": self.address} if self.address else {
+            "num_cpus": self.workers * self.num_cpus, "include_dashboard": False}  # fmt: skip
+        try:
+            ray.init(log_to_driver=False, configure_logging=False, **kwargs)
+        except ConnectionError as exc:
+            raise HeliosError(f"--ray-address {self.address}: {exc}; start the cluster (`ray start --head`) "
+                              "or leave --ray-address out for a local Ray instance") from None  # fmt: skip
+        self._started = True
 
     def submit(self, job: Job) -> ray.ObjectRef:
         options = {"num_cpus": self.num_cpus, "num_gpus": self.num_gpus, "max_retries": self.max_retries}
-        return self._task.options(name=job_name(job), **options).remote(job)
+        return self._task.options(name=job.name, **options).remote(job)
 
     def wait(self, handles: Sequence[ray.ObjectRef]) -> list[ray.ObjectRef]:
         done, _ = ray.wait(list(handles), num_returns=1)

@@ -25,7 +25,7 @@ from typing import Any
 
 import submitit
 
-from sb3_helios.backends.base import Backend, Job, job_function, stop_is_not_cut_short
+from sb3_helios.backends.base import Backend, Job, execute, stop_is_not_cut_short
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import terminate_as_interrupt
 
@@ -37,7 +37,7 @@ class Preempted(KeyboardInterrupt):
 
 
 class SlurmJob(submitit.helpers.Checkpointable):
-    """The callable submitit pickles: one benchmark job, which saves its run before submitit requeues it.
+    """The callable submitit pickles: one :class:`Job`, which saves its run before submitit requeues it.
 
     ``checkpoint`` (inherited) resubmits the same job with the same spec: the job itself resumes
     from its run folder's snapshot, so there is no other state to hand over.
@@ -55,7 +55,7 @@ class SlurmJob(submitit.helpers.Checkpointable):
         signal.signal(submitit.JobEnvironment._usr_sig(), preempted)
         try:
             with terminate_as_interrupt():  # scancel's SIGTERM saves, anywhere in the job (submitit would ignore it)
-                return job_function(job)(job)
+                return execute(job)
         except Preempted:
             if not callable(requeue):
                 raise

@@ -1,9 +1,13 @@
-"""The learning benchmark: methods x seeds x env-step budget on FrankaKitchen-v1, one protocol for all.
+"""The learning benchmark: methods x seeds x env-step budget on one env (default FrankaKitchen-v1), one protocol for all.
 
-Each method is trained by :func:`sb3_helios.train.train` (its ``zoo_configs/<method>.yml``) with
-the priors it needs pretrained first, once per benchmark with seed 0 (``helios``: config
-``kitchen``; ``spirl``: config ``spirl``, also the decoder of ``ssp``, the skill-space policy
-without a prior of the SPIRL paper; ``flat_prior``: config ``flat_prior``), or given. Every run
+The env is a domain of :mod:`sb3_helios.domains` (``--env``; its kwargs, tasks, play data and the
+pretraining config of each prior), the methods are the registry's (:mod:`sb3_helios.methods`; their
+priors, whether they read the dataset, the comparison the report draws). Each method is trained by
+:func:`sb3_helios.train.train` (its ``zoo_configs/<method>.yml`` entry for the env) with the priors
+it needs pretrained first, once per benchmark with seed 0 with the domain's config of each prior
+(on the kitchen: ``helios``: config ``kitchen``; ``spirl``: config ``spirl``, also the decoder of
+``ssp``, the skill-space policy without a prior of the SPIRL paper; ``flat_prior``: config
+``flat_prior``), or given. Every run
 is evaluated by the same callback every ``eval_freq`` env steps (and before training): the
 deterministic AND the stochastic policy, ``eval_episodes`` episodes each, episode i seeded
 ``EVAL_SEED + i`` for every method, seed and evaluation point, with the torch RNG of training
@@ -21,9 +25,10 @@ budget is not redone; any other run with a snapshot (a checkpoint, or the zip sa
 resumes through ``train(resume=True)`` with its replay buffer; a run without one starts over.
 Layout of the bench folder::
 
-    bench.yml                     the settings results depend on (checked on every invocation)
+    bench.yml                     the settings results depend on, the env id among them (checked on every
+                                  invocation; one without an env id is a kitchen bench)
     priors/<prior>/               pretraining runs (skill_model.pt or flat_prior.pt, metrics.csv)
-    runs/<method>/seed_<k>/       train()'s log folder (<method>/FrankaKitchen-v1_1/...) and the
+    runs/<method>/seed_<k>/       train()'s log folder (<method>/<env id>_1/...) and the
                                   run's evaluations.csv
     logs/                         one log per pretraining and per run (appended on resume)
     phase1/                       each prior's metrics.csv, phase1.png (loss and DPM clusters)
@@ -37,6 +42,7 @@ One module per job; this one re-exports their public names (``from sb3_helios.be
 - :mod:`~sb3_helios.benchmark.jobs`: one run or one pretraining, resumable, as a backend executes it.
 - :mod:`~sb3_helios.benchmark.runner`: :func:`run_learning_benchmark`, the scheduler's input.
 - :mod:`~sb3_helios.benchmark.report`: ``results.md`` and its tables (figures: :mod:`sb3_helios.plots`).
+- :mod:`~sb3_helios.benchmark.stats`: the report's statistics (Welch gaps, published SPIRL, rliable's IQM and profiles).
 """
 
 from sb3_helios.benchmark.evaluations import (
@@ -55,6 +61,7 @@ from sb3_helios.benchmark.jobs import (
     RunOutcome,
     RunSpec,
     curve_callback,
+    env_id_of,
     evaluate_final_point,
     execute_pretrain,
     execute_run,
@@ -78,64 +85,64 @@ from sb3_helios.benchmark.report import (
     split_finished,
     write_report,
 )
-from sb3_helios.benchmark.runner import report_from_disk, run_learning_benchmark, schedule
+from sb3_helios.benchmark.runner import ensure_play_data, report_from_disk, run_learning_benchmark, schedule
 from sb3_helios.benchmark.settings import (
-    BENCH_ENV_KWARGS,
+    DEFAULT_BACKEND,
     DEFAULT_BUDGET,
     DEFAULT_CHECKPOINT_FREQ,
-    DEFAULT_DATASET,
     DEFAULT_EVAL_EPISODES,
     DEFAULT_EVAL_FREQ,
     DEFAULT_OUT,
     DEFAULT_SEEDS,
-    METHODS,
+    DEFAULT_WORKERS,
     PAPER_BUDGET,
     PAPER_EPISODE_STEPS,
-    PAPER_RESULTS,
     PRETRAIN_SECTIONS,
-    PRIOR_CONFIGS,
-    PRIOR_FILES,
     PRIOR_OF,
-    PRIORS,
     RUN_CSV,
     SETTINGS_NAME,
+    UNRECORDED_ENV_ID,
     BenchConfig,
-    bench_env_kwargs,
+    bench_defaults,
+    bench_domain,
     check_given_prior,
     check_inputs,
     check_settings,
+    default_env_id,
+    default_methods,
     has_results,
     parse_method_params,
     parse_pretrain_params,
+    prior_artifact,
+    prior_flag,
+    prior_of,
+    prior_order,
     prior_overrides,
     read_settings,
+    recorded_env_id,
 )
 from sb3_helios.train import read_yaml  # bench scripts import it from here
 
 __all__ = [
-    "BENCH_ENV_KWARGS",
     "CSV_COLUMNS",
+    "DEFAULT_BACKEND",
     "DEFAULT_BUDGET",
     "DEFAULT_CHECKPOINT_FREQ",
-    "DEFAULT_DATASET",
     "DEFAULT_EVAL_EPISODES",
     "DEFAULT_EVAL_FREQ",
     "DEFAULT_OUT",
     "DEFAULT_SEEDS",
+    "DEFAULT_WORKERS",
     "EVAL_SEED",
     "LATE_POINTS",
-    "METHODS",
     "MODES",
     "PAPER_BUDGET",
     "PAPER_EPISODE_STEPS",
-    "PAPER_RESULTS",
     "PRETRAIN_SECTIONS",
-    "PRIORS",
-    "PRIOR_CONFIGS",
-    "PRIOR_FILES",
     "PRIOR_OF",
     "RUN_CSV",
     "SETTINGS_NAME",
+    "UNRECORDED_ENV_ID",
     "WALL_TIME_ATTR",
     "BenchConfig",
     "BenchResult",
@@ -144,13 +151,18 @@ __all__ = [
     "PriorFacts",
     "RunOutcome",
     "RunSpec",
-    "bench_env_kwargs",
+    "bench_defaults",
+    "bench_domain",
     "check_given_prior",
     "check_inputs",
     "check_settings",
     "collect_rows",
     "curve_callback",
     "curve_row",
+    "default_env_id",
+    "default_methods",
+    "ensure_play_data",
+    "env_id_of",
     "env_steps_of",
     "evaluate_final_point",
     "execute_pretrain",
@@ -162,12 +174,17 @@ __all__ = [
     "late_means",
     "parse_method_params",
     "parse_pretrain_params",
+    "prior_artifact",
     "prior_facts",
+    "prior_flag",
+    "prior_of",
+    "prior_order",
     "prior_overrides",
     "published_run_finished",
     "read_rows",
     "read_settings",
     "read_yaml",
+    "recorded_env_id",
     "report_from_disk",
     "rliable_section",
     "run_dir_of",

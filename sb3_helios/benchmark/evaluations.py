@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from sb3_helios.common.io import atomic_write_csv
-from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.training.evaluation import (
     EPISODE_KEYS,
     EVAL_SEED,
@@ -130,6 +129,7 @@ class LearningCurveCallback(EvalEnvCallback):
     :param eval_freq: env steps between evaluation points.
     :param episodes: episodes per mode and point.
     :param npz_path: the run's ``evaluations.npz`` (None: none).
+    :param env_id: the env's id (its domain: the env and its tasks, the order of ``tasks_done``'s last axis).
     :param budget: the run's env-step budget. Its point is evaluated at the end of training, so it
         is the policy of the final zip. When training ends between two grid points (a skill
         method's episodes can end mid-skill, so its skill budget covers slightly fewer env steps),
@@ -138,15 +138,14 @@ class LearningCurveCallback(EvalEnvCallback):
 
     def __init__(self, method: str, seed: int, csv_path: Path, family: str, env_kwargs: Mapping[str, Any],
                  eval_freq: int, episodes: int, budget: int | None = None, verbose: int = 0,
-                 npz_path: Path | None = None) -> None:  # fmt: skip
-        super().__init__(family, env_kwargs, episodes, verbose)
+                 npz_path: Path | None = None, env_id: str | None = None) -> None:  # fmt: skip
+        super().__init__(family, env_kwargs, episodes, verbose, env_id=env_id)
         self.method, self.seed, self.csv_path = method, int(seed), Path(csv_path)
         self.npz_path = None if npz_path is None else Path(npz_path)
         self.episodes: dict[tuple[int, str], dict[str, list]] = {}  # (env steps, mode) -> episode_arrays
         self.budget = None if budget is None else int(budget)
         self.eval_freq = int(eval_freq)
         self.rows: list[dict[str, Any]] = []
-        self.tasks = [str(t) for t in self.env_kwargs.get("tasks", DEFAULT_TASKS)]  # the order of TASKS_KEY's last axis
         self.next_point = 0
         self._offset = 0.0  # training wall time of earlier invocations
         self._start = 0.0

@@ -16,19 +16,19 @@ import shutil
 import time
 import traceback
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from sb3_helios.benchmark.evaluations import LearningCurveCallback, read_rows
-from sb3_helios.benchmark.settings import PRIOR_CONFIGS, PRIOR_FILES, RUN_CSV
+from sb3_helios.benchmark.settings import RUN_CSV, default_env_id, prior_artifact
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, exit_if_orphaned
-from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
+from sb3_helios.methods import get_method
 from sb3_helios.train import CHECKPOINT_PREFIX, latest_snapshot, read_yaml, zip_data, zip_problem
 
 
@@ -57,16 +57,65 @@ class RunSpec:
     verbose: int
     refill: str = "policy"  # how an extension without its replay buffer refills it (train()'s ``refill``)
     overlap: bool = False  # the env in a worker process while the update runs (train()'s ``overlap``)
+    env_id: str = field(default_factory=default_env_id)  # the env trained and evaluated on (its domain's)
 
     @property
     def run_dir(self) -> Path:
         """train()'s run folder of this run."""
-        return run_dir_of(self.folder, self.method)
+        return run_dir_of(self.folder, self.method, self.env_id)
 
     @property
     def csv_path(self) -> Path:
         """The run's learning curve (``evaluations.csv``)."""
         return Path(self.folder) / RUN_CSV
+
+    # The backends' job protocol (sb3_helios.backends.base.RunJob).
+    @property
+    def name(self) -> str:
+        """For logs and scheduler job names: ``sac_seed0``."""
+        return f"{self.method}_seed{self.seed}"
+
+    @property
+    def title(self) -> str:
+        """For the bench's progress lines: ``sac seed 0``."""
+        return f"{self.method} seed {self.seed}"
+
+    @property
+    def key(self) -> tuple[str, int]:
+        """Its key in the backend's outcomes: ``(method, seed)``."""
+        return (self.method, self.seed)
+
+    @property
+    def provides(self) -> None:
+        """A run makes no prior."""
+        return None
+
+    @property
+    def requires(self) -> str | None:
+        """The prior its method trains with (the registry's), None for none."""
+        return get_method(self.method).prior
+
+    def with_prior(self, artifact: str) -> RunSpec:
+        """This run with the artifact of the prior it requires."""
+        return replace(self, prior=artifact)
+
+    def execute(self) -> RunOutcome:
+        """:func:`execute_run`."""
+        return execute_run(self)
+
+    def failed(self, error: str) -> RunOutcome:
+        """Its outcome when it raised, or its worker died."""
+        return RunOutcome(self.method, self.seed, "failed", self.log_path, error)
+
+    def skipped(self, reason: str) -> RunOutcome:
+        """Its outcome when its prior's pretraining failed."""
+        return RunOutcome(self.method, self.seed, "skipped", self.log_path, reason)
+
+    def summary(self, outcome: RunOutcome) -> str:
+        """``trained in 12 s``, or ``failed (error; see log)``."""
+        return outcome.status + (
+            f" ({outcome.error}; see {outcome.log_path})" if outcome.error else f" in {outcome.elapsed_s:.0f} s"
+        )
 
 
 @dataclass
@@ -83,14 +132,22 @@ class RunOutcome:
     elapsed_s: float = 0.0
 
 
-def run_dir_of(folder: str | os.PathLike, method: str) -> Path:
-    """train()'s run folder inside a benchmark run's log folder ``runs/<method>/seed_<k>``."""
-    return Path(folder) / method / f"{KITCHEN_ENV_ID}_1"
+def run_dir_of(folder: str | os.PathLike, method: str, env_id: str | None = None) -> Path:
+    """train()'s run folder inside a benchmark run's log folder ``runs/<method>/seed_<k>`` (``env_id``: the default domain's)."""
+    return Path(folder) / method / f"{default_env_id() if env_id is None else env_id}_1"
 
 
-def final_zip_steps(run_dir: Path) -> int | None:
-    """Agent steps held by the run's final zip (``None`` without an intact one: missing, truncated or overwritten)."""
-    final = run_dir / f"{KITCHEN_ENV_ID}.zip"
+def env_id_of(run_dir: Path) -> str:
+    """The env id of train()'s run folder ``<env id>_<N>``."""
+    return Path(run_dir).name.rsplit("_", 1)[0]
+
+
+def final_zip_steps(run_dir: Path, env_id: str | None = None) -> int | None:
+    """Agent steps held by the run's final zip (``None`` without an intact one: missing, truncated or overwritten).
+
+    ``env_id``: the run's env (None: the one the folder's name says).
+    """
+    final = run_dir / f"{env_id_of(run_dir) if env_id is None else env_id}.zip"
     if not final.is_file() or zip_problem(final) is not None:
         return None
     return int(zip_data(final).get("num_timesteps", 0))
@@ -104,16 +161,16 @@ def run_state(spec: RunSpec) -> str:
     without training more.
     """
     run_dir = spec.run_dir
-    args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
+    args_path = run_dir / spec.env_id / "args.yml"
     if not args_path.is_file():
         return "new"
     try:
         args = read_yaml(args_path, "run arguments")
         horizon = int(args.get("skill_horizon", 1))
-        steps = final_zip_steps(run_dir)
+        steps = final_zip_steps(run_dir, spec.env_id)
         if steps is not None and steps >= spec.n_timesteps // horizon:
             return "done"
-        return "resume" if latest_snapshot(run_dir, KITCHEN_ENV_ID) is not None else "new"
+        return "resume" if latest_snapshot(run_dir, spec.env_id) is not None else "new"
     except (HeliosError, AttributeError, TypeError, ValueError):
         return "new"  # a damaged run folder: start it over
 
@@ -122,7 +179,7 @@ def curve_callback(spec: RunSpec) -> LearningCurveCallback:
     """The run's evaluation callback (its curve goes to ``spec.csv_path``, its episodes to the run folder's ``evaluations.npz``)."""
     return LearningCurveCallback(spec.method, spec.seed, spec.csv_path, METHOD_SPECS[spec.method].load_family, spec.eval_env_kwargs,
                                  spec.eval_freq, spec.eval_episodes, budget=spec.n_timesteps, verbose=1,
-                                 npz_path=spec.run_dir / "evaluations.npz")  # fmt: skip
+                                 npz_path=spec.run_dir / "evaluations.npz", env_id=spec.env_id)  # fmt: skip
 
 
 def lacks_final_point(spec: RunSpec) -> bool:
@@ -141,7 +198,7 @@ def evaluate_final_point(spec: RunSpec) -> None:
 
     from sb3_helios.evaluate import load_for_evaluation
 
-    model, _ = load_for_evaluation(spec.run_dir / f"{KITCHEN_ENV_ID}.zip", algo=spec.method, device=spec.device)
+    model, _ = load_for_evaluation(spec.run_dir / f"{spec.env_id}.zip", algo=spec.method, device=spec.device)
     model.set_logger(configure(None, []))
     callback = curve_callback(spec)
     callback.init_callback(model)
@@ -228,7 +285,7 @@ def _train_run(spec: RunSpec, state: str) -> None:
         shutil.rmtree(Path(spec.folder) / spec.method, ignore_errors=True)
         spec.csv_path.unlink(missing_ok=True)
     train(
-        algo=spec.method, env_id=KITCHEN_ENV_ID, prior=spec.prior, n_timesteps=spec.n_timesteps, seed=spec.seed,
+        algo=spec.method, env_id=spec.env_id, prior=spec.prior, n_timesteps=spec.n_timesteps, seed=spec.seed,
         hyperparams=spec.hyperparams, eval_freq=-1, eval_episodes=spec.eval_episodes,
         save_freq=spec.checkpoint_freq, log_folder=spec.folder, device=spec.device,
         env_kwargs=spec.env_kwargs, save_replay_buffer=spec.save_replay_buffer, resume=state == "resume",
@@ -258,9 +315,10 @@ def _tidy_finished(spec: RunSpec) -> None:
 # --------------------------------------------------------------------------- pretraining a prior
 @dataclass
 class PretrainSpec:
-    """One prior to pretrain (seed 0), cached in ``folder``."""
+    """One prior to pretrain (seed 0) with its domain's pretraining ``config``, cached in ``folder``."""
 
     prior: str
+    config: str  # the packaged pretraining config (the domain's for this prior: DomainSpec.prior_config)
     dataset: str
     folder: str
     log_path: str
@@ -272,7 +330,36 @@ class PretrainSpec:
     @property
     def artifact(self) -> Path:
         """The artifact pretraining writes (``skill_model.pt`` or ``flat_prior.pt``)."""
-        return Path(self.folder) / PRIOR_FILES[self.prior]
+        return Path(self.folder) / prior_artifact(self.prior)
+
+    # The backends' job protocol (sb3_helios.backends.base.Job).
+    @property
+    def name(self) -> str:
+        """For logs and scheduler job names: ``pretrain_helios``."""
+        return f"pretrain_{self.prior}"
+
+    @property
+    def title(self) -> str:
+        """For the bench's progress lines: ``prior helios``."""
+        return f"prior {self.prior}"
+
+    @property
+    def provides(self) -> str:
+        """The prior it pretrains."""
+        return self.prior
+
+    @property
+    def requires(self) -> None:
+        """A pretraining needs no prior."""
+        return None
+
+    def execute(self) -> str:
+        """:func:`execute_pretrain` (returns the artifact)."""
+        return execute_pretrain(self)
+
+    def summary(self, artifact: str) -> str:
+        """The artifact."""
+        return str(artifact)
 
 
 def execute_pretrain(spec: PretrainSpec) -> str:
@@ -288,18 +375,18 @@ def _execute_pretrain(spec: PretrainSpec) -> str:
         torch.set_num_threads(spec.num_threads)
     folder = Path(spec.folder)
     with _logging_to(spec.log_path):
-        print(f"=== {_stamp()} pretraining the {spec.prior} prior (config {PRIOR_CONFIGS[spec.prior]})", flush=True)
+        print(f"=== {_stamp()} pretraining the {spec.prior} prior (config {spec.config})", flush=True)
         if PRIOR_SPECS[spec.prior].kind == "flat":
             from sb3_helios.baselines import pretrain_flat_prior
 
             folder.mkdir(parents=True, exist_ok=True)
-            prior = pretrain_flat_prior(spec.dataset, spec.artifact, config=PRIOR_CONFIGS[spec.prior], epochs=spec.epochs,
+            prior = pretrain_flat_prior(spec.dataset, spec.artifact, config=spec.config, epochs=spec.epochs,
                                         seed=0, device=spec.device, overrides=spec.overrides)  # fmt: skip
             atomic_write_csv(prior.metadata["metrics"], folder / "metrics.csv")
         else:
             from sb3_helios.skills.pretrain import CHECKPOINT_NAME, load_config, pretrain
 
-            config = load_config(PRIOR_CONFIGS[spec.prior], spec.overrides)
+            config = load_config(spec.config, spec.overrides)
             resume = (folder / CHECKPOINT_NAME).is_file()
             pretrain(spec.dataset, folder, config=config, epochs=spec.epochs, seed=None if resume else 0,
                      device=spec.device, resume=resume, force=not resume, progress=False)  # fmt: skip

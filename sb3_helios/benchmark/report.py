@@ -3,7 +3,13 @@
 Everything here reads files only (each run's ``evaluations.csv``, ``args.yml`` and final zip, the
 priors' ``metrics.csv``), so a committed bench folder regenerates its report with ``--report-only``.
 The table and the figures hold finished runs only; the others are listed as in progress. The
-figures are drawn by :mod:`sb3_helios.plots`, the statistics computed by :mod:`sb3_helios.bench_stats`.
+figures are drawn by :mod:`sb3_helios.plots`, the statistics computed by :mod:`sb3_helios.benchmark.stats`.
+
+What the report says depends on the env's domain (:mod:`sb3_helios.domains`): a domain with a task
+list (the kitchen) scores runs in subtasks completed, one without in the success rate (goal
+reached); the paper's figures, the published SPIRL curve, its zero-shot claim and its DPM counts
+appear only for the domain the paper is about (``DomainSpec.paper``). What it says of a method is
+its registry entry (:mod:`sb3_helios.methods`: its prior, the method it is tested against).
 """
 
 from __future__ import annotations
@@ -16,23 +22,29 @@ from typing import Any
 
 import numpy as np
 
-from sb3_helios import bench_stats, plots
-from sb3_helios.bench_stats import LATE_POINTS, late_means, seed_curves
+from sb3_helios import plots
+from sb3_helios.benchmark import stats
 from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, TASK_RATE_COLUMNS, read_rows, task_rates, write_rows
-from sb3_helios.benchmark.jobs import RunOutcome, final_zip_steps, run_dir_of
+from sb3_helios.benchmark.final import FINAL_CSV, final_markdown, final_table, read_final_rows
+from sb3_helios.benchmark.jobs import RunOutcome, env_id_of, final_zip_steps, run_dir_of
 from sb3_helios.benchmark.settings import (
-    METHODS,
     PAPER_BUDGET,
     PAPER_EPISODE_STEPS,
-    PAPER_RESULTS,
-    PRIOR_OF,
-    PRIORS,
     RUN_CSV,
+    UNRECORDED_ENV_ID,
+    bench_domain,
+    prior_of,
+    prior_order,
     read_settings,
 )
+from sb3_helios.benchmark.stats import LATE_POINTS, late_means, seed_curves
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, atomic_write_text
-from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_ENV_ID, ZERO_SHOT_TASKS
+from sb3_helios.domains import DomainSpec
+from sb3_helios.envs.kitchen import ZERO_SHOT_TASKS
+from sb3_helios.methods import METHODS as METHOD_SPECS
+from sb3_helios.methods import PRIORS as PRIOR_SPECS
+from sb3_helios.methods import method_names
 from sb3_helios.train import read_yaml
 
 
@@ -60,23 +72,25 @@ def collect_rows(out: Path) -> list[dict[str, Any]]:
     rows = []
     for path in (out / "runs").glob(f"*/seed_*/{RUN_CSV}"):
         rows.extend(read_rows(path))
-    order = {m: i for i, m in enumerate(METHODS)}
+    order = {m: i for i, m in enumerate(method_names())}
     rows.sort(
         key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"]))
     )
     return rows
 
 
-def run_finished(run_dir: Path) -> bool:
+def run_finished(run_dir: Path, env_id: str | None = None) -> bool:
     """Whether the run reached the budget it was trained to (its args.yml).
 
     An interrupted run has only checkpoints, or the zip that Ctrl-C saves short of that budget.
+    ``env_id``: the run's env (None: the one the folder's name ``<env id>_<N>`` says).
     """
-    args_path = run_dir / KITCHEN_ENV_ID / "args.yml"
+    env_id = env_id_of(run_dir) if env_id is None else env_id
+    args_path = run_dir / env_id / "args.yml"
     if not args_path.is_file():
         return False
     try:
-        steps = final_zip_steps(run_dir)
+        steps = final_zip_steps(run_dir, env_id)
         return steps is not None and steps >= int(read_yaml(args_path, "run arguments")["agent_timesteps"])
     except (HeliosError, KeyError, TypeError, ValueError):
         return False
@@ -95,8 +109,9 @@ def published_run_finished(folder: Path, last_step: int) -> bool:
         return False
 
 
-def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:
-    """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress)."""
+def split_finished(out: Path, rows: Sequence[Mapping[str, Any]],
+                   env_id: str | None = None) -> tuple[list[Mapping[str, Any]], dict[tuple[str, int], int]]:  # fmt: skip
+    """(rows of finished runs, {(method, seed): last env steps} of the runs still in progress) of ``env_id``'s runs."""
     finished, in_progress, state = [], {}, {}
     last: dict[tuple[str, int], int] = {}
     for row in rows:
@@ -106,9 +121,9 @@ def split_finished(out: Path, rows: Sequence[Mapping[str, Any]]) -> tuple[list[M
         key = (row["method"], int(row["seed"]))
         if key not in state:
             folder = out / "runs" / key[0] / f"seed_{key[1]}"
-            run_dir = run_dir_of(folder, key[0])
+            run_dir = run_dir_of(folder, key[0], env_id)
             published = not run_dir.exists() and (folder / "config" / "args.yml").is_file()
-            state[key] = published_run_finished(folder, last[key]) if published else run_finished(run_dir)
+            state[key] = published_run_finished(folder, last[key]) if published else run_finished(run_dir, env_id)
         if state[key]:
             finished.append(row)
         else:
@@ -122,8 +137,8 @@ def final_rows(rows: Sequence[Mapping[str, Any]], method: str, mode: str) -> lis
 
 
 def method_colours() -> dict[str, str]:
-    """One matplotlib colour per registered method, the same in every figure of the report."""
-    return {m: f"C{i}" for i, m in enumerate(METHODS)}
+    """One matplotlib colour per registered method (by registration order), the same in every figure of the report."""
+    return {m: f"C{i}" for i, m in enumerate(method_names())}
 
 
 # --------------------------------------------------------------------------- the priors
@@ -140,16 +155,24 @@ class PriorFacts:
     num_clusters: int | None = None
     max_clusters: int | None = None  # the DPM's truncation cap (max_components)
     metrics: list[dict[str, Any]] = field(default_factory=list)
+    kind: str = "skill"  # the prior's kind (PriorSpec.kind): "skill" or "flat" (an action prior)
+    dpm: bool = False  # whether its methods use a DPM (PriorSpec.dpm); else one Gaussian
 
 
 def prior_facts(name: str, path: str, given: bool, methods: Sequence[str]) -> PriorFacts:
-    """Epochs, final loss and DPM clusters of a prior, from its run's metrics.csv (or the artifact's metadata)."""
-    facts = PriorFacts(name, path, "given" if given else "pretrained here", [m for m in methods if PRIOR_OF.get(m) == name])
+    """Epochs, final loss and DPM clusters of a prior, from its run's metrics.csv (or the artifact's metadata).
+
+    Its kind and DPM are its registry entry's (:data:`sb3_helios.methods.PRIORS`; another name: a skill model without DPM).
+    """
+    spec = PRIOR_SPECS.get(name)
+    kind, dpm = (spec.kind, spec.dpm) if spec is not None else ("skill", False)
+    facts = PriorFacts(name, path, "given" if given else "pretrained here", [m for m in methods if prior_of(m) == name],
+                       kind=kind, dpm=dpm)  # fmt: skip
     metrics_csv = Path(path).parent / "metrics.csv"
     if metrics_csv.is_file():
         with open(metrics_csv, newline="") as handle:
             facts.metrics = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
-    elif name == "flat_prior" and Path(path).is_file():
+    elif kind == "flat" and Path(path).is_file():
         from sb3_helios.baselines import FlatActionPrior
 
         facts.metrics = list(FlatActionPrior.load(path).metadata.get("metrics") or [])
@@ -158,15 +181,15 @@ def prior_facts(name: str, path: str, given: bool, methods: Sequence[str]) -> Pr
         facts.epochs = len(facts.metrics)
         loss = last.get("loss", last.get("nll"))
         facts.final_loss = None if loss is None or loss == "" else float(loss)
-        if name != "flat_prior" and last.get("num_clusters") not in (None, ""):
+        if kind == "skill" and last.get("num_clusters") not in (None, ""):
             facts.num_clusters = int(last["num_clusters"])
-    if name != "flat_prior" and (facts.num_clusters is None or name == "helios") and Path(path).is_file():
+    if kind == "skill" and (facts.num_clusters is None or dpm) and Path(path).is_file():
         from sb3_helios.skills.skill_model import SkillModel
 
         model = SkillModel.load(path)
         if facts.num_clusters is None:
             facts.num_clusters = int(model.n_components)
-        if name == "helios" and model.dpm is not None:
+        if dpm and model.dpm is not None:
             facts.max_clusters = int(model.dpm.max_components)  # the truncation cap pretraining used
     return facts
 
@@ -201,30 +224,76 @@ def _table_row(cells: Sequence[str]) -> str:
 
 
 # --------------------------------------------------------------------------- the report
+@dataclass(frozen=True)
+class _Scoring:
+    """How the report names a run's score: subtasks completed of a task list, or a one-task env's success rate."""
+
+    n_tasks: int
+    subtasks: bool  # the domain has a task list (the kitchen): mean_subtasks counts its subtasks
+
+    @classmethod
+    def of(cls, domain: DomainSpec, eval_tasks: Sequence[str]) -> _Scoring:
+        """The scoring of ``domain``'s runs evaluated on ``eval_tasks``."""
+        return cls(len(eval_tasks), domain.task_key is not None)
+
+    @property
+    def noun(self) -> str:
+        """What a score is, in a sentence: ``subtasks`` or ``success rate``."""
+        return "subtasks" if self.subtasks else "success rate"
+
+    @property
+    def axis(self) -> str:
+        """The score's axis label."""
+        return f"subtasks completed (of {self.n_tasks})" if self.subtasks else "success rate (goal reached)"
+
+    def panels(self) -> list[tuple[str, str, float]]:
+        """The learning-curve panels, ``(row key, label, top)``: one for a one-task env (its success is its score)."""
+        success = ("success_rate", "success rate (all tasks)" if self.subtasks else self.axis, 1.0)
+        return [("mean_subtasks", self.axis, float(self.n_tasks)), success] if self.subtasks else [success]
+
+
+def _comparisons(methods: Sequence[str]) -> list[tuple[str, str]]:
+    """``(method, the one it is tested against)`` for the methods of ``methods`` whose pair is there too (registry order)."""
+    return [(m, spec.compare_to) for m, spec in METHOD_SPECS.items()
+            if m in methods and spec.compare_to is not None and spec.compare_to in methods]  # fmt: skip
+
+
 def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping[str, str], n_timesteps: int,
-                 eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset()) -> BenchResult:  # fmt: skip
-    """``evaluations.csv``, ``learning_curves.png``, ``performance_profile.png``, ``phase1/`` and ``results.md`` from the runs on disk."""
+                 eval_tasks: Sequence[str], given: set[str] | frozenset[str] = frozenset(),
+                 env_id: str | None = None) -> BenchResult:  # fmt: skip
+    """``evaluations.csv``, ``learning_curves.png``, ``performance_profile.png``, ``phase1/`` and ``results.md`` from the runs on disk.
+
+    :param env_id: the runs' env (None: the folder's ``bench.yml``'s; one without an env id: the kitchen).
+    """
     out.mkdir(parents=True, exist_ok=True)
+    settings = read_settings(out)
+    domain = bench_domain(env_id or settings.get("env_id") or UNRECORDED_ENV_ID)
+    scoring = _Scoring.of(domain, eval_tasks)
     all_rows = collect_rows(out)
     csv_path = out / "evaluations.csv"
     write_rows(all_rows, csv_path)  # every point, finished runs or not
-    rows, in_progress = split_finished(out, all_rows)  # the table and figure: finished runs only
-    curves_path = plots.plot_learning_curves(rows, out / "learning_curves.png", len(eval_tasks), MODES, method_colours())
+    rows, in_progress = split_finished(out, all_rows, domain.env_id)  # the table and figure: finished runs only
+    curves_path = plots.plot_learning_curves(rows, out / "learning_curves.png", scoring.panels(), MODES, method_colours())
     methods = list(dict.fromkeys([*(r["method"] for r in all_rows), *(o.method for o in outcomes)]))
     facts = _phase1_facts(out, prior_paths, given, methods)
-    phase1 = plots.plot_phase1(facts, out / "phase1" / "phase1.png") if facts else None
-    settings = read_settings(out)
-    paper_tasks = list(eval_tasks) == list(DEFAULT_TASKS)  # the paper's figures are for its 4-task list
-    lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks)
-    lines += _final_table(rows, methods, paper_tasks)
+    phase1 = plots.plot_phase1(facts, out / "phase1" / "phase1.png", paper=domain.paper) if facts else None
+    # The paper's figures are for its domain's default task list (the kitchen's four).
+    paper_tasks = domain.paper and list(eval_tasks) == list(domain.task_names())
+    lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks, domain)
+    lines += _final_table(rows, methods, paper_tasks, scoring)
     lines += _table_notes(in_progress, paper_tasks)
-    lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png")
-    if {"helios", "spirl"} <= set(methods) and paper_tasks:
-        lines += _gap_section(rows)
-    task_rows = collect_task_rates(out)
-    lines += _task_section(out, task_rows, methods, list(eval_tasks))
-    lines += _new_task_section(task_rows, methods, list(eval_tasks), settings)
-    lines += _phase1_section(facts, phase1 is not None)
+    finals = final_table(read_final_rows(out / FINAL_CSV), all_rows)
+    lines += final_markdown(finals, len(eval_tasks), success_only=domain.task_key is None)
+    lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png", scoring.subtasks, domain.paper)
+    if paper_tasks or not domain.paper:  # on the paper's domain, its claim is about its tasks
+        for first, second in _comparisons(methods):
+            lines += _gap_section(rows, first, second, domain.paper, scoring)
+    if domain.task_key is not None:  # a one-task env's task is its success: the table above
+        task_rows = collect_task_rates(out, domain.env_id)
+        lines += _task_section(out, task_rows, methods, list(eval_tasks))
+        if domain.paper:
+            lines += _new_task_section(task_rows, methods, list(eval_tasks), settings, domain)
+    lines += _phase1_section(facts, phase1 is not None, domain.paper)
     lines += _invocation_section(outcomes, out)
     md_path = out / "results.md"
     atomic_write_text("\n".join(lines) + "\n", md_path)
@@ -233,11 +302,12 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
 
 def _phase1_facts(out: Path, prior_paths: Mapping[str, str], given: set[str] | frozenset[str],
                   methods: Sequence[str]) -> list[PriorFacts]:  # fmt: skip
-    """:func:`prior_facts` of each prior on disk (in :data:`PRIORS` order); their metrics are copied to ``phase1/``."""
+    """:func:`prior_facts` of each prior on disk (in the registry's order); their metrics are copied to ``phase1/``."""
     facts = []
-    for name, path in sorted(prior_paths.items(), key=lambda item: PRIORS.index(item[0])):
+    for name in prior_order(prior_paths):
+        path = prior_paths[name]
         if Path(path).is_file():
-            f = prior_facts(name, path, name in given, methods or METHODS)
+            f = prior_facts(name, path, name in given, methods or method_names())
             facts.append(f)
             if f.metrics:
                 atomic_write_csv(f.metrics, out / "phase1" / f"{name}_metrics.csv")
@@ -245,17 +315,24 @@ def _phase1_facts(out: Path, prior_paths: Mapping[str, str], given: set[str] | f
 
 
 def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: int, eval_tasks: Sequence[str],
-            paper_tasks: bool) -> list[str]:  # fmt: skip
-    """The title and the paragraph of settings: tasks, dataset, kitchen, budget, evaluation, overrides, comparability."""
-    lines = ["# Learning benchmark: FrankaKitchen-v1", ""]
-    lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
-                 f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: {_dataset_text(settings)}.")  # fmt: skip
+            paper_tasks: bool, domain: DomainSpec) -> list[str]:  # fmt: skip
+    """The title and the paragraph of settings: tasks, dataset, env, budget, evaluation, overrides, comparability."""
+    lines = [f"# Learning benchmark: {domain.env_id}", ""]
+    if domain.task_key is not None:
+        lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
+                     f"{', '.join(settings.get('tasks') or eval_tasks)}. Dataset: {_dataset_text(settings)}.")  # fmt: skip
+    else:
+        lines.append(f"Task: {domain.label or domain.env_id}, scored by the success rate (the share of evaluation "
+                     f"episodes that reached the goal, the env's `success`). Dataset: {_dataset_text(settings)}.")  # fmt: skip
     env_kwargs = settings.get("env_kwargs") or {}
     if env_kwargs:
-        paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
-        lines.append("Kitchen settings: " + ", ".join(f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))
-                     + (" (the paper's and the env's own episode length)." if paper_episode else
-                        f" (not the paper's: its episodes, like the env's own, are {PAPER_EPISODE_STEPS} steps)."))  # fmt: skip
+        text = f"{domain.name[:1].upper()}{domain.name[1:]} settings: " + ", ".join(
+            f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))  # fmt: skip
+        if domain.paper:
+            paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
+            text += (" (the paper's and the env's own episode length)." if paper_episode else
+                     f" (not the paper's: its episodes, like the env's own, are {PAPER_EPISODE_STEPS} steps).")  # fmt: skip
+        lines.append(text if domain.paper else text + ".")
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
     overrides = {m: hp for m, hp in (settings.get("hyperparams") or {}).items() if hp and m in methods}
@@ -265,9 +342,12 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
     if settings.get("overlap"):
         lines.append("Collection overlapped with the updates (`--overlap`): each rollout's first action comes from the "
                      "policy one update earlier than in SB3's loop.")  # fmt: skip
-    # The paper's figures are for its 4-task list; against another list they would mislead.
+    if not domain.paper:  # no paper figures to compare with
+        return lines
+    # The paper's figures are for its task list; against another list they would mislead.
+    paper_list = domain.task_names()
     if not paper_tasks:
-        lines.append(f"**The paper's figures are for its {len(DEFAULT_TASKS)} tasks ({', '.join(DEFAULT_TASKS)}); "
+        lines.append(f"**The paper's figures are for its {len(paper_list)} tasks ({', '.join(paper_list)}); "
                      "these tasks differ, so the table has no paper column.**")  # fmt: skip
     elif n_timesteps < PAPER_BUDGET:
         lines.append(f"**The paper's figures are at {PAPER_BUDGET:,} env steps; this benchmark's budget is "
@@ -275,10 +355,17 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
     return lines
 
 
-def _final_table(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], paper_tasks: bool) -> list[str]:
-    """The mean ± std table of each seed's last point (and the paper's figure, for its tasks)."""
-    columns = ["method", "seeds", "env steps", "subtasks (deterministic)", "subtasks (stochastic)", "success det. (%)",
-               "success stoch. (%)", f"last {LATE_POINTS} points, det.", "train wall time (s)"]  # fmt: skip
+def _final_table(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], paper_tasks: bool,
+                 scoring: _Scoring | None = None) -> list[str]:  # fmt: skip
+    """The mean ± std table of each seed's last point (and the paper's figure, for its tasks).
+
+    A one-task env's score is its success: the table shows it once, in %.
+    """
+    subtasks = scoring is None or scoring.subtasks
+    columns = ["method", "seeds", "env steps"]
+    columns += ["subtasks (deterministic)", "subtasks (stochastic)"] if subtasks else []
+    columns += ["success det. (%)", "success stoch. (%)",
+                f"last {LATE_POINTS} points, det." + ("" if subtasks else " (%)"), "train wall time (s)"]  # fmt: skip
     if paper_tasks:
         columns.append("paper (1.5M env steps)")
     lines = ["", "## Final evaluation (each seed's last point; mean ± std over seeds)", "",
@@ -287,11 +374,14 @@ def _final_table(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], pape
         det, sto = final_rows(rows, method, MODES[0]), final_rows(rows, method, MODES[1])
         steps = sorted({int(r["env_steps"]) for r in det})
         steps_text = "–" if not steps else (f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}–{steps[-1]:,}")
-        cells = [method, str(len(det)), steps_text, _fmt([r["mean_subtasks"] for r in det]),
-                 _fmt([r["mean_subtasks"] for r in sto]), _fmt([r["success_rate"] for r in det], 1, 100),
-                 _fmt([r["success_rate"] for r in sto], 1, 100), _fmt(late_means(rows, method, MODES[0])),
-                 _fmt([r["wall_time_s"] for r in det], 0)]  # fmt: skip
-        lines.append(_table_row(cells + [PAPER_RESULTS.get(method, "–")] if paper_tasks else cells))
+        cells = [method, str(len(det)), steps_text]
+        if subtasks:
+            cells += [_fmt([r["mean_subtasks"] for r in det]), _fmt([r["mean_subtasks"] for r in sto])]
+        late = late_means(rows, method, MODES[0])
+        cells += [_fmt([r["success_rate"] for r in det], 1, 100), _fmt([r["success_rate"] for r in sto], 1, 100),
+                  _fmt(late) if subtasks else _fmt(late, 1, 100), _fmt([r["wall_time_s"] for r in det], 0)]  # fmt: skip
+        paper = METHOD_SPECS[method].paper_result if method in METHOD_SPECS else "–"
+        lines.append(_table_row(cells + [paper] if paper_tasks else cells))
     return lines
 
 
@@ -317,64 +407,86 @@ def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool) 
     return lines
 
 
-def rliable_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], n_tasks: int, path: Path) -> list[str]:
+def rliable_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], n_tasks: int, path: Path,
+                    subtasks: bool = True, paper: bool = True) -> list[str]:  # fmt: skip
     """The report's rliable section (IQM and stratified-bootstrap CIs of each seed's last point) and its
-    performance-profile figure at ``path``; a note instead where rliable cannot be imported."""
+    performance-profile figure at ``path``; a note instead where rliable cannot be imported.
+
+    :param subtasks: scores count subtasks of ``n_tasks`` (a task list); False: a one-task env's success rate.
+    :param paper: the paper's domain (the comparisons named are its claim's, not only those of ``methods``).
+    """
     lines = ["## IQM and 95 % stratified-bootstrap CIs (rliable)", ""]
-    missing = bench_stats.rliable_unavailable()
+    missing = stats.rliable_unavailable()
     if missing is not None:
         return lines + [f"Not computed: rliable does not import here ({missing}). "
                         "`pip install -e \".[report]\"`, then `helios-sb3 bench --report-only --out <folder>`.", ""]  # fmt: skip
     scores = {mode: {m: [float(r["mean_subtasks"]) for r in final_rows(rows, m, mode)] for m in methods} for mode in MODES}
-    estimates = {mode: bench_stats.iqm_intervals(scores[mode]) for mode in MODES}
-    taus = bench_stats.profile_thresholds(n_tasks)
-    panels = [(f"{mode} policy", *bench_stats.performance_profiles(scores[mode], taus)) for mode in MODES]
-    plots.plot_performance_profiles(panels, taus, n_tasks, method_colours(), path)
-    lines += [f"Each seed's run scored by its last point (the table above), in subtasks completed of {n_tasks} "
-              f"(rliable's normalised score is this divided by {n_tasks}): interquartile mean over seeds, with the 95 % "
-              f"percentile interval of rliable's stratified bootstrap over seeds ({bench_stats.BOOTSTRAP_REPS:,} resamples, "
-              f"seed {bench_stats.BOOTSTRAP_SEED}, so the same CSVs give the same numbers). At these seed counts: with fewer "
+    estimates = {mode: stats.iqm_intervals(scores[mode]) for mode in MODES}
+    taus = stats.profile_thresholds(n_tasks)
+    panels = [(f"{mode} policy", *stats.performance_profiles(scores[mode], taus)) for mode in MODES]
+    score_label = r"subtasks completed $\tau$ (of " + str(n_tasks) + ")" if subtasks else r"success rate $\tau$"
+    plots.plot_performance_profiles(panels, taus, n_tasks, method_colours(), path, xlabel=score_label)
+    scored = (f"in subtasks completed of {n_tasks} (rliable's normalised score is this divided by {n_tasks})"
+              if subtasks else "its success rate (the share of its evaluation episodes that reached the goal)")  # fmt: skip
+    pairs = (
+        _comparisons(methods)
+        if not paper
+        else [(m, spec.compare_to) for m, spec in METHOD_SPECS.items() if spec.compare_to is not None]
+    )  # the paper's domain names its claim's pairs whatever the bench ran (as its reports always have)
+    test = (" (for " + ", ".join(f"{a} against {b}" for a, b in pairs) + ", the Welch interval below is the test)"
+            if pairs else "")  # fmt: skip
+    lines += [f"Each seed's run scored by its last point (the table above), {scored}: interquartile mean over seeds, "
+              "with the 95 % "
+              f"percentile interval of rliable's stratified bootstrap over seeds ({stats.BOOTSTRAP_REPS:,} resamples, "
+              f"seed {stats.BOOTSTRAP_SEED}, so the same CSVs give the same numbers). At these seed counts: with fewer "
               "than 4 seeds the IQM is the mean, and with 2 or 3 seeds the interval is [lowest seed, highest seed], a "
-              "description of these seeds, not a population interval (for helios against spirl, the Welch interval "
-              "below is the test); one seed has no interval.", "",
+              f"description of these seeds, not a population interval{test}; one seed has no interval.", "",
               "| method | seeds | IQM det. [95 % CI] | IQM stoch. [95 % CI] |", "|---|---:|---:|---:|"]  # fmt: skip
     for method in methods:
         shown = [estimates[mode].get(method) for mode in MODES]
         runs = [e.n_runs for e in shown if e is not None]
         if runs:
             lines.append(_table_row([method, str(max(runs)), *("–" if e is None else e.text() for e in shown)]))
-    lines += ["", f"Performance profiles (`{path.name}`): the fraction of runs whose last point exceeds tau subtasks "
-              "(rliable's score distribution; at tau = 0, the runs that completed anything), with 95 % bootstrap bands.",
-              "", f"![performance profiles]({path.name})", ""]  # fmt: skip
+    above = ("exceeds tau subtasks (rliable's score distribution; at tau = 0, the runs that completed anything)"
+             if subtasks else "exceeds a success rate of tau (rliable's score distribution)")  # fmt: skip
+    lines += ["", f"Performance profiles (`{path.name}`): the fraction of runs whose last point {above}, with 95 % "
+              "bootstrap bands.", "", f"![performance profiles]({path.name})", ""]  # fmt: skip
     return lines
 
 
-def _gap_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """helios against spirl at every budget, with Welch intervals (empty without a common budget)."""
-    gaps = [g for mode in reversed(MODES) for g in bench_stats.method_gaps(rows, "helios", "spirl", mode)]
-    gap_lines = bench_stats.gap_table(gaps, "helios", "spirl")
+def _gap_section(rows: Sequence[Mapping[str, Any]], first: str, second: str, paper: bool = True,
+                 scoring: _Scoring | None = None) -> list[str]:  # fmt: skip
+    """``first`` against ``second`` at every budget, with Welch intervals (empty without a common budget).
+
+    :param paper: the paper's domain: the comparison is its claim, with the published SPIRL curve beside it.
+    """
+    noun = "subtasks" if scoring is None else scoring.noun
+    gaps = [g for mode in reversed(MODES) for g in stats.method_gaps(rows, first, second, mode)]
+    gap_lines = stats.gap_table(gaps, first, second, published=paper)
     if not gap_lines:
         return []
-    late = [g for mode in reversed(MODES) if (g := bench_stats.late_gap(rows, "helios", "spirl", mode, LATE_POINTS))]
-    late_lines = [g.summary("helios", "spirl") for g in late]
-    return ["## helios against spirl, budget by budget (the paper's claim: helios above)", "",
-            "Mean subtasks over seeds at each budget (stochastic first: the reference evaluates by sampling), "
-            "the difference with its 95 % Welch confidence interval over seeds, and the published closed-loop "
-            "SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where it has points.", "",
+    late = [g for mode in reversed(MODES) if (g := stats.late_gap(rows, first, second, mode, LATE_POINTS))]
+    late_lines = [g.summary(first, second) for g in late]
+    claim = f" (the paper's claim: {first} above)" if paper else ""
+    published = (", and the published closed-loop SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where "
+                 "it has points" if paper else "")  # fmt: skip
+    return [f"## {first} against {second}, budget by budget{claim}", "",
+            f"Mean {noun} over seeds at each budget (stochastic first: the reference evaluates by sampling), "
+            f"the difference with its 95 % Welch confidence interval over seeds{published}.", "",
             *gap_lines, "",
             f"Each seed scored by its mean over its last {LATE_POINTS} points (from {late[0].env_steps:,} env steps on; one "
             "point is 10 episodes from nearly the same start, so this is the steadier score), with the Welch interval "
             "over seeds:", "", *late_lines, ""]  # fmt: skip
 
 
-def collect_task_rates(out: Path) -> list[dict[str, Any]]:
+def collect_task_rates(out: Path, env_id: str | None = None) -> list[dict[str, Any]]:
     """The per-task completion rates of every run on disk (:func:`~sb3_helios.benchmark.evaluations.task_rates`)."""
     rows: list[dict[str, Any]] = []
     for folder in sorted(out.glob("runs/*/seed_*")):
         method, seed = folder.parent.name, folder.name.removeprefix("seed_")
         if not seed.isdigit():
             continue  # not a run folder (seed_0.bak)
-        npz = run_dir_of(folder, method) / "evaluations.npz"
+        npz = run_dir_of(folder, method, env_id) / "evaluations.npz"
         rows += task_rates(npz if npz.is_file() else folder / "evaluations.npz", method, int(seed))  # or a published copy
     return rows
 
@@ -392,7 +504,7 @@ def _task_section(out: Path, rows: Sequence[Mapping[str, Any]], methods: Sequenc
              _table_row(["method", "env steps", "seeds", *tasks]), "|---|---:|---:|" + "---:|" * len(tasks)]  # fmt: skip
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
-        for point in bench_stats.shown_budgets([r["env_steps"] for r in mine]):
+        for point in stats.shown_budgets([r["env_steps"] for r in mine]):
             here = [r for r in mine if r["env_steps"] == point]
             seeds = sorted({r["seed"] for r in here})
 
@@ -411,28 +523,33 @@ def _dataset_text(settings: Mapping[str, Any]) -> str:
     return " + ".join(f"`{d}`" for d in dataset) if isinstance(dataset, list) else f"`{dataset}`"
 
 
-def _paper_zero_shot() -> str:
-    """The paper's second claim, which :func:`_new_task_section` sets the runs beside (it gives no figure for it)."""
-    new_tasks = [t for t in ZERO_SHOT_TASKS if t not in DEFAULT_TASKS]
-    return (f"The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the {len(DEFAULT_TASKS)}-task "
+def _paper_zero_shot(paper_tasks: Sequence[str]) -> str:
+    """The paper's second claim (on the kitchen, ``paper_tasks`` its four), which :func:`_new_task_section` sets the
+    runs beside (it gives no figure for it)."""
+    new_tasks = [t for t in ZERO_SHOT_TASKS if t not in paper_tasks]
+    return (f"The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the {len(paper_tasks)}-task "
             "play data (like D4RL kitchen-mixed) and trained on a task list that adds "
             f"{', '.join(new_tasks[:-1])} and {new_tasks[-1]}, completes those new subtasks too.")  # fmt: skip
 
 
 def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str],
-                      settings: Mapping[str, Any]) -> list[str]:  # fmt: skip
-    """For tasks beyond the paper's four: how many seeds learnt each one, beside the paper's zero-shot claim."""
-    new_tasks = [t for t in tasks if t not in DEFAULT_TASKS]
+                      settings: Mapping[str, Any], domain: DomainSpec | None = None) -> list[str]:  # fmt: skip
+    """For tasks beyond the paper's four: how many seeds learnt each one, beside the paper's zero-shot claim.
+
+    :param domain: the paper's domain, whose default task list is the paper's (None: the default domain).
+    """
+    paper_tasks = (bench_domain() if domain is None else domain).task_names()
+    new_tasks = [t for t in tasks if t not in paper_tasks]
     learning = [lt for m in methods for t in new_tasks for mode in reversed(MODES)
-                if (lt := bench_stats.task_learning(rows, m, t, mode))]  # fmt: skip
+                if (lt := stats.task_learning(rows, m, t, mode))]  # fmt: skip
     if not learning:
         return []
-    threshold = f"{100 * bench_stats.LEARNED_RATE:.0f} %"
+    threshold = f"{100 * stats.LEARNED_RATE:.0f} %"
 
     def percents(values: Sequence[float | None]) -> str:
         return ", ".join("–" if v is None else f"{100 * v:.0f}" for v in values)
 
-    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", _paper_zero_shot() + " "
+    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", _paper_zero_shot(paper_tasks) + " "
              f"Here the play data is {_dataset_text(settings)}: zero-shot in the paper's sense only if that data "
              "never shows these tasks.", "",
              f"A seed has learnt a task when it completes it in at least {threshold} of the evaluation episodes, "
@@ -466,7 +583,7 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
     return lines + [""]
 
 
-def _seeds_with_any(learning: Sequence[bench_stats.TaskLearning], attribute: str) -> dict[int, bool]:
+def _seeds_with_any(learning: Sequence[stats.TaskLearning], attribute: str) -> dict[int, bool]:
     """{seed: whether any of ``learning`` says True for it in ``attribute`` (a per-seed dict)}, seeds in order."""
     seeds: dict[int, bool] = {}
     for lt in learning:
@@ -475,13 +592,13 @@ def _seeds_with_any(learning: Sequence[bench_stats.TaskLearning], attribute: str
     return dict(sorted(seeds.items()))
 
 
-def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]:
-    """The priors' table (epochs, final loss, DPM clusters) and the Phase I figure."""
+def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool, paper: bool = True) -> list[str]:
+    """The priors' table (epochs, final loss, DPM clusters) and the Phase I figure (beside the paper's counts on its domain)."""
     lines = ["## Phase I: the priors", "",
              "| prior | used by | source | epochs | final loss | DPM clusters |", "|---|---|---|---|---|---|"]  # fmt: skip
     for f in facts:
-        clusters = "– (action prior)" if f.name == "flat_prior" else ("1 (single Gaussian, no DPM)" if f.name == "spirl"
-                                                                     else str(f.num_clusters))  # fmt: skip
+        clusters = "– (action prior)" if f.kind == "flat" else (str(f.num_clusters) if f.dpm
+                                                                 else "1 (single Gaussian, no DPM)")  # fmt: skip
         if f.max_clusters is not None and f.num_clusters is not None:
             clusters += f" (cap {f.max_clusters})"
         loss = "–" if f.final_loss is None else f"{f.final_loss:.4g}"
@@ -489,8 +606,9 @@ def _phase1_section(facts: Sequence[PriorFacts], with_figure: bool) -> list[str]
             f"| {f.name} | {', '.join(f.methods) or '–'} | {f.source} (`{_shown_path(f.path)}`) | {f.epochs or '–'} | {loss} | {clusters} |"
         )
     if with_figure:
-        lines += ["", "Loss and DPM clusters per epoch (the paper's Fig. 3; the paper reports up to ~12 clusters early, "
-                  "settling at 6-8):", "", "![phase 1](phase1/phase1.png)"]  # fmt: skip
+        caption = (" (the paper's Fig. 3; the paper reports up to ~12 clusters early, settling at 6-8)" if paper
+                   else "")  # fmt: skip
+        lines += ["", f"Loss and DPM clusters per epoch{caption}:", "", "![phase 1](phase1/phase1.png)"]
     return lines
 
 

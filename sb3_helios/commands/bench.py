@@ -3,35 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import textwrap
+from typing import Any
 
-from sb3_helios.methods import method_names
-
-METHODS = method_names()
-
-EPILOG = """\
-Pretraining is part of the run: the helios prior (config kitchen), the spirl prior (config
-spirl; also the skill space of ssp) and the flat action prior (config flat_prior) are each
-pretrained once, seed 0, in OUT/priors/, unless given (--prior-helios / --prior-spirl /
---prior-flat). Each run evaluates the deterministic and the stochastic policy every
---eval-freq env steps (and before training) for --eval-episodes episodes each.
-
-Resumable: calling it again skips finished runs (their final zip holds the budget), resumes
-interrupted ones from their newest checkpoint (every --checkpoint-freq env steps, or the zip
-saved on Ctrl-C) and rebuilds the report. The settings results depend on (dataset, tasks,
-evaluation, hyperparameters, pretraining) are kept in OUT/bench.yml and must be repeated.
-
-Backends (--backend; docs/scale_out.md): local runs --workers processes here; ray runs each
-run as a Ray task (pip install -e ".[ray]"); slurm submits each run as a Slurm job through
-submitit (pip install -e ".[slurm]"), requeued and resumed from its snapshot on timeout or
-preemption. On ray and slurm the bench folder must be on storage every node sees.
-
-Output in OUT: evaluations.csv (every evaluation point), learning_curves.png, results.md (final
-numbers beside the paper's), phase1/ (each prior's metrics and the loss / DPM-cluster curves),
-logs/ (one log per pretraining and run), runs/<method>/seed_<k>/ (RL Zoo run folders).
-
+EXAMPLES = """\
 examples:
-  helios-sb3 bench                                     # the paper's protocol: 6 methods x 5 seeds x 1.5M env steps
+  helios-sb3 bench                                     # the paper's protocol: {protocol}
   helios-sb3 bench --methods helios spirl --seeds 0 1 2 -n 500000 --workers 4
+  helios-sb3 bench --env PointMaze_Large-v3 --methods helios spirl sac --seeds 0 1 2 -n 300000
   helios-sb3 bench --prior-helios runs/skills/skill_model.pt --methods helios
   helios-sb3 bench --out bench/results/zero_shot --tasks microwave kettle "bottom burner" "light switch" \\
       --eval-tasks "slide cabinet" "hinge cabinet" "top burner" --methods helios spirl
@@ -42,48 +21,111 @@ examples:
 """
 
 
+def _epilog(defaults: dict[str, Any]) -> str:
+    """The help's epilog, from the registries (priors, methods, domains) and the library's defaults."""
+    from sb3_helios.benchmark.settings import bench_domain, prior_flag
+    from sb3_helios.domains import DOMAINS
+    from sb3_helios.methods import METHODS, PRIORS
+
+    domain = bench_domain(defaults["env_id"])
+    priors = []
+    for name in PRIORS:
+        users = [m for m, spec in METHODS.items() if spec.prior == name]
+        config = domain.prior_configs.get(name)
+        priors.append(f"the {name} prior ({'config ' + config + '; ' if config else ''}for {', '.join(users) or 'none'})")
+    flags = " / ".join(prior_flag(name) for name in PRIORS)
+    data = "; ".join(f"{d.env_id}: {d.dataset_id}" for d in DOMAINS.values() if d.dataset_id)
+    protocol = (f"{len(defaults['methods'])} methods x {len(defaults['seeds'])} seeds x {defaults['n_timesteps']:,} "
+                f"env steps on {defaults['env_id']}")  # fmt: skip
+    first = textwrap.fill(
+        f"Pretraining is part of the run, with the env's config of each prior (on {domain.env_id}: {', '.join(priors)}): "
+        f"each is pretrained once, seed 0, in OUT/priors/, unless given ({flags}). The play data is --dataset (default: "
+        f"the env's, collected if missing: {data}). Each run evaluates the deterministic and the stochastic policy every "
+        "--eval-freq env steps (and before training) for --eval-episodes episodes each.",
+        width=96,
+        break_on_hyphens=False,
+    )
+    return f"""\
+{first}
+
+Resumable: calling it again skips finished runs (their final zip holds the budget), resumes
+interrupted ones from their newest checkpoint (every --checkpoint-freq env steps, or the zip
+saved on Ctrl-C) and rebuilds the report. The settings results depend on (env, dataset, tasks,
+evaluation, hyperparameters, pretraining) are kept in OUT/bench.yml and must be repeated.
+
+Backends (--backend; docs/scale_out.md): local runs --workers processes here; ray runs each
+run as a Ray task (pip install -e ".[ray]"); slurm submits each run as a Slurm job through
+submitit (pip install -e ".[slurm]"), requeued and resumed from its snapshot on timeout or
+preemption. On ray and slurm the bench folder must be on storage every node sees.
+
+Output in OUT: evaluations.csv (every evaluation point), learning_curves.png, results.md (final
+numbers, beside the paper's on its env), phase1/ (each prior's metrics and the loss / DPM-cluster
+curves), logs/ (one log per pretraining and run), runs/<method>/seed_<k>/ (RL Zoo run folders).
+
+{EXAMPLES.format(protocol=protocol)}"""
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    # Kept light: every helios-sb3 call builds this parser; the library loads in run().
+    # Built on every helios-sb3 call: the registries are light and the settings module's import is cheap once
+    # sb3_helios is loaded; the runs' libraries load in run(). Every default is the library's (BenchConfig).
+    from sb3_helios.benchmark.settings import bench_defaults, bench_domain, prior_flag
+    from sb3_helios.domains import registered_env_ids
+    from sb3_helios.methods import METHODS, PRIORS
+
+    defaults = bench_defaults()
+    methods, domain = defaults["methods"], bench_domain(defaults["env_id"])
     parser = subparsers.add_parser(
         "bench",
-        help="the learning benchmark: every method x seeds on FrankaKitchen-v1, curves and a results table",
-        description="Pretrain the priors, train helios / spirl / ssp / flat_prior / bc / sac for several seeds in "
-        "parallel worker processes, evaluate all with the same protocol, and write evaluations.csv, "
-        "learning_curves.png and results.md.",
-        epilog=EPILOG,
+        help=f"the learning benchmark: every method x seeds on an env (default {domain.env_id}), curves and a results table",
+        description=f"Pretrain the priors, train {' / '.join(methods)} for several seeds in parallel worker "
+        "processes, evaluate all with the same protocol, and write evaluations.csv, learning_curves.png and "
+        "results.md.",
+        epilog=_epilog(defaults),
         formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--env",
+        default=defaults["env_id"],
+        metavar="ENV_ID",  # checked by the library
+        help=f"the env (default {defaults['env_id']}; registered: {', '.join(registered_env_ids())}; any Gymnasium id "
+        "with flat observations and Box actions works too)",
     )
     parser.add_argument(
         "--methods",
         nargs="+",
-        default=list(METHODS),
+        default=list(methods),
         metavar="METHOD",
-        help=f"methods to run (default all: {' '.join(METHODS)})",
+        help=f"methods to run (default all: {' '.join(methods)})",
     )
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="training seeds (default 0 1 2 3 4)")
     parser.add_argument(
-        "-n", "--n-timesteps", default="1.5e6", metavar="ENV_STEPS", help="env-step budget per run (default 1.5e6)"
-    )
+        "--seeds", nargs="+", type=int, default=list(defaults["seeds"]),
+        help=f"training seeds (default {' '.join(map(str, defaults['seeds']))})",
+    )  # fmt: skip
+    parser.add_argument(
+        "-n", "--n-timesteps", default=defaults["n_timesteps"], metavar="ENV_STEPS",
+        help=f"env-step budget per run (default {defaults['n_timesteps']:,})",
+    )  # fmt: skip
     parser.add_argument(
         "--dataset",
         nargs="+",
-        default="helios/kitchen-scripted-v2",
+        default=None,
         metavar="DATASET",
         help="Minari id(s) or directories for the pretraining and BC; several are used as one (their episodes "
-        "concatenated) (default helios/kitchen-scripted-v2, collected if missing)",
+        f"concatenated) (default: the env's play data, collected if missing; {domain.env_id}: {domain.dataset_id})",
     )
-    parser.add_argument("--out", default=None, help="bench folder (default runs/bench, the library's DEFAULT_OUT)")
+    parser.add_argument("--out", default=defaults["out"], help=f"bench folder (default {defaults['out']})")
     parser.add_argument(
         "--workers",
         type=int,
-        default=2,
-        help="parallel worker processes (default 2); with --backend ray, runs at a time on a local Ray instance",
+        default=defaults["workers"],
+        help=f"parallel worker processes (default {defaults['workers']}); with --backend ray, runs at a time on a "
+        "local Ray instance",
     )
     parser.add_argument(
         "--backend",
-        default="local",
+        default=defaults["backend"],
         metavar="{local,ray,slurm}",  # checked by the library
-        help="where the runs execute: local worker processes (default), Ray tasks, Slurm jobs",
+        help=f"where the runs execute: local worker processes, Ray tasks, Slurm jobs (default {defaults['backend']})",
     )
     ray = parser.add_argument_group("--backend ray")
     ray.add_argument(
@@ -123,31 +165,41 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="other Slurm parameters of submitit (qos:high account:rl constraint:avx2 ...)",
     )
     parser.add_argument(
-        "--pretrain-epochs", type=int, default=None, help="epochs of each pretraining (default: the configs' 100)"
-    )
+        "--pretrain-epochs", type=int, default=defaults["pretrain_epochs"],
+        help="epochs of each pretraining (default: each config's)",
+    )  # fmt: skip
     parser.add_argument(
         "--pretrain-params", nargs="+", default=None, metavar="[PRIOR.]SECTION.KEY:VALUE",
         help="pretraining config overrides for every prior (optim.batch_size:64) or one (helios.dpm.gamma0:2)",
     )  # fmt: skip
+    for name, spec in PRIORS.items():  # --prior-helios, --prior-spirl, --prior-flat: one per registered prior
+        users = ", ".join(m for m, method in METHODS.items() if method.prior == name)
+        artifact = spec.artifact.rsplit(".", 1)
+        parser.add_argument(
+            prior_flag(name), dest=f"prior_{name}", default=None, metavar=f"{artifact[0].upper()}.{artifact[-1]}",
+            help=f"use this {name} prior instead of pretraining it ({users or 'no method'})",
+        )  # fmt: skip
     parser.add_argument(
-        "--prior-helios", default=None, metavar="SKILL_MODEL.pt", help="use this helios prior (no pretraining)"
-    )
-    parser.add_argument("--prior-spirl", default=None, metavar="SKILL_MODEL.pt", help="use this spirl prior (spirl and ssp)")
-    parser.add_argument("--prior-flat", default=None, metavar="FLAT_PRIOR.pt", help="use this flat action prior (flat_prior)")
+        "--eval-freq", type=int, default=defaults["eval_freq"], metavar="ENV_STEPS",
+        help=f"env steps between evaluations (default {defaults['eval_freq']})",
+    )  # fmt: skip
     parser.add_argument(
-        "--eval-freq", type=int, default=25_000, metavar="ENV_STEPS", help="env steps between evaluations (default 25000)"
-    )
-    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation and mode (default 10)")
+        "--eval-episodes", type=int, default=defaults["eval_episodes"],
+        help=f"episodes per evaluation and mode (default {defaults['eval_episodes']})",
+    )  # fmt: skip
+    tasks = " ".join(repr(t) if " " in t else t for t in domain.task_names()) if domain.task_key else "none"
     parser.add_argument(
-        "--tasks", nargs="+", default=None, help="training tasks (default: microwave kettle 'bottom burner' 'light switch')"
-    )
+        "--tasks", nargs="+", default=None,
+        help=f"training tasks, for an env with a task list (default: the env's; {domain.env_id}: {tasks})",
+    )  # fmt: skip
     parser.add_argument("--eval-tasks", nargs="+", default=None, help="evaluate on these tasks instead (zero-shot transfer)")
+    env_defaults = " ".join(f"{k}:{v}" for k, v in domain.default_env_kwargs.items() if k != domain.task_key)
     parser.add_argument(
         "--env-kwargs",
         nargs="+",
         default=None,
         metavar="KEY:VALUE",
-        help="kitchen kwargs (default max_episode_steps:280, the env's own and the paper's episode length)",
+        help=f"env kwargs over the env's defaults ({domain.env_id}: {env_defaults or 'none'})",
     )
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", default=None, metavar="[METHOD.]KEY:VALUE",
@@ -156,9 +208,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--checkpoint-freq",
         type=int,
-        default=100_000,
+        default=defaults["checkpoint_freq"],
         metavar="ENV_STEPS",
-        help="env steps between checkpoints, what an interrupted run resumes from (default 100000)",
+        help=f"env steps between checkpoints, what an interrupted run resumes from (default {defaults['checkpoint_freq']})",
     )
     parser.add_argument(
         "--no-replay-buffer",
@@ -168,10 +220,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument(
         "--refill",
-        default="policy",
+        default=defaults["refill"],
         metavar="{policy,warmup}",  # checked by the library
         help="an extended run without its replay buffer refills it with the current policy's actions "
-        "(default) or with a new run's warm-up actions (the prior for the skill methods)",
+        f"or with a new run's warm-up actions (the prior for the skill methods) (default {defaults['refill']})",
     )
     parser.add_argument(
         "--overlap",
@@ -185,24 +237,37 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="keep each finished run's final replay buffer (~0.5 GB each): a larger -n then extends it exactly",
     )
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep the intermediate checkpoints of finished runs")
-    parser.add_argument("--device", default="auto", help="torch device of the runs: auto, cpu, cuda (default auto)")
     parser.add_argument(
-        "--num-threads", type=int, default=1, help="torch CPU threads per worker (default 1; -1: torch's default)"
-    )
+        "--device", default=defaults["device"],
+        help=f"torch device of the runs: auto, cpu, cuda (default {defaults['device']})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--num-threads", type=int, default=defaults["num_threads"],
+        help=f"torch CPU threads per worker (default {defaults['num_threads']}; -1: torch's default)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--final-episodes", type=int, default=defaults["final_episodes"],
+        help="once every run has finished, each final model plays this many held-out episodes per policy mode, on "
+        f"seeds no curve point used (final_evaluations.csv; default {defaults['final_episodes']}; 0: none)",
+    )  # fmt: skip
     parser.add_argument("--report-only", action="store_true", help="rebuild the report from the runs on disk; train nothing")
-    parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: progress (default 1)")
+    parser.add_argument(
+        "--verbose", type=int, default=defaults["verbose"], help=f"0: quiet, 1: progress (default {defaults['verbose']})"
+    )
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    from sb3_helios.benchmark import DEFAULT_OUT, parse_method_params, parse_pretrain_params, run_learning_benchmark
+    from sb3_helios.benchmark import parse_method_params, parse_pretrain_params, run_learning_benchmark
     from sb3_helios.data.minari_data import dataset_arg
-    from sb3_helios.train import int_like, parse_key_values
+    from sb3_helios.methods import PRIORS
+    from sb3_helios.training.hyperparams import int_like, parse_key_values
 
     options = backend_options(args)
-    priors = {"helios": args.prior_helios, "spirl": args.prior_spirl, "flat_prior": args.prior_flat}
+    priors = {name: getattr(args, f"prior_{name}", None) for name in PRIORS}
     result = run_learning_benchmark(
-        out_dir=DEFAULT_OUT if args.out is None else args.out,
+        out_dir=args.out,
+        env_id=args.env,
         methods=args.methods,
         seeds=args.seeds,
         n_timesteps=int_like(args.n_timesteps, "-n"),
@@ -229,6 +294,7 @@ def run(args: argparse.Namespace) -> int:
         overlap=args.overlap,
         backend=args.backend,
         backend_options=options,
+        final_episodes=args.final_episodes,
     )
     print(f"results: {result.results_md}\ncurves: {result.learning_curves}\nevaluations: {result.evaluations_csv}")
     for outcome in result.failed:

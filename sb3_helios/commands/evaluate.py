@@ -60,7 +60,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=EVAL_SEED,
         help=f"seed of the first episode (default {EVAL_SEED:,}: the episodes of train's and bench's evaluations)",
     )
-    parser.add_argument("--tasks", nargs="+", default=None, help="kitchen tasks (default: the training run's)")
+    parser.add_argument("--env", default=None, help="environment id (default: the training run's, else FrankaKitchen-v1)")
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=None,
+        help="the env's tasks, for an env with a task list like the kitchen's (default: the training run's)",
+    )
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument(
         "--deterministic", dest="deterministic", action="store_true", default=True, help="mean actions (default)"
@@ -108,7 +114,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument(
-        "--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="kitchen kwargs, e.g. max_episode_steps:280"
+        "--env-kwargs",
+        nargs="+",
+        default=None,
+        metavar="KEY:VALUE",
+        help="env kwargs, e.g. max_episode_steps:280 (default: the training run's)",
     )
     parser.add_argument("--no-plot", action="store_true", help="do not write the skill-usage pie chart")
     parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (default 1; -1 keeps torch's default)")
@@ -128,13 +138,18 @@ def run(args: argparse.Namespace) -> int:
         check_seed,
     )
     from sb3_helios.evaluate import evaluate_model, find_gl_backend, is_model_zip, print_report
-    from sb3_helios.train import check_zip, parse_key_values
+    from sb3_helios.export import is_export_file
+    from sb3_helios.training.hyperparams import parse_key_values
+    from sb3_helios.training.zips import check_zip
 
     if check_num_threads(args.num_threads) > 0:
         import torch
 
         torch.set_num_threads(args.num_threads)
-    env_kwargs = check_env_kwargs(parse_key_values(args.env_kwargs, "--env-kwargs"))
+    from sb3_helios.evaluate import run_env
+
+    env_id, _ = run_env(args.model, args.env) if Path(args.model).is_file() else (args.env, None)
+    env_kwargs = check_env_kwargs(parse_key_values(args.env_kwargs, "--env-kwargs"), env_id=env_id)
     # A skill model (skill_model.pt, a shipped prior's name) makes a gallery only: no episodes, no video.
     skills_only = args.gallery is not None and not is_model_zip(args.model)
     episodes = 0 if skills_only else args.episodes
@@ -144,8 +159,9 @@ def run(args: argparse.Namespace) -> int:
     check_seed(args.seed)
     args.device = check_device(args.device)
     if Path(args.model).is_file() and not skills_only:
-        check_zip(args.model)
-        _check_env_fit(args.model, args.tasks, env_kwargs)
+        if not is_export_file(args.model):  # an inference export is checked as it loads
+            check_zip(args.model)
+        _check_env_fit(args.model, env_id, args.tasks, env_kwargs)
     if args.json is not None:
         check_output_file(args.json, "--json")
     elif episodes > 0 and not args.no_plot and Path(args.model).is_file():
@@ -160,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         print("pictures: looking for a MuJoCo GL backend (egl, osmesa) in a child process", flush=True)
         backend = find_gl_backend()
     common = dict(seed=args.seed, tasks=args.tasks, deterministic=args.deterministic, algo=args.algo,
-                  device=args.device, env_kwargs=env_kwargs)  # fmt: skip
+                  device=args.device, env_kwargs=env_kwargs, env_id=env_id)  # fmt: skip
     if episodes > 0:
         print(f"evaluating {args.model}: {episodes} episode(s) ...", flush=True)
         report = evaluate_model(args.model, episodes=episodes, json_path=args.json, plot=not args.no_plot, **common)
@@ -223,11 +239,14 @@ def _gallery(args: argparse.Namespace, backend: str, settings: RenderSettings, e
     print(f"gallery: {path} ({len(rows)} row(s), one per component)")
 
 
-def _check_env_fit(model: str, tasks: list[str] | None, env_kwargs: dict[str, object]) -> None:
+def _check_env_fit(model: str, env_id: str, tasks: list[str] | None, env_kwargs: dict[str, object]) -> None:
     """Refuse a zip of another env (an SB3 zip trained on Pendulum, say) before it loads: no traceback from its first step."""
-    from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
-    from sb3_helios.train import default_env_kwargs, kitchen_dims
+    from sb3_helios.evaluate import run_env
+    from sb3_helios.export import check_export_spaces, is_export_file
+    from sb3_helios.training.envs import env_dims
     from sb3_helios.training.zips import check_zip_spaces
 
-    obs_dim, action_dim = kitchen_dims(default_env_kwargs(tasks, env_kwargs))
-    check_zip_spaces(model, (obs_dim,), (action_dim,), KITCHEN_ENV_ID)
+    env_id, kwargs = run_env(model, env_id, tasks, env_kwargs)
+    obs_dim, action_dim = env_dims(kwargs, env_id)
+    check = check_export_spaces if is_export_file(model) else check_zip_spaces
+    check(model, (obs_dim,), (action_dim,), env_id)

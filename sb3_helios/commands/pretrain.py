@@ -6,9 +6,10 @@ import argparse
 import sys
 from typing import Any
 
-#: The packaged pretraining config the CLI uses without --config: the HELIOS one, made for the
-#: default (kitchen) data. The library's ``pretrain(config=None)`` keeps the generic defaults.
-DEFAULT_CONFIG = "kitchen"
+#: The prior whose packaged config the CLI uses without --config: the domain's HELIOS config
+#: (:attr:`sb3_helios.domains.DomainSpec.prior_configs`; the kitchen's ``kitchen``). Data of no
+#: registered domain gets the library's generic defaults (``pretrain(config=None)``: dims from the data).
+DEFAULT_PRIOR = "helios"
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -30,16 +31,21 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="DATASET",
         help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory; several are used as one, their "
         "episodes concatenated (play data plus demonstrations of new tasks, say) (default: the scripted kitchen "
-        "dataset, collected if missing; on --resume, the run's own)",
+        "dataset (of --env), collected if missing; on --resume, the run's own)",
     )
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
+        "--env", default=None,
+        help="the domain whose default data and config to use (default: the --dataset's env, else FrankaKitchen-v1)",
+    )  # fmt: skip
+    parser.add_argument(
         "--config",
         default=None,
-        help="a packaged name: kitchen (HELIOS; the default, made for the default data), spirl, "
-        "flat_prior (the flat action prior, kind: flat_action_prior); or a YAML file merged onto the "
-        "generic defaults (copy zoo_configs/pretrain/kitchen.yml to change the kitchen one). "
-        "On --resume the default is the run's own config",
+        help="a packaged name: kitchen (HELIOS; the default on kitchen data), spirl, "
+        "flat_prior (the flat action prior, kind: flat_action_prior), pointmaze, pointmaze_spirl, "
+        "pointmaze_flat_prior; or a YAML file merged onto the generic defaults (copy "
+        "zoo_configs/pretrain/kitchen.yml to change the kitchen one). Default: the data's domain's HELIOS "
+        "config, the generic defaults for data of another env. On --resume the default is the run's own config",
     )
     parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
@@ -58,8 +64,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.resume and args.force:
         raise HeliosError("--resume and --force contradict each other; pass one of them")
+    from sb3_helios.data.minari_data import dataset_arg
+
+    dataset = dataset_arg(args.dataset)
     if args.config is None and not args.resume:
-        args.config = DEFAULT_CONFIG
+        args.config = _default_config(args.env, dataset)
     kind = config_kind(args.config)
     if kind == "flat_action_prior" and args.resume:
         raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")
@@ -70,24 +79,17 @@ def run(args: argparse.Namespace) -> int:
     check_device(args.device, allow_auto=False)
     check_num_threads(args.threads, "--threads", torch_default=None)
     _check_resumable(args)
-    from sb3_helios.data.collect import DEFAULT_DATASET_ID
-    from sb3_helios.data.minari_data import dataset_arg
+    from sb3_helios import domains
 
-    dataset = dataset_arg(args.dataset)
     if dataset is None and args.resume:
         from sb3_helios.skills.pretrain import resume_dataset
 
         # The run's own data, as its config and seed (pretrain() refuses a missing checkpoint).
         dataset = resume_dataset(args.out)
-    if dataset is None:
-        from sb3_helios.data.collect import ensure_default_dataset
-
-        dataset = ensure_default_dataset()
-    else:
-        from sb3_helios.data.collect import ensure_named_default
-
-        check_datasets(dataset, collected=(DEFAULT_DATASET_ID,))  # every other one is there before any is collected
-        ensure_named_default(dataset)  # named (alone or in a list) but missing: collected once, as without --dataset
+    if dataset is not None:
+        check_datasets(dataset, collected=domains.default_datasets())  # every other one is there before any is collected
+    # A domain's default data, named (alone or in a list) or implied, is collected once if missing.
+    dataset = domains.ensure_play_data(dataset, env_id=args.env)
     try:
         if kind == "flat_action_prior":
             return _run_flat_prior(args, dataset)
@@ -113,12 +115,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_config(env_id: str | None, dataset: Any) -> str | None:
+    """The packaged HELIOS config of ``--env``'s domain, else of the data's domain (None: the generic defaults)."""
+    from sb3_helios.domains import dataset_domain, default_domain, get_domain
+
+    if env_id is not None:
+        domain = get_domain(env_id)
+    else:
+        domain = default_domain() if dataset is None else dataset_domain(dataset)
+    if domain is None or DEFAULT_PRIOR not in domain.prior_configs:
+        print("note: the data is of no registered domain: the generic pretrain defaults (dims from the data); "
+              "pass --config to choose one", file=sys.stderr)  # fmt: skip
+        return None
+    return domain.prior_config(DEFAULT_PRIOR)
+
+
 def _run_flat_prior(args: argparse.Namespace, dataset: Any) -> int:
     """``--config`` of kind flat_action_prior: :func:`sb3_helios.baselines.pretrain_flat_prior` into OUT/flat_prior.pt."""
     from pathlib import Path
 
     from sb3_helios.baselines import pretrain_flat_prior
-    from sb3_helios.baselines.flat_prior import PRIOR_NAME
+    from sb3_helios.baselines.flat_action_prior import PRIOR_NAME
     from sb3_helios.common.errors import HeliosError
 
     out = Path(args.out)

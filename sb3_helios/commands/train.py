@@ -15,7 +15,7 @@ timesteps of evaluations.npz count agent steps (skills), as SB3 does.
 Output: <log-folder>/<algo>/<env>_<N>/ with <env>.zip, best_model.zip, evaluations.npz,
 0.monitor.csv (env-level episodes), progress.csv, <env>/config.yml and <env>/args.yml.
 
-Flat baselines (raw 9-D actions, no skill wrapper): flat_prior = FlatPriorSAC regularised
+Flat baselines (raw actions, no skill wrapper): flat_prior = FlatPriorSAC regularised
 towards a single-step action prior (--prior flat_prior.pt from `helios-sb3 pretrain --config
 flat_prior`); bc = SAC whose actor is first cloned from --dataset (bc_* config keys set the
 cloning; -i / --resume continue the cloned policy without cloning again); sac = SB3 SAC.
@@ -27,6 +27,8 @@ examples:
   helios-sb3 train --algo sac -n 1500000 --save-freq 100000 --save-replay-buffer
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --resume
   helios-sb3 train --algo helios --prior runs/prior/skill_model.pt --tasks "slide cabinet" "hinge cabinet" "top burner"
+  helios-sb3 train --algo helios --env PointMaze_Large-v3 --prior runs/maze_prior/skill_model.pt -n 500000
+  helios-sb3 train --algo sac --env Pendulum-v1 -n 20000   (any Gymnasium id: the generic domain)
 """
 
 
@@ -37,8 +39,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "train",
         help="Phase II: RL in skill space with the pretrained prior (or a flat baseline: flat_prior, bc, sac)",
         description="Train HELIOS / SPIRL / SSP (HeliosSAC in the skill space of a pretrained prior) or a flat "
-        "baseline (flat_prior, bc, sac) on FrankaKitchen-v1, with hyperparameters from zoo_configs/<algo>.yml "
-        "(RL Zoo format, keyed by env id).",
+        "baseline (flat_prior, bc, sac) on FrankaKitchen-v1, PointMaze_Large-v3 or any Gymnasium env, with "
+        "hyperparameters from zoo_configs/<algo>.yml (RL Zoo format, keyed by env id; an env without an entry "
+        "starts from the kitchen's).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -49,7 +52,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="{helios,spirl,ssp,flat_prior,bc,sac}",
         help="method: helios, spirl, ssp (skill space) or flat_prior, bc, sac (flat)",
     )
-    parser.add_argument("--env", default="FrankaKitchen-v1", help="environment id (default FrankaKitchen-v1)")
+    parser.add_argument(
+        "--env", default=None,
+        help="environment id: FrankaKitchen-v1 (default), PointMaze_Large-v3, or any Gymnasium id "
+        "('module:Env-v0' imports the module that registers it)",
+    )  # fmt: skip
     parser.add_argument(
         "--prior", default=None,
         help="from `helios-sb3 pretrain`: skill_model.pt (required for helios/spirl/ssp) or flat_prior.pt (flat_prior)",
@@ -86,10 +93,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--device", default="auto", help="torch device for the agent: auto, cpu, cuda (default auto)")
     parser.add_argument(
         "--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
-        help="kitchen kwargs, e.g. max_episode_steps:280 terminate_on_tasks_completed:False",
+        help="env kwargs, e.g. max_episode_steps:280 terminate_on_tasks_completed:False (the kitchen's)",
     )  # fmt: skip
     parser.add_argument(
-        "--tasks", nargs="+", default=None, help="kitchen tasks (default: microwave kettle 'bottom burner' 'light switch')"
+        "--tasks",
+        nargs="+",
+        default=None,
+        help="the env's tasks, for an env with a task list (kitchen; default: microwave kettle 'bottom burner' 'light switch')",
     )
     parser.add_argument(
         "--overlap",
@@ -128,7 +138,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     from sb3_helios.common.validate import check_num_threads
     from sb3_helios.data.minari_data import dataset_arg
-    from sb3_helios.train import int_like, parse_key_values, train
+    from sb3_helios.domains import default_domain
+    from sb3_helios.training.experiment import train
+    from sb3_helios.training.hyperparams import int_like, parse_key_values
 
     if check_num_threads(args.num_threads) > 0:
         import torch
@@ -139,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
                                               ("save_freq", args.save_freq)) if value is not None}  # fmt: skip
     train(
         algo=args.algo,
-        env_id=args.env,
+        env_id=args.env or default_domain().env_id,
         prior=args.prior,
         n_timesteps=n_timesteps,
         seed=args.seed,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import inspect
 import numbers
 import os
 import re
@@ -53,54 +52,26 @@ def check_device(device: Any, name: str = "--device", allow_auto: bool = True) -
     return text
 
 
-# --------------------------------------------------------------------------- kitchen kwargs
-#: Kitchen kwargs the factory sets itself or that would break the flat observation view.
-_FACTORY_OWNED = {"self", "kwargs", "args", "tasks_to_complete", "render_mode", "observation_space", "model_path",
-                  "flat_observation"}  # fmt: skip
+# --------------------------------------------------------------------------- env kwargs
+def check_env_kwargs(
+    env_kwargs: Mapping[str, Any] | None, name: str = "--env-kwargs", env_id: str | None = None
+) -> dict[str, Any]:
+    """``env_kwargs`` checked by the rule of ``env_id``'s domain (:mod:`sb3_helios.domains`; default: the kitchen)."""
+    from sb3_helios.domains import default_domain, get_domain
 
-
-def kitchen_kwarg_names() -> list[str]:
-    """Every ``--env-kwargs`` key :func:`sb3_helios.envs.kitchen.make_kitchen_env` accepts."""
-    names = {"tasks", "max_episode_steps"}
-    try:
-        from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
-        from gymnasium_robotics.envs.franka_kitchen.franka_env import FrankaRobot
-        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
-
-        for cls in (KitchenEnv, FrankaRobot, MujocoEnv):
-            names.update(inspect.signature(cls.__init__).parameters)
-    except ImportError:  # another gymnasium-robotics layout: the keys known to work
-        names.update({"terminate_on_tasks_completed", "remove_task_when_completed", "object_noise_ratio",
-                      "robot_noise_ratio", "frame_skip"})  # fmt: skip
-    return sorted(names - _FACTORY_OWNED)
-
-
-def check_env_kwargs(env_kwargs: Mapping[str, Any] | None, name: str = "--env-kwargs") -> dict[str, Any]:
-    """Known kitchen kwargs with sensible values (the task names are checked by ``validate_tasks``)."""
-    kwargs = dict(env_kwargs or {})
-    valid = kitchen_kwarg_names()
-    unknown = sorted(set(kwargs) - set(valid))
-    if unknown:
-        raise HeliosError(f"unknown {name} key(s) {unknown}; valid keys: {', '.join(valid)}")
-    for key in ("terminate_on_tasks_completed", "remove_task_when_completed"):
-        if key in kwargs and not isinstance(kwargs[key], bool):
-            raise HeliosError(f"{name} {key} must be True or False; got {kwargs[key]!r}")
-    for key in ("object_noise_ratio", "robot_noise_ratio"):
-        if key in kwargs and not (_is_number(kwargs[key]) and kwargs[key] >= 0):
-            raise HeliosError(f"{name} {key} must be a number >= 0; got {kwargs[key]!r}")
-    for key in ("max_episode_steps", "frame_skip", "width", "height", "max_geom"):
-        if key in kwargs and not (_is_int(kwargs[key]) and kwargs[key] >= 1):
-            raise HeliosError(f"{name} {key} must be a whole number >= 1; got {kwargs[key]!r}")
-    return kwargs
+    domain = default_domain() if env_id is None else get_domain(env_id)
+    return domain.check_env_kwargs(env_kwargs, name)
 
 
 # --------------------------------------------------------------------------- hyperparameters
-def _is_number(value: Any) -> bool:
+def is_number(value: Any) -> bool:
+    """A finite real number (not a bool)."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and value == value and abs(value) != float("inf")
 
 
-def _is_int(value: Any) -> bool:
-    return _is_number(value) and float(value) == int(value)
+def is_whole(value: Any) -> bool:
+    """A finite whole number (``3`` or ``3.0``; not a bool)."""
+    return is_number(value) and float(value) == int(value)
 
 
 def _bad(key: str, value: Any, want: str) -> HeliosError:
@@ -108,7 +79,7 @@ def _bad(key: str, value: Any, want: str) -> HeliosError:
 
 
 def _positive_int(key: str, value: Any, low: int = 1, also: tuple[int, ...] = ()) -> None:
-    if not (_is_int(value) and (value >= low or value in also)):
+    if not (is_whole(value) and (value >= low or value in also)):
         extra = "".join(f" or {a}" for a in also)
         raise _bad(key, value, f"a whole number >= {low}{extra}")
 
@@ -127,7 +98,7 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
                 lr = float(lr[4:])
             except ValueError:
                 raise _bad("learning_rate", hp["learning_rate"], "a number > 0 or 'lin_<initial>'") from None
-        if not (_is_number(lr) and lr > 0):
+        if not (is_number(lr) and lr > 0):
             raise _bad("learning_rate", hp["learning_rate"], "a number > 0 or 'lin_<initial>'")
     for key in ("batch_size", "buffer_size", "n_envs", "target_update_interval", "bc_batch_size"):
         if key in hp:
@@ -150,9 +121,9 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
             raise _bad("n_timesteps", value, "a whole number of env steps >= 1")
     if "gradient_steps" in hp:
         _positive_int("gradient_steps", hp["gradient_steps"], also=(-1,))
-    if "gamma" in hp and not (_is_number(hp["gamma"]) and 0 < hp["gamma"] <= 1):
+    if "gamma" in hp and not (is_number(hp["gamma"]) and 0 < hp["gamma"] <= 1):
         raise _bad("gamma", hp["gamma"], "a number in (0, 1]")
-    if "tau" in hp and not (_is_number(hp["tau"]) and 0 < hp["tau"] <= 1):
+    if "tau" in hp and not (is_number(hp["tau"]) and 0 < hp["tau"] <= 1):
         raise _bad("tau", hp["tau"], "a number in (0, 1]")
     if "train_freq" in hp:
         freq = hp["train_freq"]
@@ -160,11 +131,11 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
             if len(freq) != 2 or freq[1] not in ("step", "episode"):
                 raise _bad("train_freq", freq, "a whole number >= 1 or [N, 'step' | 'episode']")
             freq = freq[0]
-        if not (_is_int(freq) and freq >= 1):
+        if not (is_whole(freq) and freq >= 1):
             raise _bad("train_freq", hp["train_freq"], "a whole number >= 1 or [N, 'step' | 'episode']")
     if "ent_coef" in hp:
         value = hp["ent_coef"]
-        ok = _is_number(value) and value >= 0
+        ok = is_number(value) and value >= 0
         if isinstance(value, str) and (value == "auto" or value.startswith("auto_")):
             try:
                 ok = value == "auto" or float(value[5:]) > 0
@@ -173,13 +144,13 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
         if not ok:
             raise _bad("ent_coef", value, "a number >= 0, 'auto' or 'auto_<initial>'")
     for key in ("target_divergence", "bc_learning_rate", "latent_bound", "temperature_lr"):
-        if key in hp and hp[key] is not None and not (_is_number(hp[key]) and hp[key] > 0):
+        if key in hp and hp[key] is not None and not (is_number(hp[key]) and hp[key] > 0):
             raise _bad(key, hp[key], "a number > 0")
 
 
 def check_frequency(value: Any, name: str) -> int:
     """An evaluation / checkpoint period in env steps: >= 1, or 0 / -1 to turn it off."""
-    if not (_is_int(value) and value >= -1):
+    if not (is_whole(value) and value >= -1):
         raise HeliosError(f"{name} must be a whole number of env steps >= 1 (0 turns it off); got {value!r}")
     return int(value)
 
@@ -188,7 +159,7 @@ def check_num_threads(value: Any, name: str = "--num-threads", torch_default: An
     """Torch CPU threads: a whole number >= 1, or ``torch_default`` (torch's own count); 0 or -5 never mean a count."""
     if value == torch_default and not isinstance(value, bool):
         return value
-    if not (_is_int(value) and value >= 1):
+    if not (is_whole(value) and value >= 1):
         keep = f"{torch_default} keeps torch's default" if torch_default is not None else "leave it out for torch's default"
         raise HeliosError(f"{name} must be a whole number of threads >= 1 ({keep}); got {value!r}")
     return int(value)
@@ -200,7 +171,7 @@ VERBOSE_LEVELS = (0, 1, 2)
 
 def check_verbose(value: Any, name: str = "--verbose") -> int:
     """A verbosity level SB3 knows (0, 1 or 2): another value would pass silently as one of them."""
-    if not (_is_int(value) and value in VERBOSE_LEVELS):
+    if not (is_whole(value) and value in VERBOSE_LEVELS):
         raise HeliosError(f"{name} must be 0 (quiet), 1 (info) or 2 (debug); got {value!r}")
     return int(value)
 

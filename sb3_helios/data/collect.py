@@ -55,9 +55,10 @@ from sb3_helios.data.d4rl_plans import MIXED_PLANS
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill, task_done
 from sb3_helios.data.minari_data import is_several, write_checksums
-from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
+from sb3_helios.domains import domain_by_name
+from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
-DEFAULT_DATASET_ID = "helios/kitchen-scripted-v2"
+DEFAULT_DATASET_ID = domain_by_name("kitchen").dataset_id
 DEFAULT_EPISODES = 600
 SUMMARY_FILENAME = "collect_summary.json"
 #: ``namespace/name-vN``; relative paths that look like this need a ``./`` prefix.
@@ -84,7 +85,7 @@ class PlayConfig:
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
-    episode_steps: int = 280
+    episode_steps: int = DEFAULT_MAX_EPISODE_STEPS
     action_noise: float = 0.1
     speed_range: tuple[float, float] = (0.9, 1.2)
     pace: str = "v2"

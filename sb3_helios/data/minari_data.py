@@ -223,6 +223,15 @@ def _resolve_minari_dataset(dataset: Any) -> Any:
         raise HeliosError(f"cannot load Minari dataset {text!r}: {type(exc).__name__}: {exc}") from None
 
 
+def dataset_env_id(dataset: Any) -> str | None:
+    """The env id a Minari dataset records (its ``env_spec``; None when it records none or cannot be opened)."""
+    try:
+        spec = _resolve_minari_dataset(dataset).spec.env_spec
+    except HeliosError:
+        return None
+    return None if spec is None else str(spec.id)
+
+
 def _flat_array(values: Any, obs_key: str | None, what: str, episode_id: int) -> np.ndarray:
     """The (T, D) float32 array of an episode's observations or actions."""
     if isinstance(values, dict) and obs_key is None:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import inspect
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.envs.observation import DictKeyObservation
 
 KITCHEN_ENV_ID = "FrankaKitchen-v1"
 #: All tasks FrankaKitchen-v1 knows, in the env's own spelling.
@@ -49,25 +50,73 @@ def validate_tasks(tasks: Sequence[str]) -> list[str]:
     return tasks
 
 
-class KitchenObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Expose only the ``observation`` vector of a dict-observation env, as float32.
+#: The kitchen's flat view: its 59-D ``observation`` vector (the goals are constant for a task list).
+KitchenObservation = DictKeyObservation
 
-    SB3 refuses nested dict spaces; the goals of FrankaKitchen-v1 are constant, and the
-    skill model trains on the same vector, so this is the view every learner sees.
+
+class SubtaskInfo(gym.Wrapper):
+    """Add ``info['tasks_completed']`` (task names, as SkillActionWrapper reports them) and ``info['subtasks']`` (their number).
+
+    FrankaKitchen-v1 hands out its ``episode_task_completions`` list by reference and clears it
+    on reset, so an auto-resetting vec env would report none at the end of every episode; the
+    copies survive. Sits inside ``Monitor``, whose CSV gets a ``subtasks`` column.
     """
 
-    def __init__(self, env: gym.Env, key: str = "observation") -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, key=key)
-        gym.ObservationWrapper.__init__(self, env)
-        space = env.observation_space
-        if not isinstance(space, gym.spaces.Dict) or key not in space.spaces:
-            raise HeliosError(f"KitchenObservation needs a Dict observation space with key {key!r}; got {space}")
-        inner = space[key]
-        self.key = key
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=inner.shape, dtype=np.float32)
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        done = list(info.get("episode_task_completions", ()))
+        info["episode_task_completions"] = done
+        info["tasks_completed"] = list(done)
+        info["subtasks"] = len(done)
+        return obs, reward, terminated, truncated, info
 
-    def observation(self, observation: dict[str, Any]) -> np.ndarray:
-        return np.array(observation[self.key], dtype=np.float32)
+
+# --------------------------------------------------------------------------- --env-kwargs
+#: Kitchen kwargs the factory sets itself or that would break the flat observation view.
+_FACTORY_OWNED = {"self", "kwargs", "args", "tasks_to_complete", "render_mode", "observation_space", "model_path",
+                  "flat_observation"}  # fmt: skip
+
+
+def kitchen_kwarg_names() -> list[str]:
+    """Every ``--env-kwargs`` key :func:`make_kitchen_env` accepts."""
+    names = {"tasks", "max_episode_steps"}
+    try:
+        from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+        from gymnasium_robotics.envs.franka_kitchen.franka_env import FrankaRobot
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
+
+        for cls in (KitchenEnv, FrankaRobot, MujocoEnv):
+            names.update(inspect.signature(cls.__init__).parameters)
+    except ImportError:  # another gymnasium-robotics layout: the keys known to work
+        names.update({"terminate_on_tasks_completed", "remove_task_when_completed", "object_noise_ratio",
+                      "robot_noise_ratio", "frame_skip"})  # fmt: skip
+    return sorted(names - _FACTORY_OWNED)
+
+
+def check_kitchen_kwargs(env_kwargs: Mapping[str, Any], name: str = "--env-kwargs") -> dict[str, Any]:
+    """Known kitchen kwargs with sensible values, the task names checked by :func:`validate_tasks`."""
+    from sb3_helios.common.validate import is_number, is_whole
+
+    kwargs = dict(env_kwargs)
+    valid = kitchen_kwarg_names()
+    unknown = sorted(set(kwargs) - set(valid))
+    if unknown:
+        raise HeliosError(f"unknown {name} key(s) {unknown}; valid keys: {', '.join(valid)}")
+    for key in ("terminate_on_tasks_completed", "remove_task_when_completed"):
+        if key in kwargs and not isinstance(kwargs[key], bool):
+            raise HeliosError(f"{name} {key} must be True or False; got {kwargs[key]!r}")
+    for key in ("object_noise_ratio", "robot_noise_ratio"):
+        if key in kwargs and not (is_number(kwargs[key]) and kwargs[key] >= 0):
+            raise HeliosError(f"{name} {key} must be a number >= 0; got {kwargs[key]!r}")
+    for key in ("max_episode_steps", "frame_skip", "width", "height", "max_geom"):
+        if key in kwargs and not (is_whole(kwargs[key]) and kwargs[key] >= 1):
+            raise HeliosError(f"{name} {key} must be a whole number >= 1; got {kwargs[key]!r}")
+    if "max_episode_steps" in kwargs:
+        kwargs["max_episode_steps"] = int(kwargs["max_episode_steps"])
+    if "tasks" in kwargs:
+        tasks = kwargs["tasks"]
+        kwargs["tasks"] = validate_tasks([tasks] if isinstance(tasks, str) else tasks)
+    return kwargs
 
 
 def make_kitchen_env(

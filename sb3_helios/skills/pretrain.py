@@ -756,13 +756,12 @@ def pretrain(
         uninterrupted run.
     :param force: start over in an ``out_dir`` that already holds a run (its files are replaced).
     :param progress: show a rich progress bar per epoch.
-    :param threads: ``torch.set_num_threads`` for this process (None: leave as the caller set it).
+    :param threads: ``torch.set_num_threads`` for this process (None: leave as the caller set it; with ``resume``,
+        the count the run was started with, kept in its checkpoint).
     """
     out_dir = Path(out_dir)
-    if threads is not None:
-        if threads < 1:
-            raise HeliosError(f"threads must be >= 1, not {threads}")
-        torch.set_num_threads(int(threads))
+    if threads is not None and threads < 1:
+        raise HeliosError(f"threads must be >= 1, not {threads}")
     dev = _resolve_device(device)
     # The shared validation path (sb3_helios.common.validate), before any file is read or made.
     check_output_dir(out_dir, "--out")
@@ -790,6 +789,8 @@ def pretrain(
         if seed is not None and int(seed) != int(ckpt["seed"]):
             raise HeliosError(f"--seed {seed} differs from the checkpoint's seed {ckpt['seed']}; drop --seed to resume")
         seed = int(ckpt["seed"])
+        if threads is None:  # like the seed, the thread count the run was started with (2 runs on 2 cores stay 1 each)
+            threads = ckpt.get("threads")
         if dataset is None:  # like config and seed, the data defaults to the run's own
             dataset = checkpoint_dataset(ckpt)
     else:
@@ -805,6 +806,8 @@ def pretrain(
         stale = [path for path in existing if path.name != MODEL_NAME]
         cfg = load_config(config)
         seed = 0 if seed is None else int(seed)
+    if threads is not None:
+        torch.set_num_threads(int(threads))
     if epochs is not None:
         if epochs < 1:
             raise HeliosError(f"epochs must be >= 1, not {epochs}")
@@ -870,6 +873,7 @@ def pretrain(
         "dataset_fingerprint": fingerprint,
         "dataset_id": episodes.dataset_id,
         "dataset_source": dataset_record(dataset),
+        "threads": None if threads is None else int(threads),
     }
 
     with _progress(progress) as bar:

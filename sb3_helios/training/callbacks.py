@@ -58,6 +58,7 @@ class SubtaskEvalCallback(EvalEnvCallback):
     :param previous: an earlier ``evaluations.npz`` of this run to continue (``--resume``).
     :param eval_freq: callback calls between evaluations (<= 0: none).
     :param deterministic: evaluate the deterministic policy (else the stochastic one).
+    :param env_id: the env's id (its domain); None: the default domain's.
     """
 
     def __init__(
@@ -70,8 +71,9 @@ class SubtaskEvalCallback(EvalEnvCallback):
         eval_freq: int = 10_000,
         deterministic: bool = True,
         verbose: int = 1,
+        env_id: str | None = None,
     ) -> None:
-        super().__init__(family, env_kwargs, n_eval_episodes, verbose)
+        super().__init__(family, env_kwargs, n_eval_episodes, verbose, env_id=env_id)
         self.eval_freq, self.deterministic = int(eval_freq), bool(deterministic)
         self.best_model_path = save_path / "best_model.zip"
         self.npz_path = save_path / "evaluations.npz"

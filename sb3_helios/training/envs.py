@@ -1,4 +1,4 @@
-"""Training envs: kitchen -> SubtaskInfo -> Monitor -> the skill wrapper (skill methods), and the priors they need.
+"""Training envs: the domain's env -> its task info -> Monitor -> the skill wrapper (skill methods), and the priors they need.
 
 The evaluation env is the protocol's (:func:`sb3_helios.training.evaluation.make_eval_env`).
 """
@@ -16,38 +16,20 @@ from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, make_kitchen_env, validate_tasks
-from sb3_helios.training.hyperparams import int_like
+from sb3_helios.domains import DomainSpec, default_domain, get_domain
+from sb3_helios.envs.kitchen import SubtaskInfo  # noqa: F401  (its home before domains; imported from here by users)
 
 
-class SubtaskInfo(gym.Wrapper):
-    """Add ``info['tasks_completed']`` (task names, as SkillActionWrapper reports them) and ``info['subtasks']`` (their number).
-
-    FrankaKitchen-v1 hands out its ``episode_task_completions`` list by reference and clears it
-    on reset, so an auto-resetting vec env would report none at the end of every episode; the
-    copies survive. Sits inside ``Monitor``, whose CSV gets a ``subtasks`` column.
-    """
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        done = list(info.get("episode_task_completions", ()))
-        info["episode_task_completions"] = done
-        info["tasks_completed"] = list(done)
-        info["subtasks"] = len(done)
-        return obs, reward, terminated, truncated, info
+def env_domain(env_id: str | None = None) -> DomainSpec:
+    """The domain of ``env_id`` (:mod:`sb3_helios.domains`; None: the default, the kitchen)."""
+    return default_domain() if env_id is None else get_domain(env_id)
 
 
-def default_env_kwargs(tasks: Sequence[str] | None = None, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Kitchen kwargs: DEFAULT_TASKS and 280 steps, then ``env_kwargs``, then ``tasks`` (``--tasks`` wins)."""
-    kwargs: dict[str, Any] = {"tasks": list(DEFAULT_TASKS), "max_episode_steps": DEFAULT_MAX_EPISODE_STEPS}
-    kwargs.update(env_kwargs or {})
-    if tasks:
-        kwargs["tasks"] = list(tasks)
-    if isinstance(kwargs["tasks"], str):
-        kwargs["tasks"] = [kwargs["tasks"]]
-    kwargs["tasks"] = validate_tasks(kwargs["tasks"])
-    kwargs["max_episode_steps"] = int_like(kwargs["max_episode_steps"], "max_episode_steps")
-    return kwargs
+def default_env_kwargs(
+    tasks: Sequence[str] | None = None, env_kwargs: Mapping[str, Any] | None = None, env_id: str | None = None
+) -> dict[str, Any]:
+    """The run's env kwargs: the domain's defaults (the kitchen's tasks and 280 steps), then ``env_kwargs``, then ``tasks``."""
+    return env_domain(env_id).env_kwargs(env_kwargs, tasks)
 
 
 EnvWrapper = Callable[[gym.Env], gym.Env]
@@ -75,8 +57,11 @@ def make_vec_env(
     monitor_dir: Path | None = None,
     override_existing: bool = True,
     vec_env_cls: Callable[[list[Callable[[], gym.Env]]], VecEnv] = DummyVecEnv,
+    env_id: str | None = None,
 ) -> VecEnv:
-    """SB3's ``make_vec_env`` of kitchen -> SubtaskInfo -> Monitor -> ``wrap`` (monitor files ``<rank>.monitor.csv``).
+    """SB3's ``make_vec_env`` of env -> task info -> Monitor -> ``wrap`` (monitor files ``<rank>.monitor.csv``).
+
+    The env and its task info (the kitchen's SubtaskInfo) are ``env_id``'s domain's (:meth:`DomainSpec.make_scored_env`).
 
     SB3 applies ``wrapper_class`` after its one Monitor, so the skill wrapper sits outside it and the
     Monitor records env-level episodes (env steps, subtasks); no second Monitor is added outside.
@@ -84,8 +69,9 @@ def make_vec_env(
     # Gymnasium's passive checker warns that FrankaKitchen's dict observations share objects between
     # steps, on every run; the flat view copies them, so the warning is noise here.
     kwargs = {"disable_env_checker": True, **env_kwargs}
+    domain = env_domain(env_id)
     return sb3_make_vec_env(
-        lambda: SubtaskInfo(make_kitchen_env(**kwargs)), n_envs=n_envs, seed=seed,
+        lambda: domain.make_scored_env(**kwargs), n_envs=n_envs, seed=seed,
         monitor_dir=None if monitor_dir is None else str(monitor_dir), wrapper_class=wrap, vec_env_cls=vec_env_cls,
         monitor_kwargs={"info_keywords": ("subtasks",), "override_existing": override_existing},
     )  # fmt: skip
@@ -130,10 +116,10 @@ def check_skill_model_dims(model: Any, obs_dim: int, action_dim: int, source: st
         )
 
 
-def kitchen_dims(env_kwargs: Mapping[str, Any]) -> tuple[int, int]:
-    """(obs_dim, action_dim) of the flat kitchen env."""
-    env = make_kitchen_env(**env_kwargs)
-    try:
-        return int(env.observation_space.shape[0]), int(env.action_space.shape[0])
-    finally:
-        env.close()
+def env_dims(env_kwargs: Mapping[str, Any], env_id: str | None = None) -> tuple[int, int]:
+    """(obs_dim, action_dim) of ``env_id``'s flat env."""
+    return env_domain(env_id).dims(env_kwargs)
+
+
+#: The name of :func:`env_dims` before there were domains (the kitchen's dims by default).
+kitchen_dims = env_dims

@@ -1,8 +1,8 @@
 """The evaluation protocol, one for ``train``, ``bench`` and ``evaluate``: the env, the episodes, their seeds, subtasks and success.
 
 A policy (deterministic or stochastic) is evaluated for ``n`` episodes on an env of its own:
-kitchen -> :class:`~sb3_helios.training.envs.SubtaskInfo` -> the model's skill wrapper (skill
-methods; the flat ones act on the raw env). Episode i is seeded ``seed + i``, by default
+the domain's env -> its task info (the kitchen's :class:`~sb3_helios.envs.kitchen.SubtaskInfo`) -> the model's
+skill wrapper (skill methods; the flat ones act on the raw env). Episode i is seeded ``seed + i``, by default
 :data:`EVAL_SEED` + i (``train`` and ``bench``; ``helios-sb3 evaluate`` takes ``--seed``): the same
 episodes at every evaluation point, for every method and training seed, so two curves differ by
 their policies only. An episode's subtasks are the tasks completed
@@ -35,8 +35,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_path
-from sb3_helios.envs.kitchen import DEFAULT_TASKS, make_kitchen_env
-from sb3_helios.training.envs import SubtaskInfo
+from sb3_helios.methods import SKILL_LOAD_FAMILY
+from sb3_helios.training.envs import env_domain
 
 #: Episode i of every evaluation is seeded EVAL_SEED + i (away from the training seeds).
 EVAL_SEED = 1_000_000
@@ -156,8 +156,11 @@ def write_evaluations_npz(path: str | os.PathLike, arrays: Mapping[str, Any]) ->
 
 # --------------------------------------------------------------------------- the env
 def make_eval_env(model: Any, family: str, env_kwargs: Mapping[str, Any], render_mode: str | None = None,
-                  frames: list | None = None, frame_stride: int = 1, frame_steps: list | None = None) -> gym.Env:  # fmt: skip
-    """Kitchen (+ frame capture after env steps) -> SubtaskInfo -> the model's skill wrapper (skill models).
+                  frames: list | None = None, frame_stride: int = 1, frame_steps: list | None = None,
+                  env_id: str | None = None) -> gym.Env:  # fmt: skip
+    """The env (+ frame capture after env steps) -> its task info -> the model's skill wrapper (skill models).
+
+    The env and its task info are ``env_id``'s domain's (:mod:`sb3_helios.domains`; None: the default).
 
     :param family: the model's load family (:attr:`sb3_helios.methods.MethodSpec.load_family`):
         ``'helios'`` (any HeliosSAC) acts through ``model.wrap_env``; the others on the raw env.
@@ -166,11 +169,12 @@ def make_eval_env(model: Any, family: str, env_kwargs: Mapping[str, Any], render
     """
     # No Gymnasium passive checker: its shared-object warnings about the kitchen's dict observations
     # are noise behind the flat view (as in training).
-    env: gym.Env = make_kitchen_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
+    domain = env_domain(env_id)
+    env: gym.Env = domain.make_env(render_mode=render_mode, **{"disable_env_checker": True, **env_kwargs})
     if frames is not None:
         env = FrameCapture(env, frames, stride=frame_stride, steps=frame_steps)
-    env = SubtaskInfo(env)
-    if family == "helios":
+    env = domain.task_info(env)
+    if family == SKILL_LOAD_FAMILY:
         env = model.wrap_env(env, return_actions=False)
     return env
 
@@ -262,21 +266,29 @@ class EvalEnvCallback(BaseCallback):
     :param family: the model's load family (how :func:`make_eval_env` builds its env).
     :param env_kwargs: the evaluation env (its tasks decide success).
     :param n_episodes: episodes per policy and evaluation.
+    :param env_id: the env's id (its domain: the env, its tasks); None: the default domain's.
     """
 
-    def __init__(self, family: str, env_kwargs: Mapping[str, Any], n_episodes: int, verbose: int = 0) -> None:
+    def __init__(self, family: str, env_kwargs: Mapping[str, Any], n_episodes: int, verbose: int = 0,
+                 env_id: str | None = None) -> None:  # fmt: skip
         super().__init__(verbose)
         self.family, self.env_kwargs, self.n_episodes = family, dict(env_kwargs), int(n_episodes)
+        self.env_id = env_id
         self._env: gym.Env | None = None
 
     @property
+    def tasks(self) -> list[str]:
+        """The evaluation env's tasks (an episode succeeds when it completes them all)."""
+        return list(env_domain(self.env_id).task_names(self.env_kwargs))
+
+    @property
     def n_tasks(self) -> int:
-        """The evaluation env's number of tasks (the kitchen's default four without ``env_kwargs['tasks']``)."""
-        return len(self.env_kwargs.get("tasks", DEFAULT_TASKS))
+        """The evaluation env's number of tasks."""
+        return len(self.tasks)
 
     def _init_callback(self) -> None:
         self.close()
-        self._env = make_eval_env(self.model, self.family, self.env_kwargs)
+        self._env = make_eval_env(self.model, self.family, self.env_kwargs, env_id=self.env_id)
 
     def evaluate(self, deterministic: bool = True) -> PolicyEvaluation:
         """The model's current policy, evaluated by the protocol."""

@@ -23,7 +23,7 @@ import shutil
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,7 @@ from sb3_helios.common.validate import (
     check_verbose,
 )
 from sb3_helios.data.minari_data import load_episodes
-from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+from sb3_helios.domains import DEFAULT_DOMAIN, DOMAINS, canonical_env_id
 from sb3_helios.helios_sac.callbacks import SkillStatsCallback
 from sb3_helios.methods import METHODS, get_method, prior_kind
 from sb3_helios.priors import prior_record
@@ -55,7 +55,7 @@ from sb3_helios.training.callbacks import AtomicCheckpointCallback, SubtaskEvalC
 from sb3_helios.training.envs import (
     check_skill_model_dims,
     default_env_kwargs,
-    kitchen_dims,
+    env_dims,
     load_flat_prior,
     load_prior,
     make_vec_env,
@@ -150,7 +150,7 @@ class RunConfig:
     """The settings of one training run, as :func:`train` takes them (it documents each); :func:`plan_run` resolves them."""
 
     algo: str
-    env_id: str = KITCHEN_ENV_ID
+    env_id: str = DOMAINS[DEFAULT_DOMAIN].env_id
     prior: str | os.PathLike | None = None
     n_timesteps: int | None = None
     seed: int | None = None
@@ -175,6 +175,13 @@ class RunConfig:
     overlap: bool = False
 
 
+def _dataset_example(env_id: str) -> str:
+    """The env's default play data, for a hint (a placeholder for an env without one)."""
+    from sb3_helios.domains import get_domain
+
+    return get_domain(env_id).dataset_id or "your/dataset-v0"
+
+
 def plan_run(config: RunConfig) -> RunPlan:
     """Check and resolve the settings of a run (:func:`train` documents them); raises HeliosError on bad input."""
     # Locals, because resuming replaces several with the run's own (args.yml).
@@ -190,7 +197,7 @@ def plan_run(config: RunConfig) -> RunPlan:
     device = check_device(device)
     seed = check_seed(seed)
     verbose = check_verbose(verbose)
-    env_kwargs = check_env_kwargs(env_kwargs) if env_kwargs is not None else None
+    env_kwargs = check_env_kwargs(env_kwargs, env_id=env_id) if env_kwargs is not None else None
     eval_freq, save_freq = check_frequency(eval_freq, "--eval-freq"), check_frequency(save_freq, "--save-freq")
     save_path: Path | None = None
     snapshot: Snapshot | None = None
@@ -224,13 +231,13 @@ def plan_run(config: RunConfig) -> RunPlan:
         merged["n_timesteps"] = n_timesteps
     check_hyperparam_values(merged)
     seed = int(np.random.default_rng().integers(2**31 - 1)) if seed is None else int(seed)
-    resolved_env_kwargs = default_env_kwargs(tasks, env_kwargs)
+    resolved_env_kwargs = default_env_kwargs(tasks, env_kwargs, env_id)
     if eval_episodes < 1 and eval_freq > 0:
         raise HeliosError(f"--eval-episodes must be >= 1; got {eval_episodes}")
 
     # The skill model / action prior: the zip's when continuing one, else --prior's; a loaded bc
     # model is not cloned again.
-    obs_dim, action_dim = kitchen_dims(resolved_env_kwargs)
+    obs_dim, action_dim = env_dims(resolved_env_kwargs, env_id)
     start_from = snapshot.model_path if snapshot is not None else trained_agent
     model: BaseAlgorithm | None = None
     skill_model = flat_prior = None
@@ -258,7 +265,7 @@ def plan_run(config: RunConfig) -> RunPlan:
         flat_prior = load_flat_prior(prior, obs_dim, action_dim)
     elif spec.needs_dataset and dataset is None:
         raise HeliosError(
-            f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. helios/kitchen-scripted-v2)"
+            f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. {_dataset_example(env_id)})"
         )
     elif spec.needs_dataset:
         check_datasets(dataset)  # each one of a list: a missing one is refused here, not after the run folder is made
@@ -327,7 +334,7 @@ def plan_run(config: RunConfig) -> RunPlan:
 
 def train(
     algo: str,
-    env_id: str = KITCHEN_ENV_ID,
+    env_id: str = DOMAINS[DEFAULT_DOMAIN].env_id,
     prior: str | os.PathLike | None = None,
     n_timesteps: int | None = None,
     seed: int | None = None,
@@ -363,7 +370,8 @@ def train(
     :param save_freq: checkpoint every this many env steps; <= 0 disables.
     :param trained_agent: continue training this zip (``-i``) for ``n_timesteps`` more env
         steps, in a new run folder (with ``replay_buffer.pkl`` beside it, if there is one).
-    :param tasks: kitchen tasks (``--tasks``); they win over ``env_kwargs['tasks']``.
+    :param tasks: the env's tasks (``--tasks``, for a domain with a task list: the kitchen's); they win over
+        ``env_kwargs``' list.
     :param resume: continue the latest ``<env>_<N>`` run of ``algo`` from its newest snapshot
         (and replay buffer) to the run's budget, or ``n_timesteps`` if given; the other
         settings come from its ``args.yml`` and ``config.yml``.
@@ -378,16 +386,37 @@ def train(
         policy one update earlier); False (default) is SB3's exact loop.
     """
     config = RunConfig(
-        algo, env_id, prior, n_timesteps, seed, config_file, hyperparams, eval_freq, eval_episodes, save_freq, log_folder,
-        trained_agent, device, env_kwargs, tasks, save_replay_buffer, resume, verbose, dataset, progress_bar,
-        log_interval, refill, overlap,
-    )  # fmt: skip
+        algo=algo,
+        env_id=env_id,
+        prior=prior,
+        n_timesteps=n_timesteps,
+        seed=seed,
+        config_file=config_file,
+        hyperparams=hyperparams,
+        eval_freq=eval_freq,
+        eval_episodes=eval_episodes,
+        save_freq=save_freq,
+        log_folder=log_folder,
+        trained_agent=trained_agent,
+        device=device,
+        env_kwargs=env_kwargs,
+        tasks=tasks,
+        save_replay_buffer=save_replay_buffer,
+        resume=resume,
+        verbose=verbose,
+        dataset=dataset,
+        progress_bar=progress_bar,
+        log_interval=log_interval,
+        refill=refill,
+        overlap=overlap,
+    )
     return run_training(config, callback)
 
 
 def run_training(config: RunConfig, callback: BaseCallback | Sequence[BaseCallback] | None = None) -> TrainResult:
     """Run one Phase II experiment of ``config`` (:func:`train` with its settings in one object), its run folder's one writer."""
     check_refill(config.refill)
+    config = replace(config, env_id=canonical_env_id(config.env_id))  # ("module:Env-v0": its module imported)
     resumed = latest_run_dir(config.log_folder, config.algo, config.env_id) if config.resume else None
     if resumed is not None:  # locked before it is read: the plan is made from no other writer's unfinished work
         with writer_lock(resumed, "run folder"):
@@ -424,7 +453,7 @@ def _learn_and_save(
         from sb3_helios.helios_sac.overlap import enable_overlap, subproc_vec_env
 
         train_env = make_vec_env(plan.env_kwargs, rh.n_envs, plan.seed, wrap, monitor_dir=save_path, override_existing=not resume,
-                                 vec_env_cls=subproc_vec_env if config.overlap else DummyVecEnv)  # fmt: skip
+                                 vec_env_cls=subproc_vec_env if config.overlap else DummyVecEnv, env_id=env_id)  # fmt: skip
 
         # 2. The model: new, or loaded and given the new envs (and its replay buffer).
         if model is None:
@@ -467,7 +496,7 @@ def _learn_and_save(
             evaluator = SubtaskEvalCallback(
                 spec.load_family, plan.env_kwargs, save_path, previous=plan.previous_eval,
                 n_eval_episodes=int(plan.args_record["eval_episodes"]), eval_freq=plan.eval_calls,
-                deterministic=True, verbose=verbose,
+                deterministic=True, verbose=verbose, env_id=env_id,
             )  # fmt: skip
             callbacks.append(evaluator)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import ast
 import inspect
 import os
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+from sb3_helios.domains import DOMAINS, default_domain, get_domain, registered_env_ids
 from sb3_helios.methods import METHODS, get_method, method_names
 
 #: Phase II methods, from the registry (:mod:`sb3_helios.methods`) at import: three in skill space
@@ -33,8 +34,9 @@ SKILL_ALGOS: tuple[str, ...] = method_names("skill")
 FLAT_ALGOS: tuple[str, ...] = method_names("flat")
 #: The kind of zip each method writes (:attr:`MethodSpec.load_family`), as :func:`detect_algo_family` reads it back.
 ALGO_FAMILY: dict[str, str] = {name: spec.load_family for name, spec in METHODS.items()}
-#: Env ids the factory can build.
-ENV_IDS: tuple[str, ...] = (KITCHEN_ENV_ID,)
+#: Env ids of the registered domains at import (:mod:`sb3_helios.domains`); any other Gymnasium id
+#: runs through the generic domain. Code that must see domains registered later reads the registry.
+ENV_IDS: tuple[str, ...] = registered_env_ids()
 #: Config keys that count environment steps (divided by the skill horizon L).
 ENV_STEP_KEYS: tuple[str, ...] = ("n_timesteps", "learning_starts")
 #: RL Zoo keys that are not algorithm arguments.
@@ -94,8 +96,8 @@ def check_algo(algo: str) -> None:
 
 
 def check_env_id(env_id: str) -> None:
-    if env_id not in ENV_IDS:
-        raise HeliosError(f"unknown env id {env_id!r}; sb3-helios trains on: {', '.join(ENV_IDS)}")
+    """Refuse an env id that is neither a domain's nor registered with Gymnasium."""
+    get_domain(env_id)
 
 
 def valid_hyperparam_keys(algo: str) -> list[str]:
@@ -152,6 +154,13 @@ def load_hyperparams(
     check_env_id(env_id)
     path = Path(config_file) if config_file is not None else config_dir() / f"{algo}.yml"
     configs = read_yaml(path, "hyperparameter file")
+    fallback = default_domain().env_id
+    generic = all(spec.env_id != env_id for spec in DOMAINS.values())
+    if config_file is None and generic and isinstance(configs, dict) and env_id not in configs and fallback in configs:
+        # An env no domain registers: the packaged file has no entry for it; the default domain's is a sane start.
+        print(f"note: {path.name} has no {env_id} entry; using its {fallback} hyperparameters "
+              f"(pass -conf FILE with a {env_id} entry to set your own)", file=sys.stderr)  # fmt: skip
+        env_id = fallback
     if not isinstance(configs, dict) or env_id not in configs:
         known = sorted(configs) if isinstance(configs, dict) else []
         raise HeliosError(f"{str(path)!r} has no entry for env {env_id!r} (entries: {known}); add one keyed by the env id")

@@ -1,10 +1,11 @@
-"""rl_zoo3 plugin: the skill-level kitchen env, ``ALGOS["helios"]`` / ``["spirl"]`` and their Optuna samplers.
+"""rl_zoo3 plugin: a skill-level env per domain, ``ALGOS["helios"]`` / ``["spirl"]`` and their Optuna samplers.
 
 Importing this module (``--gym-packages sb3_helios.zoo``, or ``python -m sb3_helios.zoo``)
 registers:
 
-- the gymnasium id :data:`SKILL_ENV_ID` (``HeliosKitchenSkill-v0``): FrankaKitchen-v1 (flat
-  59-D observations) in a :class:`~sb3_helios.envs.skill_wrapper.SkillActionWrapper` around the
+- each domain's skill-level gymnasium id (:attr:`~sb3_helios.domains.DomainSpec.zoo_env_id`:
+  :data:`SKILL_ENV_ID` ``HeliosKitchenSkill-v0``, ``HeliosPointMazeSkill-v0``): the domain's env
+  (flat observations) in a :class:`~sb3_helios.envs.skill_wrapper.SkillActionWrapper` around the
   skill model given by ``env_kwargs["prior"]`` or the ``HELIOS_PRIOR`` environment variable;
 - ``rl_zoo3.utils.ALGOS["helios"]`` and ``["spirl"]``: :class:`~sb3_helios.helios_sac.HeliosSAC`
   taking its skill model from the env's wrapper (spirl differs by its prior only);
@@ -27,11 +28,12 @@ from typing import Any
 import gymnasium as gym
 
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.domains import DOMAINS, default_domain, get_domain
 from sb3_helios.helios_sac import HeliosSAC
 from sb3_helios.priors import shipped_names
 
-#: The gymnasium id of the skill-level kitchen.
-SKILL_ENV_ID = "HeliosKitchenSkill-v0"
+#: The gymnasium id of the default domain's skill-level env (the kitchen's).
+SKILL_ENV_ID = str(default_domain().zoo_env_id)
 #: Environment variable naming the skill model (``skill_model.pt``) when ``env_kwargs`` has no ``prior``.
 PRIOR_ENV_VAR = "HELIOS_PRIOR"
 #: The methods this plugin adds to rl_zoo3.
@@ -43,25 +45,32 @@ def config_path(algo: str) -> Path:
     return Path(__file__).resolve().parents[1] / "zoo_configs" / "rl_zoo3" / f"{algo}.yml"
 
 
-def make_skill_env(prior: str | os.PathLike | None = None, episode_steps: int = 280, latent_bound: float = 2.0,
-                   latent_map: str = "atanh", **kitchen_kwargs: Any) -> gym.Env:  # fmt: skip
-    """FrankaKitchen-v1 -> SubtaskInfo -> SkillActionWrapper around the skill model ``prior`` (or ``$HELIOS_PRIOR``).
+def skill_env_ids() -> dict[str, str]:
+    """Each domain's skill-level env id -> the env id of the domain."""
+    return {str(spec.zoo_env_id): spec.env_id for spec in DOMAINS.values() if spec.zoo_env_id}
 
-    :param episode_steps: env steps per episode (the kitchen's TimeLimit). Not ``max_episode_steps``:
-        ``gym.make`` takes that one itself and would cut episodes after as many *skills*.
-    :param kitchen_kwargs: more :func:`~sb3_helios.envs.kitchen.make_kitchen_env` arguments (``tasks``).
+
+def make_skill_env(prior: str | os.PathLike | None = None, episode_steps: int | None = None, latent_bound: float = 2.0,
+                   latent_map: str = "atanh", base_env: str | None = None, **env_kwargs: Any) -> gym.Env:  # fmt: skip
+    """The domain's env -> its task info -> SkillActionWrapper around the skill model ``prior`` (or ``$HELIOS_PRIOR``).
+
+    :param episode_steps: env steps per episode (the env's TimeLimit; default: the domain's, the kitchen's 280).
+        Not ``max_episode_steps``: ``gym.make`` takes that one itself and would cut episodes after as many *skills*.
+    :param base_env: the domain's env id (each skill-level id registers its own; default: the kitchen).
+    :param env_kwargs: more arguments of the domain's env (the kitchen's ``tasks``).
     """
-    from sb3_helios.envs.kitchen import make_kitchen_env
     from sb3_helios.envs.skill_wrapper import SkillActionWrapper
     from sb3_helios.skills.skill_model import SkillModel
-    from sb3_helios.training.envs import SubtaskInfo
 
+    domain = default_domain() if base_env is None else get_domain(base_env)
     prior = prior if prior is not None else os.environ.get(PRIOR_ENV_VAR)
     if not prior:
-        raise HeliosError(f"{SKILL_ENV_ID} needs a skill model: set {PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
+        raise HeliosError(f"{domain.zoo_env_id} needs a skill model: set {PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
                           f"(or a shipped prior: {shipped_names()}) or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\"")  # fmt: skip
-    kwargs = {"disable_env_checker": True, **kitchen_kwargs, "max_episode_steps": int(episode_steps)}
-    env = SubtaskInfo(make_kitchen_env(**kwargs))
+    kwargs = domain.env_kwargs(env_kwargs)
+    if episode_steps is not None:
+        kwargs["max_episode_steps"] = int(episode_steps)
+    env = domain.make_scored_env(**{"disable_env_checker": True, **kwargs})
     return SkillActionWrapper(env, SkillModel.load(prior), latent_bound=latent_bound, latent_map=latent_map,
                               return_actions=False)  # fmt: skip
 
@@ -106,8 +115,9 @@ class ZooHeliosSAC(HeliosSAC):
 
 def register() -> None:
     """Register the env id and, when rl_zoo3 is installed, the algorithms and samplers (idempotent)."""
-    if SKILL_ENV_ID not in gym.registry:
-        gym.register(id=SKILL_ENV_ID, entry_point=make_skill_env)
+    for skill_id, env_id in skill_env_ids().items():
+        if skill_id not in gym.registry:
+            gym.register(id=skill_id, entry_point=make_skill_env, kwargs={"base_env": env_id})
     try:
         from rl_zoo3 import hyperparams_opt, utils
     except ImportError:  # the env id alone is useful without rl_zoo3 (gym.make)

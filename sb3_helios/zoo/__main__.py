@@ -47,13 +47,14 @@ def check_prior(argv: list[str]) -> None:
     from sb3_helios.priors import shipped_names
     from sb3_helios.skills.skill_model import SkillModel
 
-    if "--env" not in argv or argv[argv.index("--env") + 1 :][:1] != [plugin.SKILL_ENV_ID]:
+    env = argv[argv.index("--env") + 1 :][:1] if "--env" in argv else []
+    if not env or env[0] not in plugin.skill_env_ids():
         return
     prior = _given_prior(argv)
     try:
         if prior is None:
             raise HeliosError(
-                f"{plugin.SKILL_ENV_ID} needs a skill model: set {plugin.PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
+                f"{env[0]} needs a skill model: set {plugin.PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
                 f"(or a shipped prior: {shipped_names()}) or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\""
             )
         SkillModel.load(prior)

@@ -5,7 +5,7 @@
 # follow zoo_configs/spirl.yml (the helios-sb3 train config, in env steps). The env's settings
 # (prior, episode_steps 280, latent_bound 2.0, tasks) are sb3_helios.zoo.make_skill_env's defaults;
 # set them with --env-kwargs (kept in the run's args.yml, which rl_zoo3's enjoy reads).
-HeliosKitchenSkill-v0:
+HeliosKitchenSkill-v0: &kitchen
   n_timesteps: 150000
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4
@@ -22,3 +22,6 @@ HeliosKitchenSkill-v0:
   n_kl_samples: 10
   regularization: 'prior'
   policy_kwargs: "dict(net_arch=dict(qf=[256, 256, 256, 256, 256, 256]))"
+HeliosPointMazeSkill-v0:
+  <<: *kitchen
+  n_timesteps: 50000

@@ -1,10 +1,11 @@
-"""Statistics of the benchmark report: helios against spirl budget by budget, beside published SPIRL.
+"""Statistics of the benchmark report: one method against another budget by budget, beside published SPIRL.
 
-The paper's claim is that HELIOS is above SPIRL. :func:`method_gaps` states it per budget as
-the difference of the two methods' means over seeds with a 95 % Welch confidence interval
-(seeds are few, 3-5, so a t interval, not a bootstrap, which would be too narrow there).
-:data:`PUBLISHED_SPIRL_CL` holds the published closed-loop SPIRL curve so our spirl can be set
-beside its own paper's level.
+The paper's claim is that HELIOS is above SPIRL (the pair is the registry's
+:attr:`~sb3_helios.methods.MethodSpec.compare_to`). :func:`method_gaps` states such a claim per
+budget as the difference of the two methods' means over seeds with a 95 % Welch confidence
+interval (seeds are few, 3-5, so a t interval, not a bootstrap, which would be too narrow there).
+:data:`PUBLISHED_SPIRL_CL` holds the published closed-loop SPIRL curve on the kitchen so our
+spirl can be set beside its own paper's level there.
 
 The rest follows Agarwal et al. (2021), "Deep RL at the edge of the statistical precipice", with
 their library rliable (the ``report`` extra; imported only when a report asks for it):
@@ -27,7 +28,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 #: Published closed-loop SPIRL ("SPiRLv2", clvrai/spirl README, kitchen-mixed, 280-step
 #: episodes, read off ``docs/resources/kitchen_results_cl.png``): env steps -> subtasks of 4.
@@ -88,6 +88,8 @@ def welch_interval(first: Sequence[float], second: Sequence[float], level: float
     se = float(np.sqrt(va + vb))
     if se == 0.0:
         return diff, diff, diff
+    from scipy import stats  # here: the report imports this module, the CLI the report's package
+
     dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
     half = float(stats.t.ppf(0.5 + level / 2, dof)) * se
     return diff, diff - half, diff + half
