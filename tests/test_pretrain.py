@@ -201,7 +201,8 @@ def test_config_errors_name_the_valid_keys(tmp_path):
     with pytest.raises(HeliosError, match="optim.batch_size=.*wrong type"):
         load_config({"optim": {"batch_size": "big"}})
     with pytest.raises(
-        HeliosError, match="not found; pass a YAML file or one of: flat_prior, kitchen, kitchen_reference_epochs, spirl"
+        HeliosError,
+        match="not found; pass a YAML file or one of: flat_prior, kitchen, kitchen_reference_epochs, pointmaze, pointmaze_flat_prior, pointmaze_spirl, spirl",
     ):
         load_config(tmp_path / "missing.yml")
 

@@ -67,8 +67,10 @@ def run(args: argparse.Namespace) -> int:
     from sb3_helios.data.minari_data import dataset_arg
 
     dataset = dataset_arg(args.dataset)
+    generic = False  # the generic defaults for data of no registered domain: said once the inputs are checked
     if args.config is None and not args.resume:
         args.config = _default_config(args.env, dataset)
+        generic = args.config is None
     kind = config_kind(args.config)
     if kind == "flat_action_prior" and args.resume:
         raise HeliosError("the flat action prior is fit in one go and has no checkpoint: drop --resume (add --force to refit)")
@@ -90,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
         check_datasets(dataset, collected=domains.default_datasets())  # every other one is there before any is collected
     # A domain's default data, named (alone or in a list) or implied, is collected once if missing.
     dataset = domains.ensure_play_data(dataset, env_id=args.env)
+    if generic:
+        print("note: the data is of no registered domain: the generic pretrain defaults (dims from the data); "
+              "pass --config to choose one", file=sys.stderr)  # fmt: skip
     try:
         if kind == "flat_action_prior":
             return _run_flat_prior(args, dataset)
@@ -124,8 +129,6 @@ def _default_config(env_id: str | None, dataset: Any) -> str | None:
     else:
         domain = default_domain() if dataset is None else dataset_domain(dataset)
     if domain is None or DEFAULT_PRIOR not in domain.prior_configs:
-        print("note: the data is of no registered domain: the generic pretrain defaults (dims from the data); "
-              "pass --config to choose one", file=sys.stderr)  # fmt: skip
         return None
     return domain.prior_config(DEFAULT_PRIOR)
 
