@@ -46,7 +46,7 @@ def grid(out: Path, dataset: Path, **changes: Any) -> dict[str, Any]:
     kwargs = dict(out_dir=out, methods=METHODS, seeds=SEEDS, n_timesteps=BUDGET, dataset=dataset, workers=2,
                   pretrain_epochs=1, pretrain_overrides=PRETRAIN, eval_freq=EVAL_FREQ, eval_episodes=1,
                   env_kwargs={"max_episode_steps": 30}, hyperparams={m: dict(TINY) for m in METHODS},
-                  checkpoint_freq=EVAL_FREQ, verbose=0)  # fmt: skip
+                  checkpoint_freq=EVAL_FREQ, verbose=0, final_episodes=2)  # fmt: skip
     kwargs.update(changes)
     return kwargs
 
@@ -117,7 +117,8 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
                "--methods", *METHODS, "--seeds", *map(str, SEEDS), "-n", str(budget), "--dataset", str(kitchen_dataset.path),
                "--eval-freq", str(freq), "--eval-episodes", "1", "--checkpoint-freq", str(freq), "--env-kwargs",
                "max_episode_steps:30", "--pretrain-epochs", "1", "--pretrain-params", "optim.steps_per_epoch:3",
-               "optim.batch_size:16", "plots.enabled:False", "--verbose", "0", "-params", *params]  # fmt: skip
+               "optim.batch_size:16", "plots.enabled:False", "--verbose", "0", "--final-episodes", "2",
+               "-params", *params]  # fmt: skip
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     runs = [(m, s) for m in METHODS for s in SEEDS]
 

@@ -574,7 +574,7 @@ def test_a_pointmaze_bench_runs_the_same_flow_and_reports_no_paper_figures(tmp_p
     argv = ["bench", "--out", str(out), "--methods", "helios", "sac", "--seeds", "0", "-n", str(budget), "--dataset",
             str(data), "--workers", "2", "--pretrain-epochs", "1", "--pretrain-params", *tiny_prior, "--eval-freq", "100",
             "--eval-episodes", "1", "--env-kwargs", "max_episode_steps:50", "--checkpoint-freq", "100", "--verbose", "0",
-            "-params", *(f"{k}:{v}" for k, v in TINY.items())]  # fmt: skip
+            "--final-episodes", str(FINAL_EPISODES), "-params", *(f"{k}:{v}" for k, v in TINY.items())]  # fmt: skip
     assert main([*argv, "--env", MAZE]) == 0
     for method, agent_steps in (("helios", budget // 10), ("sac", budget)):  # skills of L = 10 for helios
         run = out / "runs" / method / "seed_0" / method / f"{MAZE}_1"
