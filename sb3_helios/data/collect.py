@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
 import os
 import re
 import shutil
@@ -49,12 +48,13 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import _pid_alive, die_with_parent, temporary_env
+from sb3_helios.common.io import _pid_alive, temporary_env
 from sb3_helios.common.validate import check_output_dir
 from sb3_helios.data.d4rl_plans import MIXED_PLANS
 from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
 from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill, task_done
 from sb3_helios.data.minari_data import is_several, write_checksums
+from sb3_helios.data.play_pool import generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
@@ -368,37 +368,15 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain:
 
 
 # --- workers ---------------------------------------------------------------------------
-_WORKER_ENV: gym.Env | None = None
-_WORKER_CONFIG: PlayConfig | None = None
-
-
-def _worker_init(config: PlayConfig) -> None:
-    global _WORKER_ENV, _WORKER_CONFIG
-    import warnings
-
-    warnings.filterwarnings("ignore")
-    die_with_parent()
-    _WORKER_CONFIG = config
-    _WORKER_ENV = make_play_env(config.tasks, config.episode_steps)
-
-
-def _worker_run(job: tuple[int, int]) -> EpisodeResult:
-    assert _WORKER_ENV is not None and _WORKER_CONFIG is not None
-    index, seed = job
-    return play_episode(_WORKER_ENV, index, seed, _WORKER_CONFIG)
+def _play_env(config: PlayConfig) -> gym.Env:
+    """A worker's env (module level: a spawned worker imports it)."""
+    return make_play_env(config.tasks, config.episode_steps)
 
 
 def generate_episodes(episodes: int, seed: int, config: PlayConfig, workers: int = 1) -> Iterator[EpisodeResult]:
     """Yield ``episodes`` play episodes in index order; the result does not depend on ``workers``."""
     jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    if workers <= 1:
-        _worker_init(config)
-        for job in jobs:
-            yield _worker_run(job)
-        return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_worker_init, initargs=(config,)) as pool:
-        yield from pool.imap(_worker_run, jobs, chunksize=1)
+    return generate_in_order(_play_env, play_episode, jobs, config, workers)
 
 
 # --- output ----------------------------------------------------------------------------

@@ -24,7 +24,6 @@ goals in the order drawn) is in the episode attributes; per-step infos hold the 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import shutil
 import time
@@ -38,7 +37,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import die_with_parent, temporary_env
+from sb3_helios.common.io import temporary_env
 from sb3_helios.common.validate import check_output_dir
 from sb3_helios.data.collect import (
     SUMMARY_FILENAME,
@@ -52,6 +51,7 @@ from sb3_helios.data.collect import (
     resolve_output,
 )
 from sb3_helios.data.minari_data import write_checksums
+from sb3_helios.data.play_pool import generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.pointmaze import POINTMAZE_ENV_ID, make_pointmaze_env
 
@@ -326,37 +326,15 @@ def play_episode(env: gym.Env, index: int, seed: int, config: MazePlayConfig = M
 
 
 # --- workers ---------------------------------------------------------------------------
-_WORKER_ENV: gym.Env | None = None
-_WORKER_CONFIG: MazePlayConfig | None = None
-
-
-def _worker_init(config: MazePlayConfig) -> None:
-    global _WORKER_ENV, _WORKER_CONFIG
-    import warnings
-
-    warnings.filterwarnings("ignore")
-    die_with_parent()
-    _WORKER_CONFIG = config
-    _WORKER_ENV = make_maze_play_env(config.episode_steps)
-
-
-def _worker_run(job: tuple[int, int]) -> MazeEpisode:
-    assert _WORKER_ENV is not None and _WORKER_CONFIG is not None
-    index, seed = job
-    return play_episode(_WORKER_ENV, index, seed, _WORKER_CONFIG)
+def _maze_env(config: MazePlayConfig) -> gym.Env:
+    """A worker's env (module level: a spawned worker imports it)."""
+    return make_maze_play_env(config.episode_steps)
 
 
 def generate_maze_episodes(episodes: int, seed: int, config: MazePlayConfig, workers: int = 1) -> Iterator[MazeEpisode]:
     """Yield ``episodes`` maze play episodes in index order; the result does not depend on ``workers``."""
     jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    if workers <= 1:
-        _worker_init(config)
-        for job in jobs:
-            yield _worker_run(job)
-        return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_worker_init, initargs=(config,)) as pool:
-        yield from pool.imap(_worker_run, jobs, chunksize=1)
+    return generate_in_order(_maze_env, play_episode, jobs, config, workers)
 
 
 # --- output ----------------------------------------------------------------------------
