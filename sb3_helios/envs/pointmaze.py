@@ -19,7 +19,8 @@ TARGET_GOAL: tuple[int, int] = (7, 10)
 #: Step limit of a target episode. The scripted controller (``data.pointmaze_play``, default
 #: config) took 417-432 steps from start to goal over reset seeds 0-19 (mean 425; 416-428 without
 #: action noise): the ball's speed is clipped to 5, i.e. 0.05 a step, and the path is ~19 m long.
-#: 800 is ~1.85x the worst, and the env's own limit for the Large maze.
+#: 800 is ~1.85x the worst, and the env's own limit for the Large maze (bench/pointmaze_target_steps.py,
+#: bench/results/pointmaze_target_steps.md).
 TARGET_EPISODE_STEPS = 800
 
 
