@@ -146,7 +146,10 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
     steps = {r: zip_data(final_zip(out, *r))["num_timesteps"] for r in runs if final_zip(out, *r).is_file()}
     done_before = [r for r, n in steps.items() if n == budget]
     saved = {r: n for r, n in steps.items() if n < budget}
-    assert done_before and saved and all(n > 0 for n in saved.values()), steps  # interrupted runs saved with their steps
+    # Interrupted runs are saved with their steps, none behind its last evaluation point (the one waited for is
+    # past its first; a run the signal caught as it started is saved at 0 steps, which is right too).
+    assert done_before and saved, steps
+    assert all(n >= (points(*r) or [0])[-1] for r, n in saved.items()), steps
     for method, seed in saved:
         run_dir = final_zip(out, method, seed).parent
         assert (run_dir / "replay_buffer.pkl").is_file()
@@ -164,7 +167,7 @@ def test_a_ray_grid_stopped_midway_resumes_without_redoing_or_losing_anything(tm
         rows = read_rows(out / "runs" / r[0] / f"seed_{r[1]}" / "evaluations.csv")
         if r in done_before or r in saved:  # nothing written before the stop is recomputed or lost
             kept = [row for row in rows_before[r] if r in done_before or row["env_steps"] <= saved[r]]
-            assert kept and rows[: len(kept)] == kept, r
+            assert rows[: len(kept)] == kept and (kept or saved.get(r) == 0), r
         # SB3 collects train_freq steps per rollout: a run saved mid-rollout by the stop resumes off the
         # train_freq grid and ends up to train_freq - 1 steps past the budget (its budget point is still made).
         assert budget <= zip_data(final_zip(out, *r))["num_timesteps"] < budget + TINY["train_freq"]
