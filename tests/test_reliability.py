@@ -520,7 +520,38 @@ def test_an_interrupted_pretrain_says_how_to_continue(
     assert main(["pretrain", "--out", str(out), "--resume", "--no-progress"]) == 0  # what it says: epoch 2 done
     assert len((out / "metrics.csv").read_text().splitlines()) == 1 + 2
     err = pretrain_until(tmp_path / "q", 1, KeyboardInterrupt)  # Ctrl-C in epoch 1: no checkpoint yet
-    assert err[-1] == "interrupted" and "nothing to resume; run the same call again with --force" in err[-2], err
+    assert err[-1] == "interrupted" and "nothing to resume; run the same call again to start over" in err[-2], err
+    assert not (tmp_path / "q").exists()  # the folder it made, with nothing saved in it, is gone
+
+
+def test_pretrain_refuses_a_full_disk_up_front_and_one_filling_up_leaves_no_half_made_run(
+    tmp_path: Path, synthetic_dataset, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import errno
+    import shutil
+    from collections import namedtuple
+
+    import sb3_helios.common.validate as validate
+    import sb3_helios.skills.pretrain as pretrain_module
+
+    config = tmp_path / "tiny.yml"
+    config.write_text(TINY_PRETRAIN)
+    command = ["pretrain", "--dataset", str(synthetic_dataset.path), "--config", str(config), "--no-progress"]
+    usage = namedtuple("usage", "total used free")
+    real_usage = shutil.disk_usage
+    monkeypatch.setattr(validate.shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 500_000, 500_000))
+    one_line_error([*command, "--out", str(tmp_path / "full")], capsys,
+                   f"--out {str(tmp_path / 'full')!r} has 0.5 MB free, and a pretraining run needs ~")  # fmt: skip
+    assert not (tmp_path / "full").exists()
+    monkeypatch.setattr(validate.shutil, "disk_usage", real_usage)
+
+    def disk_full(obj, path):  # the disk fills up as the first checkpoint is written
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(pretrain_module, "atomic_torch_save", disk_full)
+    one_line_error([*command, "--out", str(tmp_path / "filling")], capsys,
+                   f"cannot write {str(tmp_path / 'filling' / 'checkpoint.pt')!r}: No space left on device")  # fmt: skip
+    assert not (tmp_path / "filling").exists()  # no config.yml or metrics.csv of a run that saved nothing
 
 
 def test_pretrain_resume_of_a_finished_run_is_refused_and_leaves_its_files(

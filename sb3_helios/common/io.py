@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import json
 import os
@@ -230,9 +231,20 @@ def writer_lock(folder: str | os.PathLike, what: str) -> Iterator[Path]:
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
-    """``torch.save`` through a temporary file and a rename."""
+    """``torch.save`` through a temporary file and a rename.
+
+    torch's zip writer reports a full disk as ``RuntimeError: [enforce fail at inline_container.cc] ...
+    unexpected pos``: it is raised as the ``OSError`` (ENOSPC) it is, so the command says so in one line.
+    """
     with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+        try:
+            torch.save(obj, tmp)
+        except RuntimeError as exc:
+            if "inline_container" not in str(exc) and "file write failed" not in str(exc):
+                raise
+            raise OSError(
+                errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (torch: {str(exc).splitlines()[0][:80]})", os.fspath(path)
+            ) from exc
 
 
 def atomic_write_text(text: str, path: str | os.PathLike) -> None:
@@ -322,6 +334,47 @@ def yaml_safe(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+#: How a recorded relative path begins (:func:`record_path`): ``./`` or ``../``, so that it is told from a Minari id or a
+#: shipped prior's name (``helios/kitchen-mixed-v0``, ``kitchen-helios``), which are recorded as they are.
+_RECORDED_RELATIVE = ("./", "../", ".\\", "..\\")
+
+
+def record_path(value: Any, folder: str | os.PathLike) -> Any:
+    """How a record file in ``folder`` (``bench.yml``, ``args.yml``) records ``value``: an absolute path relative to ``folder``.
+
+    The relative path starts with ``./`` or ``../`` (``../prior/skill_model.pt``), so the record keeps resolving
+    (:func:`resolve_recorded`) when ``folder`` is moved or copied together with what it names, on any machine.
+    Anything else is kept as it is: a Minari id, a shipped prior's name, a path given relative to the working
+    directory, None; an absolute path with no relative form (another drive) too. Lists and dicts: each value.
+    """
+    if isinstance(value, Mapping):
+        return {key: record_path(item, folder) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [record_path(item, folder) for item in value]
+    if not isinstance(value, (str, os.PathLike)) or not os.path.isabs(os.fspath(value)):
+        return value
+    try:
+        relative = Path(os.path.relpath(os.fspath(value), Path(folder).resolve())).as_posix()
+    except ValueError:  # (Windows) another drive
+        return os.fspath(value)
+    return relative if relative == ".." or relative.startswith("../") else f"./{relative}".removesuffix("/.")
+
+
+def resolve_recorded(value: Any, folder: str | os.PathLike) -> Any:
+    """The absolute path a record file in ``folder`` means by ``value`` (:func:`record_path`'s inverse); others as they are.
+
+    Only a path starting with ``./`` or ``../`` is relative to ``folder``: absolute paths (every record written
+    before records were relative) and ids or names are returned unchanged. Lists and dicts: each value.
+    """
+    if isinstance(value, Mapping):
+        return {key: resolve_recorded(item, folder) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [resolve_recorded(item, folder) for item in value]
+    if not isinstance(value, str) or not (value in (".", "..") or value.startswith(_RECORDED_RELATIVE)):
+        return value
+    return os.path.normpath(Path(folder).resolve() / value)
 
 
 @contextlib.contextmanager

@@ -11,6 +11,7 @@ import errno
 import numbers
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -203,6 +204,21 @@ def check_output_dir(path: str | os.PathLike, name: str = "--out") -> Path:
         raise HeliosError(f"{name} {str(path)!r} cannot be written ({str(probe_dir)!r} is {reason}: "
                           f"{exc.strerror or exc}); pass a writable directory") from None  # fmt: skip
     return path
+
+
+def check_free_space(path: str | os.PathLike, needed_bytes: int, what: str, name: str = "--out") -> None:
+    """Refuse, before any work, an output place whose file system has less room than ``needed_bytes``.
+
+    A full disk found mid-run costs the work done so far and, for torch files, surfaces as an
+    opaque ``RuntimeError`` of its zip writer; ``what`` says what needs the room.
+    """
+    place = Path(path)
+    while not place.exists() and place.parent != place:
+        place = place.parent
+    free = shutil.disk_usage(place).free
+    if free < needed_bytes:
+        raise HeliosError(f"{name} {str(path)!r} has {free / 1e6:.1f} MB free, and {what} needs ~{needed_bytes / 1e6:.1f} MB; "
+                          "free some space or pass another place")  # fmt: skip
 
 
 def check_output_file(path: str | os.PathLike, name: str) -> Path:

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import math
 import random
+import shutil
 import time
 import typing
 import warnings
@@ -30,7 +32,7 @@ import yaml
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, check_torch_file, clean_stale_tmp
-from sb3_helios.common.validate import check_device, check_output_dir, check_seed, dataset_read_errors
+from sb3_helios.common.validate import check_device, check_free_space, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import (
     Episodes,
     SkillWindows,
@@ -729,6 +731,13 @@ def write_plots(
     return paths
 
 
+def _serialized_size(obj: Any) -> int:
+    """Bytes ``torch.save`` writes for ``obj`` (measured in memory)."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return buffer.tell()
+
+
 def pretrain(
     dataset: Any,
     out_dir: str | Path,
@@ -862,11 +871,6 @@ def pretrain(
             raise HeliosError(f"the checkpoint already has {start} epochs; pass --epochs >= {start} to resume")
         trainer.restore(ckpt, generator)
         metrics = list(ckpt["metrics"])
-    for path in stale:
-        path.unlink()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
-    atomic_write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False), out_dir / CONFIG_NAME)
     extra = {
         "config": cfg.to_dict(),
         "seed": seed,
@@ -875,55 +879,69 @@ def pretrain(
         "dataset_source": dataset_record(dataset),
         "threads": None if threads is None else int(threads),
     }
-
-    with _progress(progress) as bar:
-        for epoch in range(start, n_epochs):
-            t0 = time.perf_counter()
-            task = bar.add_task(
-                f"epoch {epoch + 1}/{n_epochs}", total=trainer.steps_per_epoch, loss=math.nan, clusters=model.n_components
-            )
-
-            def on_step(step: int, loss: float, task: Any = task) -> None:
-                if step % 20 == 0 or step + 1 == trainer.steps_per_epoch:
-                    bar.update(task, completed=step + 1, loss=loss)
-
-            refit = cfg.dpm.refits_after(epoch)
-            row: dict[str, Any] = {"epoch": epoch, **trainer.train_epoch(generator, on_step, keep_samples=refit)}
-            t1 = time.perf_counter()
-            if refit:
-                bar.update(task, description=f"epoch {epoch + 1}/{n_epochs} (DPM refit)")
-                trainer.refit(generator)
-            t2 = time.perf_counter()
-            row.update(
-                num_clusters=model.n_components,
-                val_rec_loss=trainer.validate(),
-                dpm_refit=int(refit),
-                dpm_elbo=float(getattr(trainer.dpm, "elbo_", math.nan)) if trainer.dpm is not None else math.nan,
-                steps=trainer.steps_per_epoch,
-                train_time_s=round(t1 - t0, 3),
-                dpm_time_s=round(t2 - t1, 3),
-                time_s=round(time.perf_counter() - t0, 3),
-            )
-            metrics.append(row)
-            bar.update(task, description=f"epoch {epoch + 1}/{n_epochs}", loss=row["loss"], clusters=model.n_components)
-            _write_metrics(metrics, out_dir / METRICS_NAME)
-            atomic_torch_save(trainer.state(epoch + 1, generator, metrics, extra), out_dir / CHECKPOINT_NAME)
-
-    model.dpm = trainer.dpm
-    model.metadata.update(
-        epochs=n_epochs,
-        num_clusters=model.n_components,
-        final_metrics={k: metrics[-1][k] for k in ("loss", "rec_loss", "kl_dpm", "kl_prior", "val_rec_loss")},
+    # Room for the checkpoint twice (its next copy is written before the last is replaced), the model and plots.
+    check_free_space(
+        out_dir, 3 * _serialized_size(trainer.state(start, generator, metrics, extra)) + 2_000_000, "a pretraining run"
     )
-    model.save(out_dir / MODEL_NAME)
-    if not (out_dir / METRICS_NAME).exists():
-        _write_metrics(metrics, out_dir / METRICS_NAME)
-    if cfg.plots.enabled:
-        plot_gen = torch.Generator().manual_seed(seed + 104729)
-        count = min(cfg.plots.tsne_samples, len(train))
-        latents = trainer.posterior_samples(train, count, plot_gen) if count > 0 else None
-        labels = None
-        if latents is not None:
-            labels = trainer.dpm.predict(latents) if trainer.dpm is not None else np.zeros(len(latents), dtype=int)
-        write_plots(out_dir, metrics, latents, labels, seed)
+    for path in stale:
+        path.unlink()
+    made_here = not out_dir.exists()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
+        atomic_write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False), out_dir / CONFIG_NAME)
+        with _progress(progress) as bar:
+            for epoch in range(start, n_epochs):
+                t0 = time.perf_counter()
+                task = bar.add_task(
+                    f"epoch {epoch + 1}/{n_epochs}", total=trainer.steps_per_epoch, loss=math.nan, clusters=model.n_components
+                )
+
+                def on_step(step: int, loss: float, task: Any = task) -> None:
+                    if step % 20 == 0 or step + 1 == trainer.steps_per_epoch:
+                        bar.update(task, completed=step + 1, loss=loss)
+
+                refit = cfg.dpm.refits_after(epoch)
+                row: dict[str, Any] = {"epoch": epoch, **trainer.train_epoch(generator, on_step, keep_samples=refit)}
+                t1 = time.perf_counter()
+                if refit:
+                    bar.update(task, description=f"epoch {epoch + 1}/{n_epochs} (DPM refit)")
+                    trainer.refit(generator)
+                t2 = time.perf_counter()
+                row.update(
+                    num_clusters=model.n_components,
+                    val_rec_loss=trainer.validate(),
+                    dpm_refit=int(refit),
+                    dpm_elbo=float(getattr(trainer.dpm, "elbo_", math.nan)) if trainer.dpm is not None else math.nan,
+                    steps=trainer.steps_per_epoch,
+                    train_time_s=round(t1 - t0, 3),
+                    dpm_time_s=round(t2 - t1, 3),
+                    time_s=round(time.perf_counter() - t0, 3),
+                )
+                metrics.append(row)
+                bar.update(task, description=f"epoch {epoch + 1}/{n_epochs}", loss=row["loss"], clusters=model.n_components)
+                _write_metrics(metrics, out_dir / METRICS_NAME)
+                atomic_torch_save(trainer.state(epoch + 1, generator, metrics, extra), out_dir / CHECKPOINT_NAME)
+
+        model.dpm = trainer.dpm
+        model.metadata.update(
+            epochs=n_epochs,
+            num_clusters=model.n_components,
+            final_metrics={k: metrics[-1][k] for k in ("loss", "rec_loss", "kl_dpm", "kl_prior", "val_rec_loss")},
+        )
+        model.save(out_dir / MODEL_NAME)
+        if not (out_dir / METRICS_NAME).exists():
+            _write_metrics(metrics, out_dir / METRICS_NAME)
+        if cfg.plots.enabled:
+            plot_gen = torch.Generator().manual_seed(seed + 104729)
+            count = min(cfg.plots.tsne_samples, len(train))
+            latents = trainer.posterior_samples(train, count, plot_gen) if count > 0 else None
+            labels = None
+            if latents is not None:
+                labels = trainer.dpm.predict(latents) if trainer.dpm is not None else np.zeros(len(latents), dtype=int)
+            write_plots(out_dir, metrics, latents, labels, seed)
+    except BaseException:
+        if made_here and not (out_dir / CHECKPOINT_NAME).is_file():
+            shutil.rmtree(out_dir, ignore_errors=True)  # not one epoch saved: leave no half-made run folder
+        raise
     return model.eval()
