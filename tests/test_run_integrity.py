@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.envs import BitFlippingEnv
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_helios.cli import main
 from sb3_helios.common.io import LOCK_NAME
@@ -139,14 +142,52 @@ def test_the_bench_finishes_a_run_without_its_final_save(tmp_path: Path, how: st
 
 
 # --------------------------------------------------------------------------- replay buffers at their fill
+BUFFERS = {  # kind -> steps added to its 1000 rows (of 2 envs but for "one env"): "wrapped" ones go round
+    "plain": 40, "one env": 80, "memory-optimized": 40, "memory-optimized, wrapped": 1200, "dict": 40, "dict, wrapped": 1200,
+    "skill": 40, "skill, wrapped": 1370, "her": 40, "her, wrapped": 1200, "wrapped": 1200, "wrapped, to its last row": 1000,
+    "empty": 0,
+}  # fmt: skip
+
+
 def _buffer(kind: str) -> ReplayBuffer:
     box, action = spaces.Box(-1, 1, (5,)), spaces.Box(-1, 1, (2,))
-    if kind == "dict":
-        return DictReplayBuffer(500, spaces.Dict({"a": box, "b": spaces.Box(0, 1, (3,))}), action, "cpu", n_envs=2)
-    if kind == "skill":
-        return SkillReplayBuffer(500, box, action, "cpu", n_envs=2, gamma=0.9)
-    return ReplayBuffer(500, box, action, "cpu", n_envs=2, optimize_memory_usage=kind == "memory-optimized",
-                        handle_timeout_termination=kind != "memory-optimized")  # fmt: skip
+    if kind.startswith("dict"):
+        space = spaces.Dict(
+            {"a": box, "b": spaces.Box(0, 3, (3,), np.uint8)}
+        )  # (4 values: some episodes end on the next one's reset)
+        return DictReplayBuffer(2000, space, action, "cpu", n_envs=2)
+    if kind.startswith("skill"):
+        return SkillReplayBuffer(2000, box, action, "cpu", n_envs=2, gamma=0.9)
+    if kind.startswith("her"):
+        env = DummyVecEnv([lambda: BitFlippingEnv(n_bits=4, continuous=True)] * 2)
+        return HerReplayBuffer(2000, env.observation_space, env.action_space, env, "cpu", n_envs=2)
+    memory = kind.startswith("memory-optimized")
+    return ReplayBuffer(1000 if kind == "one env" else 2000, box, action, "cpu", n_envs=1 if kind == "one env" else 2,
+                        optimize_memory_usage=memory, handle_timeout_termination=not memory)  # fmt: skip
+
+
+def _fill(buffer: ReplayBuffer, steps: int, rng: np.random.Generator, lengths: tuple[int, int] = (3, 12)) -> None:
+    """``steps`` steps of episodes ``lengths`` long in each env: a next observation is the one the step after starts
+    from, but where an episode ends (terminated or truncated; the next one starts from a reset)."""
+    space, n = buffer.observation_space, buffer.n_envs
+
+    def draw() -> Any:
+        if isinstance(space, spaces.Dict):
+            return {k: rng.integers(0, 4, (n, *s.shape)).astype(s.dtype) for k, s in space.spaces.items()}
+        return rng.standard_normal((n, *space.shape)).astype(space.dtype)
+
+    obs, left = draw(), rng.integers(*lengths, size=n)
+    for _ in range(steps):
+        next_obs, left = draw(), left - 1
+        ends = left == 0
+        truncated = ends & (rng.random(n) < 0.5)
+        infos = [{"skill_steps": int(rng.integers(1, 4)), "TimeLimit.truncated": bool(t)} for t in truncated]
+        actions = rng.uniform(-1, 1, (n, *buffer.action_space.shape))
+        buffer.add(obs, next_obs, actions, rng.random(n), ends & ~truncated, infos)
+        reset, obs = draw(), next_obs  # (add copies what it stores)
+        for part, fresh in zip(obs.values(), reset.values()) if isinstance(obs, dict) else [(obs, reset)]:
+            part[ends] = fresh[ends]
+        left[ends] = rng.integers(*lengths, size=int(ends.sum()))
 
 
 def _arrays(buffer: ReplayBuffer) -> dict[str, np.ndarray]:
@@ -158,32 +199,77 @@ def _arrays(buffer: ReplayBuffer) -> dict[str, np.ndarray]:
     return found
 
 
-@pytest.mark.parametrize("kind", ["plain", "memory-optimized", "dict", "skill", "wrapped"])
-def test_replay_buffers_are_pickled_at_their_fill_and_load_at_their_capacity(tmp_path: Path, kind: str) -> None:
+def _assert_same_buffer(got: ReplayBuffer, want: ReplayBuffer) -> None:
+    """Same class, position and arrays (every row of its capacity, the empty ones too, bit for bit), same samples."""
+    assert type(got) is type(want) and (got.pos, got.full, got.buffer_size) == (want.pos, want.full, want.buffer_size)
+    arrays, kept = _arrays(got), _arrays(want)
+    assert arrays.keys() == kept.keys()
+    for key in kept:
+        assert arrays[key].shape == kept[key].shape and arrays[key].dtype == kept[key].dtype, key
+        bits = (lambda a: a) if kept[key].dtype.hasobject else (lambda a: a.view(np.uint8))  # (HER's infos: dicts)
+        assert np.array_equal(bits(arrays[key]), bits(kept[key])), key
+        assert arrays[key].flags.writeable, key
+    if want.size():  # the same batches, drawn with the same seed
+        batches = []
+        for buffer in (want, got):
+            np.random.seed(3)
+            batches.append(_tensors(buffer.sample(32)))
+        assert batches[0].keys() == batches[1].keys() and all(torch.equal(t, batches[1][k]) for k, t in batches[0].items())
+
+
+def _tensors(batch: Any) -> dict[str, torch.Tensor]:
+    """A batch's tensors by name (a dict's by name.key; discounts is None but in a SkillReplayBuffer's)."""
+    found = {}
+    for name, value in batch._asdict().items():
+        for key, tensor in value.items() if isinstance(value, dict) else [("", value)]:
+            if tensor is not None:
+                found[f"{name}.{key}"] = tensor
+    return found
+
+
+@pytest.mark.parametrize("kind", BUFFERS)
+def test_replay_buffers_are_pickled_at_their_fill_and_load_exactly_at_their_capacity(tmp_path: Path, kind: str) -> None:
     buffer = _buffer(kind)
-    rng = np.random.default_rng(0)
-    space = buffer.observation_space
-
-    def obs() -> Any:
-        return {k: rng.random((2, *s.shape)) for k, s in space.spaces.items()} if kind == "dict" else rng.random((2, 5))
-
-    for _ in range(300 if kind == "wrapped" else 7):  # 250 rows of 2 envs: "wrapped" goes round
-        buffer.add(obs(), obs(), rng.random((2, 2)), rng.random(2), rng.random(2) < 0.2,
-                   [{"skill_steps": 2, "TimeLimit.truncated": False}] * 2)  # fmt: skip
+    _fill(buffer, BUFFERS[kind], np.random.default_rng(0))
+    assert buffer.full == ("wrapped" in kind) and (buffer.pos == 0) == (kind in ("wrapped, to its last row", "empty"))
     path = tmp_path / "buffer.pkl"
     save_replay_buffer_at_fill(buffer, path)
     with open(path, "rb") as handle:
         loaded = pickle.load(handle)  # what SB3's load_replay_buffer does
-    assert type(loaded) is type(buffer) and (loaded.pos, loaded.full, loaded.buffer_size) == (buffer.pos, buffer.full, 250)
-    want, got = _arrays(buffer), _arrays(loaded)
-    assert want.keys() == got.keys()
-    for key in want:  # every row of its capacity, the empty ones too
-        assert got[key].shape == want[key].shape and got[key].dtype == want[key].dtype, key
-        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
-    capacity = sum(a.nbytes for a in want.values())
-    assert path.stat().st_size > capacity if kind == "wrapped" else path.stat().st_size < capacity / 10
-    if kind == "skill":  # any pickle of a SkillReplayBuffer (HeliosSAC.save_replay_buffer's too) is at its fill
-        assert len(pickle.dumps(buffer)) < capacity / 10
+    if kind.startswith("her"):
+        loaded.set_env(buffer.env)  # (as load_replay_buffer does)
+    _assert_same_buffer(loaded, buffer)
+    capacity = sum(a.nbytes for a in _arrays(buffer).values())
+    # at its fill; once it has wrapped, its next observations but at episode ends left out (a third of its bytes) and packed
+    assert path.stat().st_size < capacity * (0.1 if not buffer.full else 0.6 if hasattr(buffer, "next_observations") else 0.8)
+    if kind.startswith("skill"):  # any pickle of a SkillReplayBuffer (HeliosSAC.save_replay_buffer's too) is at its fill
+        _assert_same_buffer(pickle.loads(pickle.dumps(buffer)), buffer)
+
+
+def test_a_replay_buffer_keeps_only_the_next_observations_that_are_not_the_following_ones(tmp_path: Path) -> None:
+    """Episodes of 20 to 60 steps: a pickle of about the buffer's observations, not twice them."""
+    buffer = ReplayBuffer(4000, spaces.Box(-1, 1, (30,)), spaces.Box(-1, 1, (2,)), "cpu")
+    _fill(buffer, 2000, np.random.default_rng(0), lengths=(20, 60))
+    save_replay_buffer_at_fill(buffer, tmp_path / "buffer.pkl")
+    at_fill = sum(a[:2001].nbytes for a in _arrays(buffer).values())  # the size of the first at-fill pickles
+    assert (tmp_path / "buffer.pkl").stat().st_size < 0.6 * at_fill
+    _assert_same_buffer(pickle.loads((tmp_path / "buffer.pkl").read_bytes()), buffer)
+
+
+def test_replay_buffers_pickled_by_the_first_at_fill_format_still_load() -> None:
+    """tests/data/at_fill_replay_buffers.pkl: buffers saved by commit 3afc32b (tests/data/make_at_fill_replay_buffers.py)."""
+    with open(Path(__file__).with_name("data") / "at_fill_replay_buffers.pkl", "rb") as handle:
+        saved = pickle.load(handle)
+    assert list(saved) == ["plain, wrapped", "dict", "skill"]
+    for kind, record in saved.items():
+        assert b"restore_replay_buffer" in record["pickle"] and b"restore_packed" not in record["pickle"]
+        loaded = pickle.loads(record["pickle"])
+        assert (loaded.pos, loaded.full) == (record["pos"], record["full"]), kind
+        arrays = _arrays(loaded)
+        assert arrays.keys() == record["arrays"].keys(), kind
+        for key, array in record["arrays"].items():
+            assert arrays[key].dtype == array.dtype and np.array_equal(arrays[key], array), (kind, key)
+        loaded.sample(4)
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # (gymnasium's checker on the kitchen's observations)
