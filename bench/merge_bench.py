@@ -24,7 +24,7 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-import yaml
+from sb3_helios.benchmark import read_settings, write_settings
 
 #: bench.yml keys that may differ between the merged folders (they are merged); every other key must match.
 MERGED = ("methods", "seeds", "priors", "hyperparams")
@@ -95,11 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     if trained:
         raise SystemExit(f"error: {', '.join(trained)} pretrained its own prior(s) (priors/); merge only benches given "
                          "the same prior files (--prior-<name>)")  # fmt: skip
-    settings = [yaml.safe_load((s / "bench.yml").read_text()) for s in args.sources]
+    settings = [read_settings(s) for s in args.sources]  # their paths absolute, whichever folder recorded them
     merged = merge_settings(settings, [str(s) for s in args.sources])
     links = planned_links(args.sources)
     args.out.mkdir(parents=True)
-    (args.out / "bench.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
+    write_settings(args.out, merged)  # its paths relative to DST, as the bench writes them
     for rel, src in links.items():
         (args.out / rel).parent.mkdir(parents=True, exist_ok=True)
         (args.out / rel).symlink_to(src.resolve(), target_is_directory=src.is_dir())

@@ -5,21 +5,28 @@ what a reader needs and git can hold: the report (results.md, evaluations.csv,
 learning_curves.png, bench.yml, phase1/), each prior (artifact, config, metrics, plots), each
 run's evaluations.csv, evaluations.npz, progress.csv and config, the final zip of finished runs of the seeds in
 ``--zip-seeds`` (13 MB each), and the timestamp, evaluation and replay-buffer lines of every log. Paths to
-``SRC`` in the copied text files are rewritten to ``DST``. Files already in ``DST`` that this does
-not write (e.g. ``zero_shot/``) are left as they are.
+``SRC`` in the copied text files are rewritten to ``DST``; the records (``bench.yml``, each ``config/args.yml``,
+the logs) name files relative to themselves (``bench/portable_records.py``), a given prior outside ``SRC`` where
+``--map OLD=NEW`` says its copy lies. Files already in ``DST`` that this does not write (e.g. ``zero_shot/``)
+are left as they are.
 
     python bench/publish_learning.py runs/bench280 bench/results/bench280_e100_300k --zip-seeds 0
+    python bench/publish_learning.py ~/helios-runs/bench_mixed_helios bench/results/bench_mixed_helios --map ~/helios-runs=bench/results
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 from pathlib import Path
 
 from sb3_helios.benchmark import run_dir_of, run_finished
 from sb3_helios.cli import main as cli_main
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from portable_records import parse_map, rebase_log_text, rebase_records  # noqa: E402  (bench/portable_records.py)
 
 REPORT_FILES = ("results.md", "evaluations.csv", "learning_curves.png", "bench.yml")
 OPTIONAL_REPORT_FILES = ("task_rates.csv", "performance_profile.png")  # written when the runs have what they need
@@ -37,16 +44,24 @@ def copy_file(src: Path, dst: Path) -> None:
     shutil.copy2(src, dst)
 
 
-def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
-    """Copy the report, priors, runs and log lines of ``src`` into ``dst``; returns the files written."""
+def publish(src: Path, dst: Path, zip_seeds: set[int], maps: list[tuple[str, str]] | None = None) -> list[Path]:
+    """Copy the report, priors, runs and log lines of ``src`` into ``dst``; returns the files written.
+
+    :param maps: ``(OLD, NEW)`` prefixes: where the files under OLD that the records name lie beside ``dst``
+        (``SRC`` -> ``DST`` comes first).
+    """
     zips = final_zips(src, zip_seeds)  # before any work: a missing zip is refused, not skipped
     if cli_main(["bench", "--out", str(src), "--report-only", "--verbose", "0"]) != 0:
         raise SystemExit(f"the report of {src} could not be made")
     replace = (str(src).rstrip("/") + "/", str(dst).rstrip("/") + "/")
+    moves = [(str(src.resolve()), str(dst.resolve())), *(maps or [])]
     written: list[Path] = []
 
     def text(a: Path, b: Path) -> None:
-        copy_text(a, b, replace)
+        if a.name in ("bench.yml", "args.yml"):
+            rebase_records(a, b, moves)  # its paths relative to the copy
+        else:
+            copy_text(a, b, replace)
         written.append(b)
 
     def binary(a: Path, b: Path) -> None:
@@ -84,7 +99,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int]) -> list[Path]:
     for log in sorted((src / "logs").glob("*.log")):
         lines = [line for line in log.read_text().splitlines() if line.startswith(LOG_MARKERS)]
         (dst / "logs").mkdir(parents=True, exist_ok=True)
-        (dst / "logs" / log.name).write_text("\n".join(lines).replace(*replace) + "\n")
+        (dst / "logs" / log.name).write_text(rebase_log_text("\n".join(lines) + "\n", dst / "logs" / log.name, moves)[0])
         written.append(dst / "logs" / log.name)
     return written
 
@@ -117,6 +132,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     # nargs="+": a bare `--zip-seeds` used to mean "no seeds" and silently published no zip.
     zips.add_argument("--zip-seeds", type=int, nargs="+", default=[0], help="seeds whose final zips are copied")
     zips.add_argument("--no-zips", action="store_true", help="copy no final zip")
+    parser.add_argument("--map", dest="maps", action="append", type=parse_map, default=[], metavar="OLD=NEW",
+                        help="where the files under OLD (a given prior's folder) lie beside DST (repeat)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.no_zips:
         args.zip_seeds = []
@@ -125,7 +142,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    written = publish(args.src, args.dst, set(args.zip_seeds))
+    written = publish(args.src, args.dst, set(args.zip_seeds), args.maps)
     print(f"{len(written)} files written to {args.dst}")
 
 

@@ -57,7 +57,7 @@ from sb3_helios.training.evaluation import (
 )
 from sb3_helios.training.evaluation import FrameCapture as FrameCapture
 from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrapper
-from sb3_helios.training.hyperparams import read_yaml
+from sb3_helios.training.run_folders import read_run_args
 from sb3_helios.training.zips import detect_algo_family, load_algorithm, method_of_zip
 
 #: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
@@ -146,7 +146,7 @@ def run_args(model_path: Path) -> dict[str, Any]:
         return saved
     for candidate in sorted(model_path.parent.glob("*/args.yml")):
         try:
-            data = read_yaml(candidate, "run arguments")
+            data = read_run_args(candidate)
         except HeliosError:
             continue
         if isinstance(data, dict) and "algo" in data:

@@ -69,6 +69,7 @@ from sb3_helios.training.run_folders import (
     latest_run_id,
     latest_snapshot,
     new_run_dir,
+    read_run_args,
 )
 from sb3_helios.training.zips import (
     atomic_save_model,
@@ -139,6 +140,7 @@ __all__ = [
     "parse_key_values",
     "parse_value",
     "plan_run",
+    "read_run_args",
     "read_yaml",
     "resolve_hyperparams",
     "resolve_policy_kwargs",

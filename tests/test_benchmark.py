@@ -27,6 +27,7 @@ from sb3_helios.benchmark import (
     parse_pretrain_params,
     prior_overrides,
     read_rows,
+    read_settings,
     run_learning_benchmark,
     run_state,
     write_rows,
@@ -36,7 +37,7 @@ from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.evaluate import load_for_evaluation
-from sb3_helios.train import zip_data
+from sb3_helios.train import read_run_args, zip_data
 from sb3_helios.training.evaluation import (
     EVAL_SEED,
     MODES,
@@ -312,6 +313,58 @@ def test_settings_that_change_results_are_refused(bench: tuple[Path, Any, Path])
         run_learning_benchmark(**bench_kwargs(out, dataset, priors={"helios": out / "missing.pt"}))
 
 
+def test_a_bench_moved_beside_its_prior_resumes_from_its_relative_records_and_from_old_absolute_ones(
+    tmp_path: Path, tiny_skill_model
+) -> None:
+    """bench.yml and args.yml name the given prior relative to themselves: moved together, the folders still resume.
+
+    Records written before (absolute paths) resume as they did, and are written relative from then on.
+    """
+    import shutil
+
+    def spirl_bench(out: Path, prior: Path, n: int) -> dict[str, Any]:
+        return bench_kwargs(out, None, methods=["spirl"], priors={"spirl": prior}, n_timesteps=n, workers=1,
+                            final_episodes=0)  # fmt: skip
+
+    first, moved = tmp_path / "first", tmp_path / "moved"
+    prior = tiny_skill_model.save(first / "prior_spirl" / "skill_model.pt")
+    run_learning_benchmark(**spirl_bench(first / "bench", prior, 30))
+    relative_prior = "../" * 7 + "prior_spirl/skill_model.pt"  # from runs/spirl/seed_0/spirl/<env>_1/<env>/
+    assert yaml.safe_load((first / "bench" / SETTINGS_NAME).read_text())["priors"] == {
+        "spirl": "../prior_spirl/skill_model.pt"
+    }
+    args_path = final_zip(first / "bench", "spirl").parent / ENV / "args.yml"
+    raw = yaml.safe_load(args_path.read_text())
+    assert (raw["prior"], raw["log_folder"]) == (relative_prior, "../../..")
+    assert read_run_args(args_path)["prior"] == str(prior.resolve())
+
+    moved.mkdir()
+    for name in ("bench", "prior_spirl"):  # side by side, as into bench/results/; the first place is gone
+        shutil.move(first / name, moved / name)
+    out, prior = moved / "bench", moved / "prior_spirl" / "skill_model.pt"
+    args_path = final_zip(out, "spirl").parent / ENV / "args.yml"
+    assert main(["bench", "--out", str(out), "--report-only", "--verbose", "0"]) == 0
+    assert f"| spirl | spirl | given (`{prior.resolve()}`) |" in (out / "results.md").read_text()  # its prior found
+
+    # Old records (absolute paths, as every record before) still resume, then are written relative.
+    old = yaml.safe_load((out / SETTINGS_NAME).read_text())
+    (out / SETTINGS_NAME).write_text(yaml.safe_dump({**old, "priors": {"spirl": str(prior.resolve())}}, sort_keys=False))
+    args_path.write_text(yaml.safe_dump({**raw, "prior": str(prior.resolve()), "log_folder": str(args_path.parents[3])}))
+    result = run_learning_benchmark(**spirl_bench(out, prior, 60))
+    assert [(o.method, o.status) for o in result.runs] == [("spirl", "resumed")], result.runs
+    assert yaml.safe_load((out / SETTINGS_NAME).read_text())["priors"] == {"spirl": "../prior_spirl/skill_model.pt"}
+    assert yaml.safe_load(args_path.read_text())["prior"] == relative_prior
+    # The relative records and the prior given as an absolute path: the same settings, nothing to redo.
+    assert [o.status for o in run_learning_benchmark(**spirl_bench(out, prior, 60)).runs] == ["done"]
+    # train --resume of the moved run: its args.yml's prior is the --prior given here.
+    argv = ["train", "--algo", "spirl", "--resume", "-f", str(out / "runs" / "spirl" / "seed_0"), "-n", "90",
+            "--prior", str(prior), "--verbose", "0"]  # fmt: skip
+    assert main(argv) == 0
+    assert zip_data(final_zip(out, "spirl"))["num_timesteps"] == 90 // 3 and read_run_args(args_path)["prior"] == str(
+        prior.resolve()
+    )
+
+
 def test_an_overlapped_bench_trains_each_run_with_its_env_in_a_worker(tmp_path: Path, kitchen_dataset) -> None:
     """``overlap=True`` reaches every run's train() (its args.yml), is recorded in bench.yml and said in the report."""
     out = tmp_path / "bench"
@@ -335,8 +388,8 @@ def test_bc_clones_from_several_datasets(tmp_path: Path, kitchen_dataset, monkey
     result = run_learning_benchmark(**bench_kwargs(out, both, methods=["bc"], workers=1))
     assert [(o.method, o.status) for o in result.runs] == [("bc", "trained")], result.runs
     records = [str(p.resolve()) for p in both]
-    assert yaml.safe_load((out / "bench.yml").read_text())["dataset"] == records
-    assert yaml.safe_load((final_zip(out, "bc").parent / ENV / "args.yml").read_text())["dataset"] == records
+    assert read_settings(out)["dataset"] == records  # (recorded relative to bench.yml's folder)
+    assert read_run_args(final_zip(out, "bc").parent / ENV / "args.yml")["dataset"] == records
     assert f"Dataset: `{records[0]}` + `{records[1]}`." in (out / "results.md").read_text()
     from sb3_helios.baselines.bc import BCSAC
 

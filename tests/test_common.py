@@ -74,3 +74,26 @@ def test_a_bare_command_prints_its_help_and_version_prints_the_version(capsys: p
     with pytest.raises(SystemExit) as exit_info:
         main(["--version"])
     assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == f"helios-sb3 {__version__}"
+
+
+def test_records_name_paths_relative_to_their_folder_and_read_old_absolute_ones(tmp_path) -> None:
+    """record_path / resolve_recorded: ``./`` or ``../`` paths relative to the record; ids, names and old absolute paths as they are."""
+    from pathlib import Path
+
+    from sb3_helios.common.io import record_path, resolve_recorded
+
+    bench, prior = tmp_path / "bench_x", tmp_path / "prior_x" / "skill_model.pt"
+    inside = bench / "priors" / "flat_prior" / "flat_prior.pt"
+    assert record_path(str(prior), bench) == "../prior_x/skill_model.pt"
+    assert record_path(inside, bench) == "./priors/flat_prior/flat_prior.pt" and record_path(str(bench), bench) == "."
+    assert record_path({"helios": str(prior)}, bench) == {"helios": "../prior_x/skill_model.pt"}
+    kept = ["helios/kitchen-mixed-v0", "kitchen-helios", "logs", None, 3]  # a Minari id, a shipped prior, given as is
+    assert [record_path(v, bench) for v in kept] == kept == [resolve_recorded(v, bench) for v in kept]
+    for value in (str(prior), str(inside), str(bench), str(tmp_path)):  # round trip; an absolute one is read as is
+        assert resolve_recorded(record_path(value, bench), bench) == value == resolve_recorded(value, bench)
+    assert resolve_recorded(["../prior_x/skill_model.pt", "helios/a-v0"], bench) == [str(prior), "helios/a-v0"]
+    # Moved with what it names, the record names the new place.
+    assert resolve_recorded("../prior_x/skill_model.pt", tmp_path / "moved" / "bench_x") == str(
+        tmp_path / "moved" / "prior_x" / "skill_model.pt"
+    )
+    assert Path(resolve_recorded("./a", "relative_folder")).is_absolute()

@@ -18,6 +18,7 @@ from sb3_helios.train import (
     latest_run_id,
     load_hyperparams,
     parse_key_values,
+    read_run_args,
     resolve_hyperparams,
     valid_hyperparam_keys,
 )
@@ -140,7 +141,8 @@ def test_flat_prior_run_is_a_flat_family(tmp_path: Path, flat_prior: Path) -> No
     with np.load(run / "evaluations.npz") as evals:
         assert list(evals["timesteps"]) == [60] and (evals["ep_lengths"] == EPISODE).all()
     args = yaml.safe_load((run / ENV / "args.yml").read_text())
-    assert args["prior"] == str(flat_prior.resolve()) and args["skill_horizon"] == 1
+    assert args["skill_horizon"] == 1 and args["prior"].startswith("../")  # relative to args.yml's folder
+    assert read_run_args(run / ENV / "args.yml")["prior"] == str(flat_prior.resolve())
     # -i continues it without --prior, in a new run folder.
     assert main(train_args("flat_prior", tmp_path, None, 30, "-i", str(zip_path), "--eval-freq", "0")) == 0
     assert FlatPriorSAC.load(tmp_path / "flat_prior" / f"{ENV}_2" / f"{ENV}.zip").num_timesteps == 90
@@ -160,8 +162,8 @@ def test_bc_clones_once_then_fine_tunes(tmp_path: Path, kitchen_dataset, monkeyp
     model = BCSAC.load(run / f"{ENV}.zip", device="cpu")
     assert model.num_timesteps == 60 and model.policy_warmup
     assert model.bc_info["n_steps"] == 24 + 30 + 18 + 26 and len(model.bc_info["loss_history"]) == 2
-    args = yaml.safe_load((run / ENV / "args.yml").read_text())
-    assert args["dataset"] == str(kitchen_dataset.path.resolve())
+    assert yaml.safe_load((run / ENV / "args.yml").read_text())["dataset"].startswith("../")  # relative to the file
+    assert read_run_args(run / ENV / "args.yml")["dataset"] == str(kitchen_dataset.path.resolve())
     assert yaml.safe_load((run / ENV / "config.yml").read_text())["bc_epochs"] == 2
 
     # -i and --resume continue the cloned policy: no second cloning.

@@ -26,7 +26,9 @@ resumes through ``train(resume=True)`` with its replay buffer; a run without one
 Layout of the bench folder::
 
     bench.yml                     the settings results depend on, the env id among them (checked on every
-                                  invocation; one without an env id is a kitchen bench)
+                                  invocation; one without an env id is a kitchen bench); its paths (a given
+                                  prior, a dataset directory) relative to the folder, as each run's args.yml
+                                  records its own, so a folder copied beside its priors still resumes
     priors/<prior>/               pretraining runs (skill_model.pt or flat_prior.pt, metrics.csv)
     runs/<method>/seed_<k>/       train()'s log folder (<method>/<env id>_1/...) and the
                                   run's evaluations.csv
@@ -120,6 +122,7 @@ from sb3_helios.benchmark.settings import (
     prior_overrides,
     read_settings,
     recorded_env_id,
+    write_settings,
 )
 from sb3_helios.train import read_yaml  # bench scripts import it from here
 
@@ -196,4 +199,5 @@ __all__ = [
     "split_finished",
     "write_report",
     "write_rows",
+    "write_settings",
 ]

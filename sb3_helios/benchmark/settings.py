@@ -21,7 +21,7 @@ import yaml
 
 from sb3_helios.benchmark.final import DEFAULT_FINAL_EPISODES
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_write_text, yaml_safe
+from sb3_helios.common.io import atomic_write_text, record_path, resolve_recorded, yaml_safe
 from sb3_helios.common.validate import (
     check_datasets,
     check_device,
@@ -73,6 +73,9 @@ UNRECORDED_ENV_ID = KITCHEN_ENV_ID
 #: Settings the recorded results depend on: a second invocation must repeat them.
 _FIXED_SETTINGS = ("env_id", "dataset", "tasks", "eval_tasks", "env_kwargs", "eval_freq", "eval_episodes", "hyperparams",
                    "pretrain_epochs", "pretrain_overrides", "priors", "overlap")  # fmt: skip
+#: The ``bench.yml`` settings that hold paths (a dataset directory, the given priors): recorded relative to the bench
+#: folder (:func:`~sb3_helios.common.io.record_path`), so that a bench folder copied beside its priors still resolves.
+PATH_SETTINGS = ("dataset", "priors")
 
 
 # --------------------------------------------------------------------------- the registry, read now
@@ -469,10 +472,22 @@ def check_given_prior(name: str, path: str, env_id: str | None = None, dims: tup
 
 # --------------------------------------------------------------------------- the folder's settings
 def read_settings(out: Path) -> dict[str, Any]:
-    """The bench folder's recorded settings (``bench.yml``; {} without one)."""
-    path = out / SETTINGS_NAME
+    """The bench folder's recorded settings (``bench.yml``; {} without one), its paths absolute.
+
+    A relative path is the bench folder's (:func:`write_settings`); an absolute one (a ``bench.yml`` written
+    before paths were recorded relative) is read as it is.
+    """
+    path = Path(out) / SETTINGS_NAME
     saved = read_yaml(path, "benchmark settings") if path.is_file() else {}
-    return saved if isinstance(saved, dict) else {}
+    if not isinstance(saved, dict):
+        return {}
+    return {key: resolve_recorded(value, out) if key in PATH_SETTINGS else value for key, value in saved.items()}
+
+
+def write_settings(out: Path, settings: Mapping[str, Any]) -> None:
+    """Write ``settings`` as the bench folder's ``bench.yml``, its paths relative to the folder (:func:`read_settings`)."""
+    record = {key: record_path(value, out) if key in PATH_SETTINGS else value for key, value in settings.items()}
+    atomic_write_text(yaml.safe_dump(yaml_safe(record), sort_keys=False), Path(out) / SETTINGS_NAME)
 
 
 def has_results(out: Path) -> bool:
@@ -516,4 +531,4 @@ def check_settings(out: Path, settings: dict[str, Any]) -> None:
         record["hyperparams"] = {**old_hp, **new_hp}
         record["methods"] = list(dict.fromkeys([*(old.get("methods") or []), *settings["methods"]]))
         record["seeds"] = sorted({*(old.get("seeds") or []), *settings["seeds"]})
-    atomic_write_text(yaml.safe_dump(yaml_safe(record), sort_keys=False), path)
+    write_settings(out, record)

@@ -82,7 +82,9 @@ from sb3_helios.training.run_folders import (
     latest_run_dir,
     latest_snapshot,
     new_run_dir,
+    read_run_args,
     run_end_missing,
+    write_run_args,
 )
 from sb3_helios.training.zips import (
     atomic_save_model,
@@ -208,7 +210,7 @@ def plan_run(config: RunConfig) -> RunPlan:
         save_path = latest_run_dir(log_folder, algo, env_id)
         if save_path is None:
             raise HeliosError(f"nothing to resume: no {env_id}_<N> run in {str(Path(log_folder) / algo)!r}")
-        saved = read_yaml(save_path / env_id / "args.yml", "run arguments")
+        saved = read_run_args(save_path / env_id / "args.yml")  # its paths absolute again
         config = read_yaml(save_path / env_id / "config.yml", "run hyperparameters")
         if not isinstance(saved, dict) or not isinstance(config, dict):
             raise HeliosError(f"{str(save_path)!r} has damaged args.yml/config.yml; start a new run instead")
@@ -311,8 +313,9 @@ def plan_run(config: RunConfig) -> RunPlan:
             "n_timesteps": merged["n_timesteps"], "agent_timesteps": rh.total_timesteps, "skill_horizon": horizon,
             "seed": seed, "eval_freq": int(eval_freq), "eval_episodes": int(eval_episodes),
             "save_freq": int(save_freq), "save_replay_buffer": bool(save_replay_buffer),
-            "log_folder": str(log_folder), "config_file": None if config_file is None else str(config_file),
-            "trained_agent": None if trained_agent is None else str(trained_agent), "device": device,
+            "log_folder": str(Path(log_folder).resolve()),
+            "config_file": None if config_file is None else str(Path(config_file).resolve()),
+            "trained_agent": None if trained_agent is None else str(Path(trained_agent).resolve()), "device": device,
             "env_kwargs": resolved_env_kwargs,
             "dataset": dataset_record(dataset) if spec.needs_dataset and dataset is not None and start_from is None else None,
             **({"overlap": True} if config.overlap else {}),  # (only when on: the args.yml of exact runs are as before)
@@ -482,7 +485,7 @@ def _learn_and_save(
         # 3. The record of the run, then the callbacks.
         params_path = save_path / env_id
         params_path.mkdir(parents=True, exist_ok=True)
-        _dump_yaml(plan.args_record, params_path / "args.yml")
+        write_run_args(plan.args_record, params_path / "args.yml")  # its paths relative to the file
         _dump_yaml(plan.hyperparams, params_path / "config.yml")
         # Env steps and subtasks per episode in the logs (HeliosSAC keeps the count in its zip).
         progress = SkillStatsCallback(stats_window_size=model._stats_window_size)

@@ -14,11 +14,11 @@ import yaml
 from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_write_text, yaml_safe
+from sb3_helios.common.io import atomic_write_text, record_path, resolve_recorded, yaml_safe
 from sb3_helios.common.validate import dataset_name
 from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.priors import prior_record
-from sb3_helios.training.hyperparams import int_like
+from sb3_helios.training.hyperparams import int_like, read_yaml
 from sb3_helios.training.zips import zip_data, zip_problem
 
 CHECKPOINT_PREFIX = "rl_model"
@@ -191,3 +191,26 @@ def check_resume_matches(
 
 def _dump_yaml(data: Mapping[str, Any], path: Path) -> None:
     atomic_write_text(yaml.safe_dump(yaml_safe(dict(data)), sort_keys=True), path)
+
+
+#: The ``args.yml`` entries that hold paths: recorded relative to the file's folder (:func:`write_run_args`).
+RUN_ARGS_PATHS = ("prior", "dataset", "log_folder", "config_file", "trained_agent")
+
+
+def write_run_args(args: Mapping[str, Any], path: str | os.PathLike) -> None:
+    """Write a run's ``args.yml``, its paths relative to the file's folder (:func:`~sb3_helios.common.io.record_path`).
+
+    So a run folder (or a bench folder) copied or moved together with its prior still finds it (:func:`read_run_args`).
+    """
+    folder = Path(path).parent
+    _dump_yaml({key: record_path(value, folder) if key in RUN_ARGS_PATHS else value for key, value in args.items()},
+               Path(path))  # fmt: skip
+
+
+def read_run_args(path: str | os.PathLike) -> Any:
+    """A run's ``args.yml``, its relative paths made absolute against the file's folder (absolute ones as they are)."""
+    saved = read_yaml(path, "run arguments")
+    if not isinstance(saved, dict):
+        return saved
+    folder = Path(path).parent
+    return {key: resolve_recorded(value, folder) if key in RUN_ARGS_PATHS else value for key, value in saved.items()}

@@ -19,8 +19,8 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /work/main/bench/results/prior_helios_e100/skill_model.pt
-  spirl: /work/main/bench/results/prior_spirl_e100/skill_model.pt
+  helios: ../prior_helios_e100/skill_model.pt
+  spirl: ../prior_spirl_e100/skill_model.pt
 n_timesteps: 300000
 methods:
 - helios

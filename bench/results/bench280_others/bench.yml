@@ -24,8 +24,8 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  spirl: /work/main/bench/results/prior_spirl_e100/skill_model.pt
-  flat_prior: /work/main/bench/results/bench280_others/priors/flat_prior/flat_prior.pt
+  spirl: ../prior_spirl_e100/skill_model.pt
+  flat_prior: ./priors/flat_prior/flat_prior.pt
 n_timesteps: 500000
 methods:
 - sac

@@ -19,7 +19,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /root/helios-runs/prior_mixed_helios/skill_model.pt
+  helios: ../prior_mixed_helios/skill_model.pt
 n_timesteps: 500000
 methods:
 - helios

@@ -18,7 +18,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /work/main/bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+  helios: ../dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
 n_timesteps: 300000
 methods:
 - helios

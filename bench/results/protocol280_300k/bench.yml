@@ -19,7 +19,7 @@ hyperparams:
 pretrain_epochs: 12
 pretrain_overrides: {}
 priors:
-  helios: bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+  helios: ../dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
 n_timesteps: 300000
 methods:
 - helios

@@ -19,7 +19,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  spirl: /work/main/runs/bench280_spirl/priors/spirl/skill_model.pt
+  spirl: ../spirl280_300k/priors/spirl/skill_model.pt
 n_timesteps: 150000
 methods:
 - spirl

@@ -18,7 +18,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  spirl: /work/main/runs/prior280_spirl_e53/skill_model.pt
+  spirl: ./prior/skill_model.pt
 n_timesteps: 300000
 methods:
 - spirl

@@ -20,7 +20,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  spirl: /work/main/bench/results/spirl280_300k/priors/spirl/skill_model.pt
+  spirl: ../spirl280_300k/priors/spirl/skill_model.pt
 n_timesteps: 300000
 methods:
 - spirl

@@ -23,8 +23,8 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /work/main/bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
-  spirl: /work/main/bench/results/spirl280_300k/priors/spirl/skill_model.pt
+  helios: ../dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+  spirl: ../spirl280_300k/priors/spirl/skill_model.pt
 n_timesteps: 300000
 methods:
 - helios

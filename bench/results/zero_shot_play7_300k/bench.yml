@@ -24,7 +24,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /work/main/bench/results/zero_shot_reach/play7_prior/skill_model.pt
+  helios: ../zero_shot_reach/play7_prior/skill_model.pt
 n_timesteps: 300000
 methods:
 - helios

@@ -24,7 +24,7 @@ hyperparams:
 pretrain_epochs: null
 pretrain_overrides: {}
 priors:
-  helios: /work/main/bench/results/prior_play7_e100/skill_model.pt
+  helios: ../prior_play7_e100/skill_model.pt
 n_timesteps: 1500000
 methods:
 - helios

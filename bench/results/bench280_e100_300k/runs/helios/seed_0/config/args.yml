@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/runs/bench280_helios_e100/runs/helios/seed_0
+log_folder: ..
 n_timesteps: 300000
-prior: /work/main/bench/results/prior_helios_e100/skill_model.pt
+prior: ../../../../../prior_helios_e100/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

@@ -13,7 +13,7 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/runs/bench280_others2/runs/bc/seed_0
+log_folder: ..
 n_timesteps: 500000
 prior: null
 save_freq: 100000

@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/runs/bench280_others2/runs/flat_prior/seed_0
+log_folder: ..
 n_timesteps: 500000
-prior: /work/main/bench/results/bench280_others/priors/flat_prior/flat_prior.pt
+prior: ../../../../priors/flat_prior/flat_prior.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/runs/bench280_others2/runs/ssp/seed_0
+log_folder: ..
 n_timesteps: 500000
-prior: /work/main/bench/results/prior_spirl_e100/skill_model.pt
+prior: ../../../../../prior_spirl_e100/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/bench/results/helios280_300k/runs/helios/seed_1
+log_folder: ..
 n_timesteps: 300000
-prior: /work/main/bench/results/dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
+prior: ../../../../../dpm_pretrain_margins/margin_0.1_hysteresis/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 1

@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/bench/results/spirl280_300k/runs/spirl/seed_0
+log_folder: ..
 n_timesteps: 300000
-prior: /work/main/bench/results/spirl280_300k/priors/spirl/skill_model.pt
+prior: ../../../../../spirl280_300k/priors/spirl/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: bench/results/spirl280_delta15_150k/runs/spirl/seed_0
+log_folder: ..
 n_timesteps: 150000
-prior: /work/main/runs/bench280_spirl/priors/spirl/skill_model.pt
+prior: ../../../../../spirl280_300k/priors/spirl/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

@@ -16,9 +16,9 @@ env_kwargs:
   - top burner
 eval_episodes: 10
 eval_freq: -1
-log_folder: /work/main/bench/results/zero_shot_play7_300k/runs/helios/seed_0
+log_folder: ..
 n_timesteps: 300000
-prior: /work/main/bench/results/zero_shot_reach/play7_prior/skill_model.pt
+prior: ../../../../../zero_shot_reach/play7_prior/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 0

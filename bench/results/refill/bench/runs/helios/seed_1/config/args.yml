@@ -13,9 +13,9 @@ env_kwargs:
   - light switch
 eval_episodes: 10
 eval_freq: -1
-log_folder: runs/bench_v2/runs/helios/seed_1
+log_folder: ..
 n_timesteps: 625000
-prior: /work/main/runs/bench_v2/priors/helios/skill_model.pt
+prior: ../../../../priors/helios/skill_model.pt
 save_freq: 100000
 save_replay_buffer: true
 seed: 1
