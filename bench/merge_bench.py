@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     merged = merge_settings(settings, [str(s) for s in args.sources])
     links = planned_links(args.sources)
     args.out.mkdir(parents=True)
-    write_settings(args.out, merged)  # its paths relative to DST, as the bench writes them
+    write_settings(args.out, merged, record_folder=False)  # its paths relative to DST (a published folder: no written_in)
     for rel, src in links.items():
         (args.out / rel).parent.mkdir(parents=True, exist_ok=True)
         (args.out / rel).symlink_to(src.resolve(), target_is_directory=src.is_dir())

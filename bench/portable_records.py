@@ -38,7 +38,7 @@ from typing import Any
 
 from sb3_helios.benchmark import SETTINGS_NAME, write_settings
 from sb3_helios.benchmark.settings import PATH_SETTINGS
-from sb3_helios.common.io import record_path, resolve_recorded
+from sb3_helios.common.io import WRITTEN_IN_KEY, record_path, resolve_recorded
 from sb3_helios.priors import shipped_prior
 from sb3_helios.train import read_yaml
 from sb3_helios.training.run_folders import RUN_ARGS_PATHS, write_run_args
@@ -105,7 +105,7 @@ def _moved(raw: dict[str, Any], keys: Sequence[str], src: Path, dst: Path, maps:
             continue
 
         def change(text: str, key: str = key) -> str:
-            resolved = resolve_recorded(text, src.parent)
+            resolved = resolve_recorded(text, src.parent, raw.get(WRITTEN_IN_KEY))
             run_folder = _run_folder_of(text, dst) if key == "log_folder" else None
             if run_folder is not None:
                 moved = run_folder
@@ -142,10 +142,10 @@ def rebase_records(src: Path, dst: Path, maps: Maps = ()) -> list[Change]:
     changes = [c for c in changes if c.old != c.new or not c.mapped]
     if src.resolve() != dst.resolve() or any(c.old != c.new for c in changes):  # (a record in place: only if it changes)
         if bench:
-            write_settings(dst.parent, record)
+            write_settings(dst.parent, record, record_folder=False)
         else:
             dst.parent.mkdir(parents=True, exist_ok=True)
-            write_run_args(record, dst)
+            write_run_args(record, dst, record_folder=False)
     return changes
 
 

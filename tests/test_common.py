@@ -97,3 +97,32 @@ def test_records_name_paths_relative_to_their_folder_and_read_old_absolute_ones(
         tmp_path / "moved" / "prior_x" / "skill_model.pt"
     )
     assert Path(resolve_recorded("./a", "relative_folder")).is_absolute()
+
+
+def test_a_record_moved_without_what_it_names_finds_it_where_it_was(tmp_path) -> None:
+    """bench.yml and args.yml record the folder they were written in: a bench moved alone still names its prior."""
+    import shutil
+
+    import yaml
+
+    from sb3_helios.benchmark import read_settings, write_settings
+    from sb3_helios.training.run_folders import read_run_args, write_run_args
+
+    prior = tmp_path / "runs" / "prior" / "skill_model.pt"
+    prior.parent.mkdir(parents=True)
+    prior.write_bytes(b"weights")
+    bench = tmp_path / "runs" / "bench"
+    bench.mkdir()
+    write_settings(bench, {"dataset": "helios/kitchen-mixed-v0", "priors": {"helios": str(prior)}})
+    write_run_args({"prior": str(prior), "n_timesteps": 10}, bench / "args.yml")
+    assert yaml.safe_load((bench / "bench.yml").read_text())["priors"] == {"helios": "../prior/skill_model.pt"}
+    moved = tmp_path / "elsewhere" / "deeper" / "bench"
+    shutil.move(bench, moved)  # alone: nothing beside it at ../prior
+    assert read_settings(moved) == {"dataset": "helios/kitchen-mixed-v0", "priors": {"helios": str(prior)}}
+    assert read_run_args(moved / "args.yml") == {"prior": str(prior), "n_timesteps": 10}
+    copy = moved.parent / "prior" / "skill_model.pt"  # moved together with its prior: the copy beside it
+    copy.parent.mkdir()
+    copy.write_bytes(b"weights")
+    assert read_settings(moved)["priors"] == {"helios": str(copy)} and read_run_args(moved / "args.yml")["prior"] == str(copy)
+    write_settings(moved, read_settings(moved), record_folder=False)  # a published copy names no folder of this machine
+    assert "written_in" not in yaml.safe_load((moved / "bench.yml").read_text())

@@ -552,6 +552,28 @@ def test_pretrain_refuses_a_full_disk_up_front_and_one_filling_up_leaves_no_half
     one_line_error([*command, "--out", str(tmp_path / "filling")], capsys,
                    f"cannot write {str(tmp_path / 'filling' / 'checkpoint.pt')!r}: No space left on device")  # fmt: skip
     assert not (tmp_path / "filling").exists()  # no config.yml or metrics.csv of a run that saved nothing
+    # A path through `..` is the folder it names: a failed run leaves the user's files there.
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "keep.txt").write_text("the user's")
+    one_line_error([*command, "--out", str(tmp_path / "new" / ".." / "mine")], capsys, "No space left on device")
+    assert (mine / "keep.txt").read_text() == "the user's"
+
+
+def test_pretrain_counts_the_optimizer_state_of_a_checkpoint_before_it_has_any(tmp_path: Path, synthetic_dataset) -> None:
+    """The free-space check's estimate of a checkpoint, made before the first step, is not short of the real one."""
+    import sb3_helios.skills.pretrain as pretrain_module
+
+    estimates = []
+    real_estimate = pretrain_module._checkpoint_bytes
+    config = tmp_path / "wide.yml"
+    config.write_text(TINY_PRETRAIN.replace("hidden_size: 16", "hidden_size: 128"))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(pretrain_module, "_checkpoint_bytes", lambda *a: estimates.append(real_estimate(*a)) or estimates[-1])
+        assert main(["pretrain", "--dataset", str(synthetic_dataset.path), "--config", str(config), "--out",
+                     str(tmp_path / "p"), "--no-progress"]) == 0  # fmt: skip
+    size = (tmp_path / "p" / "checkpoint.pt").stat().st_size
+    assert len(estimates) == 1 and 0.9 * size <= estimates[0] <= 1.5 * size, (estimates, size)
 
 
 def test_pretrain_resume_of_a_finished_run_is_refused_and_leaves_its_files(

@@ -246,6 +246,25 @@ def test_replay_buffers_are_pickled_at_their_fill_and_load_exactly_at_their_capa
         _assert_same_buffer(pickle.loads(pickle.dumps(buffer)), buffer)
 
 
+def test_a_her_buffer_with_as_many_rows_as_envs_keeps_its_episode_starts(tmp_path: Path) -> None:
+    """HerReplayBuffer's _current_ep_start is (n_envs,): not a row per transition, though as long as the buffer."""
+    env = DummyVecEnv([lambda: BitFlippingEnv(n_bits=4, continuous=True)] * 4)
+    buffer = HerReplayBuffer(16, env.observation_space, env.action_space, env, "cpu", n_envs=4)
+    assert buffer.buffer_size == buffer.n_envs == 4
+
+    def obs() -> dict[str, np.ndarray]:
+        return {key: np.stack([space.sample() for _ in range(4)]) for key, space in env.observation_space.spaces.items()}
+
+    infos = [{"TimeLimit.truncated": False}] * 4
+    buffer.add(obs(), obs(), np.zeros((4, 4)), np.zeros(4), np.array([False, False, True, False]), infos)
+    assert buffer._current_ep_start.tolist() == [0, 0, 1, 0]  # env 2's next episode starts at row 1
+    save_replay_buffer_at_fill(buffer, tmp_path / "buffer.pkl")
+    loaded = pickle.loads((tmp_path / "buffer.pkl").read_bytes())
+    loaded.set_env(env)
+    np.testing.assert_array_equal(loaded._current_ep_start, buffer._current_ep_start)
+    _assert_same_buffer(loaded, buffer)
+
+
 def test_a_replay_buffer_keeps_only_the_next_observations_that_are_not_the_following_ones(tmp_path: Path) -> None:
     """Episodes of 20 to 60 steps: a pickle of about the buffer's observations, not twice them."""
     buffer = ReplayBuffer(4000, spaces.Box(-1, 1, (30,)), spaces.Box(-1, 1, (2,)), "cpu")

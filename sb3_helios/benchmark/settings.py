@@ -21,7 +21,7 @@ import yaml
 
 from sb3_helios.benchmark.final import DEFAULT_FINAL_EPISODES
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_write_text, record_path, resolve_recorded, yaml_safe
+from sb3_helios.common.io import WRITTEN_IN_KEY, atomic_write_text, record_path, resolve_recorded, yaml_safe
 from sb3_helios.common.validate import (
     check_datasets,
     check_device,
@@ -474,19 +474,29 @@ def check_given_prior(name: str, path: str, env_id: str | None = None, dims: tup
 def read_settings(out: Path) -> dict[str, Any]:
     """The bench folder's recorded settings (``bench.yml``; {} without one), its paths absolute.
 
-    A relative path is the bench folder's (:func:`write_settings`); an absolute one (a ``bench.yml`` written
-    before paths were recorded relative) is read as it is.
+    A relative path is the bench folder's (:func:`write_settings`), or, where it names nothing there, the folder's
+    the record was written in (a bench moved without its prior); an absolute one (a ``bench.yml`` written before
+    paths were recorded relative) is read as it is.
     """
     path = Path(out) / SETTINGS_NAME
     saved = read_yaml(path, "benchmark settings") if path.is_file() else {}
     if not isinstance(saved, dict):
         return {}
-    return {key: resolve_recorded(value, out) if key in PATH_SETTINGS else value for key, value in saved.items()}
+    written_in = saved.pop(WRITTEN_IN_KEY, None)
+    return {key: resolve_recorded(value, out, written_in) if key in PATH_SETTINGS else value
+            for key, value in saved.items()}  # fmt: skip
 
 
-def write_settings(out: Path, settings: Mapping[str, Any]) -> None:
-    """Write ``settings`` as the bench folder's ``bench.yml``, its paths relative to the folder (:func:`read_settings`)."""
-    record = {key: record_path(value, out) if key in PATH_SETTINGS else value for key, value in settings.items()}
+def write_settings(out: Path, settings: Mapping[str, Any], *, record_folder: bool = True) -> None:
+    """Write ``settings`` as the bench folder's ``bench.yml``, its paths relative to the folder (:func:`read_settings`).
+
+    ``record_folder``: also record the folder's absolute path (``written_in``), where a moved bench finds what it
+    names; a published copy (``bench/portable_records.py``) leaves it out.
+    """
+    record = {key: record_path(value, out) if key in PATH_SETTINGS else value
+              for key, value in settings.items() if key != WRITTEN_IN_KEY}  # fmt: skip
+    if record_folder:
+        record[WRITTEN_IN_KEY] = str(Path(out).resolve())
     atomic_write_text(yaml.safe_dump(yaml_safe(record), sort_keys=False), Path(out) / SETTINGS_NAME)
 
 

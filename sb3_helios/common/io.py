@@ -11,6 +11,7 @@ import os
 import pickle
 import re
 import secrets
+import shutil
 import socket
 import sys
 import zipfile
@@ -234,7 +235,8 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` through a temporary file and a rename.
 
     torch's zip writer reports a full disk as ``RuntimeError: [enforce fail at inline_container.cc] ...
-    unexpected pos``: it is raised as the ``OSError`` (ENOSPC) it is, so the command says so in one line.
+    unexpected pos``: it is raised as the ``OSError`` (ENOSPC) it is, so the command says so in one line (EIO where
+    the disk has room).
     """
     with atomic_path(path) as tmp:
         try:
@@ -242,9 +244,10 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
         except RuntimeError as exc:
             if "inline_container" not in str(exc) and "file write failed" not in str(exc):
                 raise
-            raise OSError(
-                errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (torch: {str(exc).splitlines()[0][:80]})", os.fspath(path)
-            ) from exc
+            # A full disk, unless the disk has room (then a quota, an I/O error, a folder removed meanwhile).
+            full = shutil.disk_usage(Path(path).parent if Path(path).parent.is_dir() else ".").free < 16_000_000
+            code = errno.ENOSPC if full else errno.EIO
+            raise OSError(code, f"{os.strerror(code)} (torch: {str(exc).splitlines()[0][:80]})", os.fspath(path)) from exc
 
 
 def atomic_write_text(text: str, path: str | os.PathLike) -> None:
@@ -362,19 +365,31 @@ def record_path(value: Any, folder: str | os.PathLike) -> Any:
     return relative if relative == ".." or relative.startswith("../") else f"./{relative}".removesuffix("/.")
 
 
-def resolve_recorded(value: Any, folder: str | os.PathLike) -> Any:
+#: The entry of a record file (``bench.yml``, ``args.yml``) naming, absolute, the folder it was written in: where
+#: :func:`resolve_recorded` looks for a relative path that names nothing beside the record (the folder moved alone).
+WRITTEN_IN_KEY = "written_in"
+
+
+def resolve_recorded(value: Any, folder: str | os.PathLike, written_in: str | os.PathLike | None = None) -> Any:
     """The absolute path a record file in ``folder`` means by ``value`` (:func:`record_path`'s inverse); others as they are.
 
     Only a path starting with ``./`` or ``../`` is relative to ``folder``: absolute paths (every record written
-    before records were relative) and ids or names are returned unchanged. Lists and dicts: each value.
+    before records were relative) and ids or names are returned unchanged. Where the path names nothing beside
+    ``folder`` but does beside ``written_in`` (the folder the record was written in: the record was moved without
+    what it names), that is the one. Lists and dicts: each value.
     """
     if isinstance(value, Mapping):
-        return {key: resolve_recorded(item, folder) for key, item in value.items()}
+        return {key: resolve_recorded(item, folder, written_in) for key, item in value.items()}
     if isinstance(value, (list, tuple)):
-        return [resolve_recorded(item, folder) for item in value]
+        return [resolve_recorded(item, folder, written_in) for item in value]
     if not isinstance(value, str) or not (value in (".", "..") or value.startswith(_RECORDED_RELATIVE)):
         return value
-    return os.path.normpath(Path(folder).resolve() / value)
+    here = os.path.normpath(Path(folder).resolve() / value)
+    if written_in is not None and not os.path.exists(here):
+        before = os.path.normpath(Path(written_in) / value)
+        if os.path.isabs(before) and os.path.exists(before):
+            return before
+    return here
 
 
 @contextlib.contextmanager

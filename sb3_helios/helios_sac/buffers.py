@@ -31,18 +31,21 @@ def _filled_rows(buffer: ReplayBuffer) -> int:
     return buffer.buffer_size if buffer.full else min(buffer.pos + 1, buffer.buffer_size)
 
 
-def _is_capacity_array(value: Any, buffer_size: int) -> bool:
-    return isinstance(value, np.ndarray) and value.ndim > 0 and value.shape[0] == buffer_size
+def _is_capacity_array(value: Any, buffer_size: int, n_envs: int) -> bool:
+    """An SB3 buffer's array of a row per transition, (buffer_size, n_envs, ...): not, say, HerReplayBuffer's
+    ``_current_ep_start`` of (n_envs,), whose length may equal ``buffer_size`` too."""
+    return isinstance(value, np.ndarray) and value.ndim > 1 and value.shape[:2] == (buffer_size, n_envs)
 
 
 def _capacity_paths(state: dict[str, Any], buffer_size: int) -> list[Place]:
     """Where ``state`` holds an array with a row per transition: at the top or in a dict (DictReplayBuffer's observations)."""
+    n_envs = int(state.get("n_envs", 1))
     paths: list[Place] = []
     for key, value in state.items():
-        if _is_capacity_array(value, buffer_size):
+        if _is_capacity_array(value, buffer_size, n_envs):
             paths.append((key,))
         elif isinstance(value, dict):
-            paths += [(key, name) for name, array in value.items() if _is_capacity_array(array, buffer_size)]
+            paths += [(key, name) for name, array in value.items() if _is_capacity_array(array, buffer_size, n_envs)]
     return paths
 
 

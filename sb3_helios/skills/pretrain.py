@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import io
 import math
+import os
 import random
 import shutil
 import time
@@ -731,6 +732,14 @@ def write_plots(
     return paths
 
 
+def _checkpoint_bytes(state: dict[str, Any], optimizer: torch.optim.Optimizer) -> int:
+    """About the size of a checkpoint of ``state`` once trained: a new run's optimizer has no state yet, so RAdam's
+    two moments per parameter are added to what ``state`` serializes to."""
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    moments = 0 if optimizer.state else 2 * sum(p.numel() * p.element_size() for p in params)
+    return _serialized_size(state) + moments
+
+
 def _serialized_size(obj: Any) -> int:
     """Bytes ``torch.save`` writes for ``obj`` (measured in memory)."""
     buffer = io.BytesIO()
@@ -769,6 +778,8 @@ def pretrain(
         the count the run was started with, kept in its checkpoint).
     """
     out_dir = Path(out_dir)
+    if ".." in out_dir.parts:  # `runs/new/../mine` is runs/mine, whose files the checks below must see
+        out_dir = Path(os.path.realpath(out_dir))
     if threads is not None and threads < 1:
         raise HeliosError(f"threads must be >= 1, not {threads}")
     dev = _resolve_device(device)
@@ -880,12 +891,14 @@ def pretrain(
         "threads": None if threads is None else int(threads),
     }
     # Room for the checkpoint twice (its next copy is written before the last is replaced), the model and plots.
-    check_free_space(
-        out_dir, 3 * _serialized_size(trainer.state(start, generator, metrics, extra)) + 2_000_000, "a pretraining run"
-    )
+    checkpoint_bytes = _checkpoint_bytes(trainer.state(start, generator, metrics, extra), trainer.optimizer)
+    check_free_space(out_dir, 3 * checkpoint_bytes + 2_000_000, "a pretraining run")
     for path in stale:
         path.unlink()
-    made_here = not out_dir.exists()
+    # Whether this call makes the folder (then a failure before the first checkpoint removes it): the path resolved,
+    # so that `new/..` or `runs/new/../mine` is the folder it names, which may hold the user's files.
+    resolved_out = Path(os.path.realpath(out_dir))
+    made_here = not resolved_out.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
@@ -941,7 +954,7 @@ def pretrain(
                 labels = trainer.dpm.predict(latents) if trainer.dpm is not None else np.zeros(len(latents), dtype=int)
             write_plots(out_dir, metrics, latents, labels, seed)
     except BaseException:
-        if made_here and not (out_dir / CHECKPOINT_NAME).is_file():
-            shutil.rmtree(out_dir, ignore_errors=True)  # not one epoch saved: leave no half-made run folder
+        if made_here and not (resolved_out / CHECKPOINT_NAME).is_file():
+            shutil.rmtree(resolved_out, ignore_errors=True)  # not one epoch saved: leave no half-made run folder
         raise
     return model.eval()

@@ -14,7 +14,7 @@ import yaml
 from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import atomic_write_text, record_path, resolve_recorded, yaml_safe
+from sb3_helios.common.io import WRITTEN_IN_KEY, atomic_write_text, record_path, resolve_recorded, yaml_safe
 from sb3_helios.common.validate import dataset_name
 from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.priors import prior_record
@@ -197,14 +197,19 @@ def _dump_yaml(data: Mapping[str, Any], path: Path) -> None:
 RUN_ARGS_PATHS = ("prior", "dataset", "log_folder", "config_file", "trained_agent")
 
 
-def write_run_args(args: Mapping[str, Any], path: str | os.PathLike) -> None:
+def write_run_args(args: Mapping[str, Any], path: str | os.PathLike, *, record_folder: bool = True) -> None:
     """Write a run's ``args.yml``, its paths relative to the file's folder (:func:`~sb3_helios.common.io.record_path`).
 
-    So a run folder (or a bench folder) copied or moved together with its prior still finds it (:func:`read_run_args`).
+    So a run folder (or a bench folder) copied or moved together with its prior still finds it, and one moved
+    alone finds it where it was (``written_in``, the folder's absolute path; left out by ``record_folder=False``,
+    for a published copy) (:func:`read_run_args`).
     """
     folder = Path(path).parent
-    _dump_yaml({key: record_path(value, folder) if key in RUN_ARGS_PATHS else value for key, value in args.items()},
-               Path(path))  # fmt: skip
+    record = {key: record_path(value, folder) if key in RUN_ARGS_PATHS else value
+              for key, value in args.items() if key != WRITTEN_IN_KEY}  # fmt: skip
+    if record_folder:
+        record[WRITTEN_IN_KEY] = str(folder.resolve())
+    _dump_yaml(record, Path(path))
 
 
 def read_run_args(path: str | os.PathLike) -> Any:
@@ -212,5 +217,6 @@ def read_run_args(path: str | os.PathLike) -> Any:
     saved = read_yaml(path, "run arguments")
     if not isinstance(saved, dict):
         return saved
-    folder = Path(path).parent
-    return {key: resolve_recorded(value, folder) if key in RUN_ARGS_PATHS else value for key, value in saved.items()}
+    folder, written_in = Path(path).parent, saved.pop(WRITTEN_IN_KEY, None)
+    return {key: resolve_recorded(value, folder, written_in) if key in RUN_ARGS_PATHS else value
+            for key, value in saved.items()}  # fmt: skip
