@@ -28,7 +28,8 @@ Layout of the bench folder::
     bench.yml                     the settings results depend on, the env id among them (checked on every
                                   invocation; one without an env id is a kitchen bench); its paths (a given
                                   prior, a dataset directory) relative to the folder, as each run's args.yml
-                                  records its own, so a folder copied beside its priors still resumes
+                                  records its own, so a folder copied beside its priors still resumes (and
+                                  written_in, the folder it was written in: one moved alone finds them there)
     priors/<prior>/               pretraining runs (skill_model.pt or flat_prior.pt, metrics.csv)
     runs/<method>/seed_<k>/       train()'s log folder (<method>/<env id>_1/...) and the
                                   run's evaluations.csv
