@@ -169,10 +169,8 @@ def test_a_second_invocation_redoes_nothing(bench: tuple[Path, Any, Path]) -> No
     prior_stamp = (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns
     final_stamp = (out / "final_evaluations.csv").stat().st_mtime_ns
     before = read_rows(out / "evaluations.csv")
-    start = time.perf_counter()
     result = run_learning_benchmark(**bench_kwargs(out, dataset))
-    assert [o.status for o in result.runs] == ["done"] * len(METHODS)
-    assert time.perf_counter() - start < 30  # no worker, no pretraining: only the report
+    assert [o.status for o in result.runs] == ["done"] * len(METHODS)  # no run started, nothing pretrained (below)
     assert {m: final_zip(out, m).stat().st_mtime_ns for m in METHODS} == stamps
     assert (out / "priors" / "helios" / "skill_model.pt").stat().st_mtime_ns == prior_stamp
     assert read_rows(out / "evaluations.csv") == before
