@@ -140,7 +140,8 @@ def rebase_records(src: Path, dst: Path, maps: Maps = ()) -> list[Change]:
     bench = src.name == SETTINGS_NAME
     record = _moved(raw, PATH_SETTINGS if bench else RUN_ARGS_PATHS, src, dst, maps, changes)
     changes = [c for c in changes if c.old != c.new or not c.mapped]
-    if src.resolve() != dst.resolve() or any(c.old != c.new for c in changes):  # (a record in place: only if it changes)
+    # (A record in place: only if it changes, or names the folder it was written in, which a published copy leaves out.)
+    if src.resolve() != dst.resolve() or any(c.old != c.new for c in changes) or WRITTEN_IN_KEY in raw:
         if bench:
             write_settings(dst.parent, record, record_folder=False)
         else:

@@ -63,3 +63,32 @@ def test_compare_curves_takes_its_statistics_from_the_benchmark() -> None:
 
     compare = _load("compare_curves")  # its imports resolve (sb3_helios.benchmark.stats, not the old bench_stats)
     assert compare.method_gaps is stats.method_gaps and compare.gap_table is stats.gap_table
+
+
+def test_portable_records_leave_no_path_of_this_machine_in_a_published_bench(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A bench copied beside its prior: relative paths stay, a mapped absolute one is rebased, written_in goes."""
+    import sys
+
+    import yaml
+
+    spec = importlib.util.spec_from_file_location("portable_records", BENCH / "portable_records.py")
+    portable = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "portable_records", portable)  # (its dataclasses look their module up)
+    spec.loader.exec_module(portable)
+    from sb3_helios.benchmark import read_settings, write_settings
+
+    runs, published = tmp_path / "runs", tmp_path / "repo" / "results"
+    for root in (runs, published):
+        (root / "prior").mkdir(parents=True)
+        (root / "prior" / "skill_model.pt").write_bytes(b"weights")
+    write_settings(runs / "bench", {"priors": {"helios": str(runs / "prior" / "skill_model.pt")},
+                                    "dataset": str(runs / "data")})  # fmt: skip
+    (published / "bench").mkdir()
+    (published / "bench" / "bench.yml").write_text((runs / "bench" / "bench.yml").read_text())  # as cp does
+    portable.portable(published / "bench", [(str(runs), str(published))])
+    record = yaml.safe_load((published / "bench" / "bench.yml").read_text())
+    assert "written_in" not in record and record["priors"] == {"helios": "../prior/skill_model.pt"}
+    assert read_settings(published / "bench")["priors"]["helios"] == str(published / "prior" / "skill_model.pt")
+    assert "written_in" in yaml.safe_load((runs / "bench" / "bench.yml").read_text())  # (a bench of this machine)
