@@ -21,7 +21,7 @@ import yaml
 
 from sb3_helios.benchmark.final import DEFAULT_FINAL_EPISODES
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import WRITTEN_IN_KEY, atomic_write_text, record_path, resolve_recorded, yaml_safe
+from sb3_helios.common.io import atomic_write_text, from_record, to_record, yaml_safe
 from sb3_helios.common.validate import (
     check_datasets,
     check_device,
@@ -482,9 +482,7 @@ def read_settings(out: Path) -> dict[str, Any]:
     saved = read_yaml(path, "benchmark settings") if path.is_file() else {}
     if not isinstance(saved, dict):
         return {}
-    written_in = saved.pop(WRITTEN_IN_KEY, None)
-    return {key: resolve_recorded(value, out, written_in) if key in PATH_SETTINGS else value
-            for key, value in saved.items()}  # fmt: skip
+    return from_record(saved, PATH_SETTINGS, out)
 
 
 def write_settings(out: Path, settings: Mapping[str, Any], *, record_folder: bool = True) -> None:
@@ -493,10 +491,7 @@ def write_settings(out: Path, settings: Mapping[str, Any], *, record_folder: boo
     ``record_folder``: also record the folder's absolute path (``written_in``), where a moved bench finds what it
     names; a published copy (``bench/portable_records.py``) leaves it out.
     """
-    record = {key: record_path(value, out) if key in PATH_SETTINGS else value
-              for key, value in settings.items() if key != WRITTEN_IN_KEY}  # fmt: skip
-    if record_folder:
-        record[WRITTEN_IN_KEY] = str(Path(out).resolve())
+    record = to_record(settings, PATH_SETTINGS, out, record_folder=record_folder)
     atomic_write_text(yaml.safe_dump(yaml_safe(record), sort_keys=False), Path(out) / SETTINGS_NAME)
 
 

@@ -392,6 +392,24 @@ def resolve_recorded(value: Any, folder: str | os.PathLike, written_in: str | os
     return here
 
 
+def to_record(values: Mapping[str, Any], keys: Sequence[str], folder: str | os.PathLike, *,
+              record_folder: bool = True) -> dict[str, Any]:  # fmt: skip
+    """``values`` as a record file in ``folder`` holds them: the entries ``keys`` by :func:`record_path`, and, with
+    ``record_folder``, the folder's absolute path under :data:`WRITTEN_IN_KEY` (a published copy leaves it out)."""
+    record = {key: record_path(value, folder) if key in keys else value
+              for key, value in values.items() if key != WRITTEN_IN_KEY}  # fmt: skip
+    if record_folder:
+        record[WRITTEN_IN_KEY] = str(Path(folder).resolve())
+    return record
+
+
+def from_record(saved: Mapping[str, Any], keys: Sequence[str], folder: str | os.PathLike) -> dict[str, Any]:
+    """:func:`to_record`'s inverse: the entries ``keys`` of a record file in ``folder`` made absolute (:func:`resolve_recorded`)."""
+    written_in = saved.get(WRITTEN_IN_KEY)
+    return {key: resolve_recorded(value, folder, written_in) if key in keys else value
+            for key, value in saved.items() if key != WRITTEN_IN_KEY}  # fmt: skip
+
+
 @contextlib.contextmanager
 def temporary_env(name: str, value: str) -> Iterator[None]:
     """Set the environment variable ``name`` to ``value`` inside the block, restored afterwards."""

@@ -178,6 +178,13 @@ def check_verbose(value: Any, name: str = "--verbose") -> int:
 
 
 # --------------------------------------------------------------------------- output paths
+def _nearest_existing(path: Path) -> Path:
+    """``path`` or its nearest ancestor that exists (the root if none does)."""
+    while not path.exists() and path.parent != path:
+        path = path.parent
+    return path
+
+
 def check_output_dir(path: str | os.PathLike, name: str = "--out") -> Path:
     """A directory this process can create or write into; nothing is created.
 
@@ -188,11 +195,7 @@ def check_output_dir(path: str | os.PathLike, name: str = "--out") -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise HeliosError(f"{name} {str(path)!r} is a file, not a directory; pass a directory path")
-    probe_dir = path
-    while not probe_dir.exists():
-        if probe_dir.parent == probe_dir:
-            break
-        probe_dir = probe_dir.parent
+    probe_dir = _nearest_existing(path)
     if probe_dir.exists() and not probe_dir.is_dir():
         raise HeliosError(f"{name} {str(path)!r} lies under {str(probe_dir)!r}, which is a file; pass a directory path")
     try:
@@ -212,10 +215,7 @@ def check_free_space(path: str | os.PathLike, needed_bytes: int, what: str, name
     A full disk found mid-run costs the work done so far and, for torch files, surfaces as an
     opaque ``RuntimeError`` of its zip writer; ``what`` says what needs the room.
     """
-    place = Path(path)
-    while not place.exists() and place.parent != place:
-        place = place.parent
-    free = shutil.disk_usage(place).free
+    free = shutil.disk_usage(_nearest_existing(Path(path))).free
     if free < needed_bytes:
         raise HeliosError(f"{name} {str(path)!r} has {free / 1e6:.1f} MB free, and {what} needs ~{needed_bytes / 1e6:.1f} MB; "
                           "free some space or pass another place")  # fmt: skip

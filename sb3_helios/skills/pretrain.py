@@ -895,10 +895,9 @@ def pretrain(
     check_free_space(out_dir, 3 * checkpoint_bytes + 2_000_000, "a pretraining run")
     for path in stale:
         path.unlink()
-    # Whether this call makes the folder (then a failure before the first checkpoint removes it): the path resolved,
-    # so that `new/..` or `runs/new/../mine` is the folder it names, which may hold the user's files.
-    resolved_out = Path(os.path.realpath(out_dir))
-    made_here = not resolved_out.exists()
+    # Whether this call makes the folder (then a failure before the first checkpoint removes it; `..` is resolved above,
+    # so that `runs/new/../mine` is the folder it names, which may hold the user's files).
+    made_here = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
@@ -954,7 +953,7 @@ def pretrain(
                 labels = trainer.dpm.predict(latents) if trainer.dpm is not None else np.zeros(len(latents), dtype=int)
             write_plots(out_dir, metrics, latents, labels, seed)
     except BaseException:
-        if made_here and not (resolved_out / CHECKPOINT_NAME).is_file():
-            shutil.rmtree(resolved_out, ignore_errors=True)  # not one epoch saved: leave no half-made run folder
+        if made_here and not (out_dir / CHECKPOINT_NAME).is_file():
+            shutil.rmtree(out_dir, ignore_errors=True)  # not one epoch saved: leave no half-made run folder
         raise
     return model.eval()

@@ -14,7 +14,7 @@ import yaml
 from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import WRITTEN_IN_KEY, atomic_write_text, record_path, resolve_recorded, yaml_safe
+from sb3_helios.common.io import atomic_write_text, from_record, to_record, yaml_safe
 from sb3_helios.common.validate import dataset_name
 from sb3_helios.data.minari_data import dataset_record
 from sb3_helios.priors import prior_record
@@ -205,11 +205,7 @@ def write_run_args(args: Mapping[str, Any], path: str | os.PathLike, *, record_f
     for a published copy) (:func:`read_run_args`).
     """
     folder = Path(path).parent
-    record = {key: record_path(value, folder) if key in RUN_ARGS_PATHS else value
-              for key, value in args.items() if key != WRITTEN_IN_KEY}  # fmt: skip
-    if record_folder:
-        record[WRITTEN_IN_KEY] = str(folder.resolve())
-    _dump_yaml(record, Path(path))
+    _dump_yaml(to_record(args, RUN_ARGS_PATHS, folder, record_folder=record_folder), Path(path))
 
 
 def read_run_args(path: str | os.PathLike) -> Any:
@@ -217,6 +213,4 @@ def read_run_args(path: str | os.PathLike) -> Any:
     saved = read_yaml(path, "run arguments")
     if not isinstance(saved, dict):
         return saved
-    folder, written_in = Path(path).parent, saved.pop(WRITTEN_IN_KEY, None)
-    return {key: resolve_recorded(value, folder, written_in) if key in RUN_ARGS_PATHS else value
-            for key, value in saved.items()}  # fmt: skip
+    return from_record(saved, RUN_ARGS_PATHS, Path(path).parent)
