@@ -414,6 +414,31 @@ def test_atomic_files_get_the_umask_mode_and_leftovers_are_cleaned(tmp_path: Pat
     assert not dead.exists() and not old.exists()
 
 
+class _InterruptWhilePickled:
+    """An object that sends its own process ``signum`` while ``torch.save`` pickles it: a stop mid-write."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+
+    def __reduce__(self) -> tuple:
+        os.kill(os.getpid(), self.signum)
+        time.sleep(0.05)  # the handler runs here, inside the writer, unless the write holds it
+        return (int, (self.signum,))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_during_an_atomic_torch_save_lands_the_file_then_stops(tmp_path: Path, signum: int) -> None:
+    """Seen in CI: a Ctrl-C inside a checkpoint's ``torch.save`` came out as torch's "unexpected pos" RuntimeError."""
+    from sb3_helios.common.io import atomic_torch_save, check_torch_file, terminate_as_interrupt
+
+    path = tmp_path / "state.pt"
+    with pytest.raises(KeyboardInterrupt), terminate_as_interrupt():
+        atomic_torch_save({"weights": torch.arange(100_000), "stop": _InterruptWhilePickled(signum)}, path)
+    check_torch_file(path, "state", "no fix: the file must be whole")
+    assert torch.load(path, weights_only=False)["stop"] == signum
+    assert [p.name for p in tmp_path.iterdir()] == ["state.pt"]
+
+
 # --------------------------------------------------------------------------- 7. counts, levels, dataset lists, foreign zips
 def test_thread_counts_verbosity_and_checkpoint_periods_out_of_range_are_refused_up_front(
     tmp_path: Path, trained: Path, capsys: pytest.CaptureFixture[str]

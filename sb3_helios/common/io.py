@@ -46,8 +46,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         except FileExistsError:
             continue
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with deferred_interrupts():  # a stop waits for the write: never a file cut mid-way, nor torch's error for it
+            yield tmp
+            os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -422,6 +423,47 @@ def temporary_env(name: str, value: str) -> Iterator[None]:
             os.environ.pop(name, None)
         else:
             os.environ[name] = old
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """Inside the block, SIGINT and SIGTERM wait; the first one is delivered to its handler when the block ends.
+
+    Why: a KeyboardInterrupt raised inside ``torch.save`` surfaces from its zip writer's cleanup as
+    ``RuntimeError: [enforce fail at inline_container.cc] ... unexpected pos``, a traceback where the
+    run should save and stop. A Ctrl-C more than :data:`REPEAT_GRACE_S` after the held one still stops at
+    once (a write that hangs). Ignored signals stay ignored; only the main thread can set handlers: elsewhere a no-op.
+    """
+    import signal
+    import threading
+    import time
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[tuple[int, float]] = []
+
+    def _hold(signum: int, frame: Any) -> None:
+        if held and signum == signal.SIGINT and time.monotonic() - held[0][1] > REPEAT_GRACE_S:
+            raise KeyboardInterrupt("a second interrupt: stopping at once")
+        held.append((signum, time.monotonic()))
+
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {sig: handler for sig, handler in old.items() if handler is not signal.SIG_IGN}
+    for sig in old:
+        signal.signal(sig, _hold)
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        if held:
+            signum = held[0][0]
+            handler = old[signum]
+            if callable(handler):
+                handler(signum, None)  # raises KeyboardInterrupt / Terminated, or ignores a repeat, as it would have
+            elif handler in (signal.SIG_DFL, None):
+                os.kill(os.getpid(), signum)
 
 
 class Terminated(KeyboardInterrupt):
