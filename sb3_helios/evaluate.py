@@ -418,15 +418,25 @@ def record_skill_gallery(
     env_kwargs: dict[str, Any] | None = None,
     backend: str | None = None,
     settings: RenderSettings | None = None,
+    env_id: str | None = None,
 ) -> tuple[Path, list[GalleryRow]]:
-    """A skill gallery PNG: one row per DPM component, its mean latent decoded for L env steps from ``reset(seed)``."""
+    """A skill gallery PNG: one row per DPM component, its mean latent decoded for L env steps from ``reset(seed)``.
+
+    :param env_id: the env it is decoded in; None: the domain of the data the skill model was trained on
+        (its recorded ``dataset_id``), else the default domain.
+    """
+    from sb3_helios.domains import dataset_domain
+
     settings = settings or RenderSettings()
     skill_model = load_skill_model(model_path, algo, device)
+    if env_id is None and skill_model.metadata.get("dataset_id"):
+        domain = dataset_domain(str(skill_model.metadata["dataset_id"]))
+        env_id = domain.env_id if domain is not None else None
     backend = backend or find_gl_backend()
     use_gl_backend(backend)
     kwargs = {k: v for k, v in (env_kwargs or {}).items() if k not in ("max_episode_steps", "width", "height")}
     with gl_errors(backend):
-        rows = decode_gallery_rows(skill_model, settings, seed, kwargs)
+        rows = decode_gallery_rows(skill_model, settings, seed, kwargs, env_id=env_id)
     from sb3_helios.plots import plot_skill_gallery
 
     kind = "each DPM component's mean latent" if skill_model.dpm is not None else "the N(0, I) prior's mean (no DPM)"

@@ -51,8 +51,7 @@ from torch import nn
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_path, check_torch_file
-from sb3_helios.methods import METHODS, SKILL_LOAD_FAMILY
-from sb3_helios.training.zips import _FAMILY_NAMES
+from sb3_helios.methods import LOAD_FAMILIES, METHODS, SKILL_LOAD_FAMILY
 
 #: The payload's ``"format"`` header, also how :func:`is_export_file` tells an export by content.
 EXPORT_FORMAT = "sb3-helios-inference-policy"
@@ -498,7 +497,7 @@ def load_export(path: str | os.PathLike, algo: str = "auto", device: str = "cpu"
     family = export_family(path)
     if algo != "auto" and METHODS[algo].load_family != family:
         choices = "/".join(name for name, spec in METHODS.items() if spec.load_family == family)
-        raise HeliosError(f"{str(path)!r} is an export of {_FAMILY_NAMES.get(family, f'a {family}')} model; "
+        raise HeliosError(f"{str(path)!r} is an export of {LOAD_FAMILIES.get(family, f'a {family}')} model; "
                           f"it cannot be used as --algo {algo} (use --algo {choices})")  # fmt: skip
     return InferencePolicy.load(path, device=device), family
 

@@ -24,6 +24,15 @@ METHOD_ATTR = "helios_method"
 
 #: The load family of every skill-space zip (a HeliosSAC acting through its own skill wrapper).
 SKILL_LOAD_FAMILY = "helios"
+#: What a zip of each load family is, for messages (``"... is a flat SAC model"``); a new load family adds its entry.
+LOAD_FAMILIES: dict[str, str] = {
+    SKILL_LOAD_FAMILY: "a HeliosSAC (skill-space)",
+    "flat_prior": "a FlatPriorSAC (flat-prior)",
+    "sac": "a flat SAC",
+}
+#: The prior whose packaged config ``pretrain`` uses without ``--config`` (its domain's entry in
+#: :attr:`sb3_helios.domains.DomainSpec.prior_configs`).
+DEFAULT_PRIOR = "helios"
 #: ``build_model(env, policy, prior, dataset, verbose, **algo_kwargs)``: a new model of the method.
 ModelBuilder = Callable[..., "BaseAlgorithm"]
 
@@ -54,7 +63,8 @@ class MethodSpec:
     :param algo: ``"module:Class"`` of the algorithm (imported on use, so the registry imports no torch model code).
     :param family: ``"skill"`` (acts in a skill model's latent space through the skill wrapper) or ``"flat"``.
     :param load_family: the kind of zip it writes; methods of one load family load each other's zips
-        (``"helios"``: HeliosSAC, ``"flat_prior"``: FlatPriorSAC, ``"sac"``: an SB3 SAC zip, BCSAC's too).
+        (``"helios"``: HeliosSAC, ``"flat_prior"``: FlatPriorSAC, ``"sac"``: an SB3 SAC zip, BCSAC's too;
+        :data:`LOAD_FAMILIES` says what each is).
     :param prior: the :class:`PriorSpec` name it trains with (None: none).
     :param needs_dataset: whether a fresh model needs ``--dataset`` (bc clones its actor from it).
     :param model_kwargs: constructor arguments that define the method (not config keys: ssp *is* entropy).

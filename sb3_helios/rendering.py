@@ -180,15 +180,18 @@ def component_latents(skill_model: Any) -> list[GalleryRow]:
 
 
 def make_skill_env(
-    skill_model: Any, settings: RenderSettings, frames: list, steps: list, env_kwargs: dict | None = None
-) -> Any:
-    """Kitchen with rendering -> frame capture every ``settings.stride`` env steps -> the skill model's decoder wrapper."""
-    from sb3_helios.envs.kitchen import make_kitchen_env
+    skill_model: Any, settings: RenderSettings, frames: list, steps: list, env_kwargs: dict | None = None,
+    env_id: str | None = None,
+) -> Any:  # fmt: skip
+    """``env_id``'s env (None: the default domain's) rendering -> frame capture every ``settings.stride`` env steps
+    -> the skill model's decoder wrapper."""
     from sb3_helios.envs.skill_wrapper import SkillActionWrapper
+    from sb3_helios.training.envs import env_domain
     from sb3_helios.training.evaluation import FrameCapture
 
-    kwargs = {"max_episode_steps": skill_model.horizon + 1, "disable_env_checker": True, **(env_kwargs or {})}
-    env = make_kitchen_env(render_mode="rgb_array", **{**kwargs, **settings.env_kwargs()})
+    domain = env_domain(env_id)
+    kwargs = {**domain.env_kwargs(env_kwargs), "max_episode_steps": skill_model.horizon + 1, "disable_env_checker": True}
+    env = domain.make_env(render_mode="rgb_array", **{**kwargs, **settings.env_kwargs()})
     apply_render_settings(env, settings)
     return SkillActionWrapper(
         FrameCapture(env, frames, stride=settings.stride, steps=steps), skill_model, return_actions=False
@@ -201,6 +204,7 @@ def decode_gallery_rows(
     seed: int = 0,
     env_kwargs: dict | None = None,
     progress: Callable[[GalleryRow], None] | None = None,
+    env_id: str | None = None,
 ) -> list[GalleryRow]:
     """Decode each component's mean latent closed loop for L env steps from ``reset(seed)``, capturing its frames."""
     from sb3_helios.envs.skill_wrapper import latent_to_action
@@ -208,7 +212,7 @@ def decode_gallery_rows(
     rows = component_latents(skill_model)
     frames: list[np.ndarray] = []
     steps: list[int] = []
-    env = make_skill_env(skill_model, settings, frames, steps, env_kwargs)
+    env = make_skill_env(skill_model, settings, frames, steps, env_kwargs, env_id)
     try:
         for row in rows:
             frames.clear()

@@ -162,6 +162,17 @@ def param_cases(seeds: tuple[int, ...], names: tuple[str, ...] = tuple(SIGNALS))
     return [pytest.param(seed, name, id=f"seed{seed}-{name}") for seed in seeds for name in names]
 
 
+#: More killer seeds, each with every signal for every command: ``HELIOS_FAULT_SEEDS=0,1,2 pytest
+#: tests/test_fault_injection.py`` (the repeated checks of bench/results/checks_*). Unset, the suite runs one
+#: seed per signal for pretrain and train and one Ctrl-C for the bench (~6 min of the suite's time budget).
+WIDE_SEEDS = tuple(int(seed) for seed in os.environ.get("HELIOS_FAULT_SEEDS", "").split(",") if seed.strip())
+
+
+def fault_cases(default: list[Any]) -> list[Any]:
+    """The killer cases of a test: ``default``, or every signal for each of :data:`WIDE_SEEDS` when set."""
+    return param_cases(WIDE_SEEDS) if WIDE_SEEDS else default
+
+
 @pytest.fixture(autouse=True)
 def _needs_proc() -> None:
     if not Path("/proc").is_dir():
@@ -200,7 +211,7 @@ def pretrain_reference(tmp_path_factory: pytest.TempPathFactory, synthetic_datas
     return {"out": out, "config": config, "window": window, "dataset": synthetic_dataset.path}
 
 
-@pytest.mark.parametrize(("seed", "name"), [*param_cases((0,)), pytest.param(1, "SIGKILL", id="seed1-SIGKILL")])
+@pytest.mark.parametrize(("seed", "name"), fault_cases(param_cases((0,))))
 def test_pretrain_killed_at_random_resumes_to_the_uninterrupted_result(pretrain_reference: dict[str, Any], tmp_path: Path,
                                                                      seed: int, name: str) -> None:  # fmt: skip
     from sb3_helios.skills.skill_model import SkillModel
@@ -321,7 +332,7 @@ def train_reference(tmp_path_factory: pytest.TempPathFactory, train_prior: Path)
     return {"run": run, "window": window, "prior": train_prior}
 
 
-@pytest.mark.parametrize(("seed", "name"), param_cases((0, 1)))
+@pytest.mark.parametrize(("seed", "name"), fault_cases(param_cases((0,))))
 def test_train_killed_at_random_resumes_on_its_grid_and_loses_no_snapshot(train_reference: dict[str, Any], tmp_path: Path,
                                                                          seed: int, name: str) -> None:  # fmt: skip
     from sb3_helios.train import zip_data
@@ -408,8 +419,7 @@ def bench_reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"out": out, "window": window}
 
 
-@pytest.mark.parametrize(("seed", "name"), [pytest.param(0, "SIGINT", id="seed0-SIGINT"), pytest.param(1, "SIGTERM", id="seed1-SIGTERM"),
-                                            pytest.param(2, "SIGKILL", id="seed2-SIGKILL")])  # fmt: skip
+@pytest.mark.parametrize(("seed", "name"), fault_cases(param_cases((0,), ("SIGINT",))))
 def test_bench_killed_at_random_resumes_by_itself_and_keeps_its_points(bench_reference: dict[str, Any], tmp_path: Path,
                                                                       seed: int, name: str) -> None:  # fmt: skip
     from sb3_helios.benchmark import read_rows

@@ -88,6 +88,23 @@ def test_kitchen_frames_render_headless(gl_backend: str) -> None:
     assert not np.array_equal(frames[0], frames[-1])  # the arm moved
 
 
+def test_a_pointmaze_priors_gallery_is_decoded_in_the_maze(tmp_path: Path, gl_backend: str) -> None:
+    """A prior's gallery runs in the domain of the data it was trained on (its recorded dataset id), not the kitchen."""
+    from conftest import make_tiny_skill_model
+
+    from sb3_helios.evaluate import record_skill_gallery
+
+    skills = make_tiny_skill_model(obs_dim=4, action_dim=2, latent_dim=3, horizon=3)
+    skills.metadata["dataset_id"] = "helios/pointmaze-large-v0"
+    skills.save(tmp_path / "skill_model.pt")
+    path, rows = record_skill_gallery(
+        tmp_path / "skill_model.pt", tmp_path / "g.png", settings=RenderSettings(size=32, stride=1)
+    )
+    assert path.read_bytes()[:8] == PNG_MAGIC and len(rows) == 1
+    assert rows[0].steps == [0, 1, 2, 3] and rows[0].frames[0].shape == (32, 32, 3)
+    assert not np.array_equal(rows[0].frames[0], rows[0].frames[-1])  # the ball moved
+
+
 def test_shadows_are_off_by_default_and_can_be_kept(gl_backend: str) -> None:
     for settings, cast in ((RenderSettings(size=32), False), (RenderSettings(size=32, shadows=True), True)):
         env = make_kitchen_env(render_mode="rgb_array", width=32, height=32, disable_env_checker=True)

@@ -145,6 +145,34 @@ def test_tasks_completed_accumulate_and_reset(toy_skill_model, make_toy_env):
     assert env.step(ACTION)[-1]["tasks_completed"] == ["kettle"]
 
 
+class _SucceedsAt(gym.Wrapper):
+    """``info['success']`` from env step ``at`` on, as a Gymnasium-Robotics goal env reports it."""
+
+    def __init__(self, env: gym.Env, at: int) -> None:
+        super().__init__(env)
+        self.at, self._t = at, 0
+
+    def reset(self, **kwargs):
+        self._t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._t += 1
+        return obs, reward, terminated, truncated, {**info, "success": self._t >= self.at}
+
+
+def test_the_success_of_a_goal_env_is_its_task_through_the_skill_wrapper(toy_skill_model, make_toy_env):
+    """A domain without a task list (PointMaze, any goal env): SuccessInfo's ``['success']`` survives the wrapper."""
+    from sb3_helios.envs.observation import SuccessInfo
+
+    env = SkillActionWrapper(SuccessInfo(_SucceedsAt(make_toy_env(), at=toy_skill_model.horizon + 1)), toy_skill_model)
+    env.reset(seed=0)
+    assert env.step(ACTION)[-1]["tasks_completed"] == []
+    assert env.step(ACTION)[-1]["tasks_completed"] == ["success"]
+    assert env.reset(seed=0)[1]["tasks_completed"] == []
+
+
 def test_decoded_actions_can_be_left_out(toy_skill_model, make_toy_env):
     env = SkillActionWrapper(make_toy_env(), toy_skill_model, return_actions=False)
     env.reset(seed=0)

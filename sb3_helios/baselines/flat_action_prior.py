@@ -149,6 +149,10 @@ class FlatActionPrior(nn.Module):
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | th.device = "cpu") -> FlatActionPrior:
         """Load and validate an artifact written by :meth:`save`; returns it in eval mode."""
+        from sb3_helios.methods import PRIORS, method_names
+
+        config = next((spec.config for spec in PRIORS.values() if spec.kind == "flat"), "<flat prior config>")
+        skill_methods = "/".join(method_names("skill"))
         payload = load_artifact(
             path,
             ARTIFACT_FORMAT,
@@ -156,8 +160,8 @@ class FlatActionPrior(nn.Module):
             "flat prior",
             f"pass the {PRIOR_NAME} written by pretrain_flat_prior",
             title="flat action prior",
-            foreign_hints={SKILL_MODEL_FORMAT: " (it is a skill model: use it with --algo helios/spirl/ssp)"},
-            damaged_hint=f"re-run `helios-sb3 pretrain --config flat_prior` to write it again (or use a copy of {PRIOR_NAME})",
+            foreign_hints={SKILL_MODEL_FORMAT: f" (it is a skill model: use it with --algo {skill_methods})"},
+            damaged_hint=f"re-run `helios-sb3 pretrain --config {config}` to write it again (or use a copy of {PRIOR_NAME})",
         )
         try:
             prior = cls.from_spec(payload["spec"])

@@ -115,7 +115,7 @@ def check_flat_spaces(obs_space: spaces.Space, act_space: spaces.Space, obs_dim:
     if not isinstance(obs_space, spaces.Box) or obs_space.shape != (obs_dim,):
         raise HeliosError(
             f"the observation space {obs_space} does not match the flat prior's {obs_dim}-D observations; "
-            "use the flat observation vector (KitchenObservation / make_kitchen_env(flat_observation=True))"
+            "use the env's flat observation vector (the one its domain's factory makes, DomainSpec.make_env)"
         )
     if not isinstance(act_space, spaces.Box) or act_space.shape != (action_dim,):
         raise HeliosError(f"the action space {act_space} is not the flat prior's {action_dim}-D action box")
@@ -240,7 +240,7 @@ class FlatPriorSAC(PriorRegularizedSAC):
 def make_flat_prior_model(
     env: GymEnv, prior: FlatActionPrior | str | os.PathLike, policy: str = "MlpPolicy", **hyperparams: Any
 ) -> FlatPriorSAC:
-    """A new :class:`FlatPriorSAC` on ``env`` (raw kitchen env) regularised towards ``prior``.
+    """A new :class:`FlatPriorSAC` on ``env`` (a flat env: raw actions, no skill wrapper) regularised towards ``prior``.
 
     :param hyperparams: FlatPriorSAC / SAC keyword arguments (a ``zoo_configs/flat_prior.yml``
         entry without the zoo keys such as ``n_timesteps``).

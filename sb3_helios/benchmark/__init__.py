@@ -1,13 +1,12 @@
-"""The learning benchmark: methods x seeds x env-step budget on one env (default FrankaKitchen-v1), one protocol for all.
+"""The learning benchmark: methods x seeds x env-step budget on one env (default: the default domain's), one protocol for all.
 
 The env is a domain of :mod:`sb3_helios.domains` (``--env``; its kwargs, tasks, play data and the
 pretraining config of each prior), the methods are the registry's (:mod:`sb3_helios.methods`; their
 priors, whether they read the dataset, the comparison the report draws). Each method is trained by
 :func:`sb3_helios.train.train` (its ``zoo_configs/<method>.yml`` entry for the env) with the priors
 it needs pretrained first, once per benchmark with seed 0 with the domain's config of each prior
-(on the kitchen: ``helios``: config ``kitchen``; ``spirl``: config ``spirl``, also the decoder of
-``ssp``, the skill-space policy without a prior of the SPIRL paper; ``flat_prior``: config
-``flat_prior``), or given. Every run
+(:attr:`~sb3_helios.domains.DomainSpec.prior_configs`; a prior serves every method that names it,
+as ``spirl``'s decoder serves ``ssp``), or given. Every run
 is evaluated by the same callback every ``eval_freq`` env steps (and before training): the
 deterministic AND the stochastic policy, ``eval_episodes`` episodes each, episode i seeded
 ``EVAL_SEED + i`` for every method, seed and evaluation point, with the torch RNG of training

@@ -29,7 +29,6 @@ from sb3_helios.benchmark.final import FINAL_CSV, final_markdown, final_table, r
 from sb3_helios.benchmark.jobs import RunOutcome, env_id_of, final_zip_steps, run_dir_of
 from sb3_helios.benchmark.settings import (
     PAPER_BUDGET,
-    PAPER_EPISODE_STEPS,
     RUN_CSV,
     UNRECORDED_ENV_ID,
     bench_domain,
@@ -281,7 +280,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     paper_tasks = domain.paper and list(eval_tasks) == list(domain.task_names())
     lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks, domain)
     lines += _final_table(rows, methods, paper_tasks, scoring)
-    lines += _table_notes(in_progress, paper_tasks)
+    lines += _table_notes(in_progress, paper_tasks, domain)
     finals = final_table(read_final_rows(out / FINAL_CSV), all_rows)
     lines += final_markdown(finals, len(eval_tasks), success_only=domain.task_key is None)
     lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png", scoring.subtasks, domain.paper)
@@ -329,9 +328,10 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
         text = f"{domain.name[:1].upper()}{domain.name[1:]} settings: " + ", ".join(
             f"`{k}: {v}`" for k, v in sorted(env_kwargs.items()))  # fmt: skip
         if domain.paper:
-            paper_episode = env_kwargs.get("max_episode_steps", PAPER_EPISODE_STEPS) == PAPER_EPISODE_STEPS
+            episode_steps = domain.default_env_kwargs.get("max_episode_steps")
+            paper_episode = env_kwargs.get("max_episode_steps", episode_steps) == episode_steps
             text += (" (the paper's and the env's own episode length)." if paper_episode else
-                     f" (not the paper's: its episodes, like the env's own, are {PAPER_EPISODE_STEPS} steps).")  # fmt: skip
+                     f" (not the paper's: its episodes, like the env's own, are {episode_steps} steps).")  # fmt: skip
         lines.append(text if domain.paper else text + ".")
     lines.append(f"Budget {n_timesteps:,} env steps per run; evaluation every {settings.get('eval_freq', '?')} env steps, "
                  f"{settings.get('eval_episodes', '?')} episodes per mode (episode i seeded {EVAL_SEED} + i for all runs).")  # fmt: skip
@@ -385,21 +385,27 @@ def _final_table(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], pape
     return lines
 
 
-def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool) -> list[str]:
-    """The runs left out (in progress), the paper's figures in words, what the columns mean, the curves figure."""
+def _paper_text(domain: DomainSpec) -> str:
+    """The paper's figures in words: each registered method's :attr:`~sb3_helios.methods.MethodSpec.paper_result`."""
+    tasks = domain.task_names()
+    results = ", ".join(f"{spec.label or name} {spec.paper_result}" for name, spec in METHOD_SPECS.items()
+                        if spec.paper_result != "–")  # fmt: skip
+    return (f"Paper (HELIOS, {domain.label or domain.env_id} {'-'.join(tasks)}, 5 seeds; subtasks of {len(tasks)}): "
+            f"{results}. ")  # fmt: skip
+
+
+def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool,
+                 domain: DomainSpec | None = None) -> list[str]:  # fmt: skip
+    """The runs left out (in progress), the paper's figures in words, what the columns mean, the curves figure.
+
+    :param domain: the paper's domain, whose default task list is the paper's (None: the bench's default domain).
+    """
     lines: list[str] = []
     if in_progress:
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
-    paper_text = (
-        (
-            "Paper (HELIOS, Franka Kitchen microwave-kettle-bottom burner-light, 5 seeds): HELIOS > 3.7 of 4 "
-            "subtasks, SPIRL below it, SAC, BC and SSP < 0.5. "
-        )
-        if paper_tasks
-        else ""
-    )
+    paper_text = _paper_text(bench_domain() if domain is None else domain) if paper_tasks else ""
     lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
               f"{LATE_POINTS} evaluations (deterministic), then mean ± std over seeds; one point of 10 episodes "
@@ -534,7 +540,7 @@ def _paper_zero_shot(paper_tasks: Sequence[str]) -> str:
 
 def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str],
                       settings: Mapping[str, Any], domain: DomainSpec | None = None) -> list[str]:  # fmt: skip
-    """For tasks beyond the paper's four: how many seeds learnt each one, beside the paper's zero-shot claim.
+    """For tasks beyond the paper's: how many seeds learnt each one, beside the paper's zero-shot claim.
 
     :param domain: the paper's domain, whose default task list is the paper's (None: the default domain).
     """
@@ -549,7 +555,7 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
     def percents(values: Sequence[float | None]) -> str:
         return ", ".join("–" if v is None else f"{100 * v:.0f}" for v in values)
 
-    lines = ["## Tasks beyond the paper's four (its zero-shot claim)", "", _paper_zero_shot(paper_tasks) + " "
+    lines = [f"## Tasks beyond the paper's {len(paper_tasks)} (its zero-shot claim)", "", _paper_zero_shot(paper_tasks) + " "
              f"Here the play data is {_dataset_text(settings)}: zero-shot in the paper's sense only if that data "
              "never shows these tasks.", "",
              f"A seed has learnt a task when it completes it in at least {threshold} of the evaluation episodes, "

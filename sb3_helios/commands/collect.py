@@ -15,15 +15,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from sb3_helios.data.collect import DATASET_PROFILES, DEFAULT_EPISODES, PLAY_PROFILES
     from sb3_helios.domains import DOMAINS, default_domain
 
-    with_data = {spec.env_id: spec.dataset_id for spec in DOMAINS.values() if spec.collector is not None}
+    collecting = [spec for spec in DOMAINS.values() if spec.collector is not None]
+    with_data = {spec.env_id: spec.dataset_id for spec in collecting}
     parser = subparsers.add_parser(
         "collect",
-        help="generate scripted play data (Minari format): Franka Kitchen, PointMaze",
+        help="generate scripted play data (Minari format): " + ", ".join(spec.label or spec.env_id for spec in collecting),
         description=(
-            "Generate unstructured play data with scripted skills and write it as a Minari dataset: "
-            "FrankaKitchen-v1's multi-task chains (the spaces of D4RL/kitchen/mixed-v2) or PointMaze_Large-v3's "
-            "goal-reaching (a grid planner and a PD controller, as Minari's pointmaze data). --out is a "
-            "Minari id (namespace/name-vN, stored under MINARI_DATASETS_PATH, loads with "
+            "Generate unstructured play data with a domain's scripted collector and write it as a Minari dataset ("
+            + "; ".join(f"{spec.env_id}: {spec.label or spec.name}" for spec in collecting)
+            + "). --out is a Minari id (namespace/name-vN, stored under MINARI_DATASETS_PATH, loads with "
             "minari.load_dataset(id)) or a directory (loads with minari.MinariDataset(DIR/'data'))."
         ),
     )

@@ -15,11 +15,12 @@ EVAL_SEED = 1_000_000
 #: sb3_helios.rendering's defaults, written out for the same reason (and checked the same way).
 FRAME_SIZE, FRAME_STRIDE, STRIP_FRAMES = 320, 2, 8
 
+#: The help's epilog; :func:`_epilog` fills in the default domain's env id, tasks and episode length.
 EPILOG = """\
 The kind of model (HeliosSAC in skill space, FlatPriorSAC or SAC on raw actions; a BC +
-fine-tune zip is a SAC zip) is read from the zip. Tasks and
-episode length default to those of the training run (<run>/<env>/args.yml), else to the
-default kitchen tasks and 280 steps. Episode i is seeded SEED + i.
+fine-tune zip is a SAC zip) is read from the zip. Tasks and episode length default to those
+of the training run (<run>/<env>/args.yml), else to the default domain's ({default_env}:
+{default_tasks}; {default_steps} steps). Episode i is seeded SEED + i.
 
 Pictures render headless on a CPU: without a display, MUJOCO_GL is set to an installed
 backend (EGL with Mesa's llvmpipe: apt-get install libegl1 libgl1-mesa-dri; or OSMesa:
@@ -35,15 +36,30 @@ examples:
 """
 
 
+def _epilog() -> str:
+    """:data:`EPILOG` with the default domain's env id, tasks and episode length (from the registry)."""
+    from sb3_helios.domains import default_domain
+
+    domain = default_domain()
+    return EPILOG.format(
+        default_env=domain.env_id,
+        default_tasks=", ".join(domain.task_names()),
+        default_steps=domain.default_env_kwargs.get("max_episode_steps", "the env's"),
+    )
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    # Kept light: every helios-sb3 call builds this parser; the library loads in run().
+    # Kept light: every helios-sb3 call builds this parser; the library loads in run() (the registries import no torch).
+    from sb3_helios.domains import default_domain
+    from sb3_helios.methods import method_names
+
     parser = subparsers.add_parser(
         "evaluate",
         help="evaluate a trained agent: subtasks, success rate, skill usage (+ video)",
-        description="Run episodes of a HeliosSAC, FlatPriorSAC or SAC zip on FrankaKitchen-v1 and report the subtasks completed "
-        "(mean / std), the success rate (all tasks done) and, for skill models, how often each DPM component "
-        "was chosen (with a pie chart).",
-        epilog=EPILOG,
+        description="Run episodes of a HeliosSAC, FlatPriorSAC or SAC zip on its env (--env) and report the subtasks "
+        "completed (mean / std), the success rate (all tasks done) and, for skill models, how often each DPM "
+        "component was chosen (with a pie chart).",
+        epilog=_epilog(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
@@ -60,7 +76,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=EVAL_SEED,
         help=f"seed of the first episode (default {EVAL_SEED:,}: the episodes of train's and bench's evaluations)",
     )
-    parser.add_argument("--env", default=None, help="environment id (default: the training run's, else FrankaKitchen-v1)")
+    parser.add_argument(
+        "--env", default=None, help=f"environment id (default: the training run's, else {default_domain().env_id})"
+    )
     parser.add_argument(
         "--tasks",
         nargs="+",
@@ -105,11 +123,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="N",
         help=f"snapshots in the video's strip (default {STRIP_FRAMES}; 0: none)",
     )
-    parser.add_argument("--shadows", action="store_true", help="render the kitchen's shadows (several times slower on a CPU)")
+    parser.add_argument("--shadows", action="store_true", help="render the env's shadows (several times slower on a CPU)")
     parser.add_argument(
         "--algo",
         default="auto",
-        metavar="{auto,helios,spirl,ssp,flat_prior,bc,sac}",
+        metavar="{" + ",".join(("auto", *method_names())) + "}",
         help="model kind (default auto: read from the zip)",
     )
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -231,11 +249,12 @@ def _video(args: argparse.Namespace, backend: str, settings: RenderSettings, com
 
 def _gallery(args: argparse.Namespace, backend: str, settings: RenderSettings, env_kwargs: dict) -> None:
     """Render the skill gallery, saying where it went."""
-    from sb3_helios.evaluate import record_skill_gallery
+    from sb3_helios.evaluate import is_model_zip, record_skill_gallery, run_env
 
     print(f"gallery: decoding each DPM component's mean skill with MUJOCO_GL={backend} ...", flush=True)
+    env_id = args.env or (run_env(args.model)[0] if is_model_zip(args.model) else None)  # a prior: its data's domain
     path, rows = record_skill_gallery(args.model, args.gallery, seed=args.seed, algo=args.algo, device=args.device,
-                                      env_kwargs=env_kwargs, backend=backend, settings=settings)  # fmt: skip
+                                      env_kwargs=env_kwargs, backend=backend, settings=settings, env_id=env_id)  # fmt: skip
     print(f"gallery: {path} ({len(rows)} row(s), one per component)")
 
 

@@ -6,14 +6,17 @@ import argparse
 import sys
 from typing import Any
 
-#: The prior whose packaged config the CLI uses without --config: the domain's HELIOS config
-#: (:attr:`sb3_helios.domains.DomainSpec.prior_configs`; the kitchen's ``kitchen``). Data of no
-#: registered domain gets the library's generic defaults (``pretrain(config=None)``: dims from the data).
-DEFAULT_PRIOR = "helios"
-
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``pretrain`` sub-command."""
+    # Kept light: the registries import no torch; the library loads in run().
+    from sb3_helios.domains import DOMAINS, default_domain
+    from sb3_helios.methods import DEFAULT_PRIOR, PRIORS
+
+    configs = sorted({config for spec in DOMAINS.values() for config in spec.prior_configs.values()})
+    flat_configs = sorted({config for spec in DOMAINS.values() for prior, config in spec.prior_configs.items()
+                           if prior in PRIORS and PRIORS[prior].kind == "flat"})  # fmt: skip
+    default_config = default_domain().prior_configs.get(DEFAULT_PRIOR)
     parser = subparsers.add_parser(
         "pretrain",
         help="Phase I: pretrain the skill encoder/decoder/prior and the DPM on a Minari dataset",
@@ -30,22 +33,23 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         metavar="DATASET",
         help="Minari dataset id (under MINARI_DATASETS_PATH) or dataset directory; several are used as one, their "
-        "episodes concatenated (play data plus demonstrations of new tasks, say) (default: the scripted kitchen "
-        "dataset (of --env), collected if missing; on --resume, the run's own)",
+        "episodes concatenated (play data plus demonstrations of new tasks, say) (default: the play data of "
+        "--env's domain, collected if missing; on --resume, the run's own)",
     )
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument(
         "--env", default=None,
-        help="the domain whose default data and config to use (default: the --dataset's env, else FrankaKitchen-v1)",
+        help="the domain whose default data and config to use (default: the --dataset's env, else "
+        f"{default_domain().env_id})",
     )  # fmt: skip
     parser.add_argument(
         "--config",
         default=None,
-        help="a packaged name: kitchen (HELIOS; the default on kitchen data), spirl, "
-        "flat_prior (the flat action prior, kind: flat_action_prior), pointmaze, pointmaze_spirl, "
-        "pointmaze_flat_prior; or a YAML file merged onto the generic defaults (copy "
-        "zoo_configs/pretrain/kitchen.yml to change the kitchen one). Default: the data's domain's HELIOS "
-        "config, the generic defaults for data of another env. On --resume the default is the run's own config",
+        help=f"a packaged name: {', '.join(configs)} ({', '.join(flat_configs)}: the flat action prior, kind: "
+        f"flat_action_prior); or a YAML file merged onto the generic defaults (copy "
+        f"zoo_configs/pretrain/{default_config}.yml to change that one). Default: the data's domain's "
+        f"{DEFAULT_PRIOR} config ({default_config} on {default_domain().env_id} data), the generic defaults for "
+        "data of another env. On --resume the default is the run's own config",
     )
     parser.add_argument("--epochs", type=int, default=None, help="number of epochs (overrides the config)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0; on --resume, the run's)")
@@ -123,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
 def _default_config(env_id: str | None, dataset: Any) -> str | None:
     """The packaged HELIOS config of ``--env``'s domain, else of the data's domain (None: the generic defaults)."""
     from sb3_helios.domains import dataset_domain, default_domain, get_domain
+    from sb3_helios.methods import DEFAULT_PRIOR
 
     if env_id is not None:
         domain = get_domain(env_id)

@@ -32,16 +32,34 @@ examples:
 """
 
 
+def _prior_artifacts() -> str:
+    """The prior artifact of each method that needs one, from the registry (``skill_model.pt (required for helios/...)``)."""
+    from sb3_helios.methods import METHODS, PRIORS
+
+    users: dict[str, list[str]] = {}
+    for name, spec in METHODS.items():
+        if spec.prior is not None:
+            users.setdefault(PRIORS[spec.prior].artifact, []).append(name)
+    return " or ".join(f"{artifact} (required for {'/'.join(names)})" for artifact, names in users.items())
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    # Kept light: every helios-sb3 call builds this parser, sb3_helios.train (torch, SB3) loads in run().
-    # Defaults of None leave the library's defaults in charge.
+    # Kept light: every helios-sb3 call builds this parser, sb3_helios.train (torch, SB3) loads in run();
+    # the registries it lists import no torch. Defaults of None leave the library's defaults in charge.
+    from sb3_helios.domains import default_domain, registered_env_ids
+    from sb3_helios.methods import method_names
+
+    skill, flat = ", ".join(method_names("skill")), ", ".join(method_names("flat"))
+    domain = default_domain()
+    envs = ", ".join(f"{env_id} (default)" if env_id == domain.env_id else env_id for env_id in registered_env_ids())
+    tasks = " ".join(repr(t) if " " in t else t for t in domain.task_names()) if domain.task_key else "none"
     parser = subparsers.add_parser(
         "train",
-        help="Phase II: RL in skill space with the pretrained prior (or a flat baseline: flat_prior, bc, sac)",
-        description="Train HELIOS / SPIRL / SSP (HeliosSAC in the skill space of a pretrained prior) or a flat "
-        "baseline (flat_prior, bc, sac) on FrankaKitchen-v1, PointMaze_Large-v3 or any Gymnasium env, with "
+        help=f"Phase II: RL in skill space with the pretrained prior (or a flat baseline: {flat})",
+        description=f"Train {skill} (HeliosSAC in the skill space of a pretrained prior) or a flat "
+        f"baseline ({flat}) on {', '.join(registered_env_ids())} or any Gymnasium env, with "
         "hyperparameters from zoo_configs/<algo>.yml (RL Zoo format, keyed by env id; an env without an entry "
-        "starts from the kitchen's).",
+        f"starts from the default domain's, {domain.env_id}).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -49,17 +67,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--algo",
         required=True,
-        metavar="{helios,spirl,ssp,flat_prior,bc,sac}",
-        help="method: helios, spirl, ssp (skill space) or flat_prior, bc, sac (flat)",
+        metavar="{" + ",".join(method_names()) + "}",
+        help=f"method: {skill} (skill space) or {flat} (flat)",
     )
     parser.add_argument(
         "--env", default=None,
-        help="environment id: FrankaKitchen-v1 (default), PointMaze_Large-v3, or any Gymnasium id "
-        "('module:Env-v0' imports the module that registers it)",
+        help=f"environment id: {envs}, or any Gymnasium id ('module:Env-v0' imports the module that registers it)",
     )  # fmt: skip
     parser.add_argument(
         "--prior", default=None,
-        help="from `helios-sb3 pretrain`: skill_model.pt (required for helios/spirl/ssp) or flat_prior.pt (flat_prior)",
+        help=f"from `helios-sb3 pretrain`: {_prior_artifacts()}",
     )  # fmt: skip
     parser.add_argument(
         "--dataset", nargs="+", default=None, metavar="DATASET",
@@ -99,7 +116,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--tasks",
         nargs="+",
         default=None,
-        help="the env's tasks, for an env with a task list (kitchen; default: microwave kettle 'bottom burner' 'light switch')",
+        help=f"the env's tasks, for an env with a task list (default on {domain.env_id}: {tasks})",
     )
     parser.add_argument(
         "--overlap",

@@ -1,1 +1,1 @@
-"""Kitchen play data: the scripted controller and skills, and Minari dataset collection."""
+"""Play data: the domains' scripted collectors, Minari dataset I/O and the dataset card."""

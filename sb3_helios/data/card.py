@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Any
-
-from sb3_helios.data.d4rl_plans import links
 
 
 def dataset_card(summary: dict[str, Any], target: Sequence[str]) -> dict[str, Any]:
@@ -25,8 +24,8 @@ def dataset_card(summary: dict[str, Any], target: Sequence[str]) -> dict[str, An
     records = summary["episodes_index"]
     target = list(target)
     plans = Counter(" > ".join(r.get("plan", r["attempted"])) for r in records)
-    transitions = Counter(f"{a} > {b}" for r in records for a, b in links(r["completed"]))
-    target_links = {f"{a} > {b}": transitions.get(f"{a} > {b}", 0) for a, b in links(target)}
+    transitions = Counter(f"{a} > {b}" for r in records for a, b in pairwise(r["completed"]))
+    target_links = {f"{a} > {b}": transitions.get(f"{a} > {b}", 0) for a, b in pairwise(target)}
     in_order = sum(_contains_in_order(r["completed"], target) for r in records)
     return {
         "dataset_id": summary["dataset_id"],

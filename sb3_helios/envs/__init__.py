@@ -1,1 +1,1 @@
-"""Environments: the kitchen factory and the skill-level wrapper."""
+"""Environments: the domains' factories, the generic observation view and success info, and the skill-level wrapper."""

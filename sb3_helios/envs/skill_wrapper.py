@@ -69,8 +69,9 @@ class SkillActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     ``step`` returns the L-step summed reward and the final observation, and stops early when the
     inner env terminates or truncates. Its info holds the last inner info's keys, plus
-    ``skill_steps`` (the k env steps taken), ``tasks_completed`` (the kitchen tasks completed so
-    far this episode, empty for other envs) and, unless ``return_actions=False``,
+    ``skill_steps`` (the k env steps taken), ``tasks_completed`` (the tasks completed so far this
+    episode: the kitchen's own completion lists, and the list a domain's info wrapper keeps, e.g.
+    ``['success']`` from :class:`~sb3_helios.envs.observation.SuccessInfo`) and, unless ``return_actions=False``,
     ``decoded_actions`` (a (k, action_dim) array).
 
     :param env: any Gymnasium env with a flat Box observation (or a Dict one holding ``obs_key``)
@@ -167,8 +168,9 @@ class SkillActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return np.asarray(obs, dtype=np.float32).reshape(self.observation_space.shape)
 
     def _note_tasks(self, info: dict[str, Any]) -> None:
-        # The kitchen lists this step's and the episode's completions; keep first-seen order.
-        for key in ("episode_task_completions", "step_task_completions"):
+        # The kitchen lists this step's and the episode's completions; a domain's info wrapper (SuccessInfo,
+        # SubtaskInfo) its episode's tasks so far: the union, in first-seen order.
+        for key in ("episode_task_completions", "step_task_completions", "tasks_completed"):
             for task in info.get(key, ()) or ():
                 if task not in self._tasks:
                     self._tasks.append(task)

@@ -18,10 +18,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.domains import DomainSpec, default_domain, get_domain
 from sb3_helios.envs.kitchen import SubtaskInfo  # noqa: F401  (its home before domains; imported from here by users)
+from sb3_helios.methods import PRIORS, get_method, method_names, prior_kind
 
 
 def env_domain(env_id: str | None = None) -> DomainSpec:
-    """The domain of ``env_id`` (:mod:`sb3_helios.domains`; None: the default, the kitchen)."""
+    """The domain of ``env_id`` (:mod:`sb3_helios.domains`; None: the default domain)."""
     return default_domain() if env_id is None else get_domain(env_id)
 
 
@@ -90,14 +91,18 @@ def load_prior(prior: str | os.PathLike | None, algo: str, obs_dim: int, action_
     return model
 
 
-def load_flat_prior(prior: str | os.PathLike | None, obs_dim: int, action_dim: int) -> Any:
-    """Load and check the action prior of ``--algo flat_prior``: it must exist and match the env's dims."""
+def load_flat_prior(prior: str | os.PathLike | None, obs_dim: int, action_dim: int, algo: str | None = None) -> Any:
+    """Load and check the action prior of a flat-prior method (``algo``; None: the first): it must exist and match the env's dims."""
     from sb3_helios.baselines import FlatActionPrior
 
     if prior is None:
+        if algo is None:
+            algo = next(name for name in method_names("flat") if prior_kind(name) == "flat")
+        spec = PRIORS[str(get_method(algo).prior)]
+        artifact = Path(spec.artifact)
         raise HeliosError(
-            "--algo flat_prior needs --prior FLAT_PRIOR.pt (written by `helios-sb3 pretrain --config flat_prior`, "
-            "e.g. runs/flat/flat_prior.pt)"
+            f"--algo {algo} needs --prior {artifact.stem.upper()}{artifact.suffix} (written by `helios-sb3 pretrain "
+            f"--config {spec.config}`, e.g. runs/flat/{artifact})"
         )
     model = FlatActionPrior.load(prior)
     if (model.obs_dim, model.action_dim) != (obs_dim, action_dim):

@@ -264,7 +264,7 @@ def plan_run(config: RunConfig) -> RunPlan:
     elif kind == "skill":
         skill_model = load_prior(prior, algo, obs_dim, action_dim)
     elif kind == "flat":
-        flat_prior = load_flat_prior(prior, obs_dim, action_dim)
+        flat_prior = load_flat_prior(prior, obs_dim, action_dim, algo)
     elif spec.needs_dataset and dataset is None:
         raise HeliosError(
             f"--algo {algo} needs --dataset MINARI_ID_OR_DIR to clone the actor from (e.g. {_dataset_example(env_id)})"

@@ -43,11 +43,29 @@ ENV_STEP_KEYS: tuple[str, ...] = ("n_timesteps", "learning_starts")
 ZOO_KEYS: tuple[str, ...] = ("n_timesteps", "policy", "n_envs")
 #: Keys of the skill wrapper (skill algos only).
 WRAPPER_KEYS: tuple[str, ...] = ("latent_bound", "latent_map")
-#: Constructor arguments the experiment manager sets itself, or that need Python objects.
+#: Constructor arguments the experiment manager sets itself, or that need Python objects (the ones a
+#: method fixes, its :attr:`~sb3_helios.methods.MethodSpec.model_kwargs`, are left out of its keys too).
 _NOT_CONFIG = {
     "self", "policy", "env", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model",
-    "skill_model", "regularization", "action_noise", "replay_buffer_class", "args", "kwargs", "prior",
+    "skill_model", "action_noise", "replay_buffer_class", "args", "kwargs", "prior",
 }  # fmt: skip
+
+
+def fixed_keys() -> set[str]:
+    """The constructor arguments some method fixes (:attr:`MethodSpec.model_kwargs`): not config keys of that method."""
+    return {key for spec in METHODS.values() for key in spec.model_kwargs}
+
+
+def _fixed_hint(keys: Sequence[str]) -> str:
+    """What each method fixes ``keys`` to, e.g. `` (regularization is fixed by --algo: helios/spirl = prior, ssp = entropy)``."""
+    parts = []
+    for key in keys:
+        by_value: dict[str, list[str]] = {}
+        for name, spec in METHODS.items():
+            if key in spec.model_kwargs:
+                by_value.setdefault(str(spec.model_kwargs[key]), []).append(name)
+        parts.append(f"{key} is fixed by --algo: " + ", ".join(f"{'/'.join(n)} = {v}" for v, n in by_value.items()))
+    return f" ({'; '.join(parts)})" if parts else ""
 
 
 def parse_value(text: str) -> Any:
@@ -112,7 +130,7 @@ def valid_hyperparam_keys(algo: str) -> list[str]:
         names.update(params)
         if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
             break
-    names = (names - _NOT_CONFIG) | set(ZOO_KEYS) | set(spec.extra_keys)
+    names = (names - _NOT_CONFIG - set(spec.model_kwargs)) | set(ZOO_KEYS) | set(spec.extra_keys)
     if spec.is_skill:
         names.update(WRAPPER_KEYS)
     return sorted(names)
@@ -122,8 +140,7 @@ def check_hyperparam_keys(algo: str, hyperparams: Mapping[str, Any], source: str
     valid = valid_hyperparam_keys(algo)
     unknown = sorted(set(hyperparams) - set(valid))
     if unknown:
-        fixed = [k for k in unknown if k == "regularization"]
-        hint = " (regularization is fixed by --algo: ssp = entropy, helios/spirl = prior)" if fixed else ""
+        hint = _fixed_hint([k for k in unknown if k in fixed_keys()])
         raise HeliosError(
             f"unknown hyperparameter(s) {unknown} in {source} for --algo {algo}{hint}; valid keys: {', '.join(valid)}"
         )

@@ -17,7 +17,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_path, is_zip_file, zip_crc_problem
 from sb3_helios.helios_sac.buffers import save_replay_buffer_at_fill
-from sb3_helios.methods import METHOD_ATTR, METHODS, get_method, method_of_data
+from sb3_helios.methods import LOAD_FAMILIES, METHOD_ATTR, METHODS, SKILL_LOAD_FAMILY, get_method, method_of_data
 
 
 def zip_data(path: str | os.PathLike) -> dict[str, Any]:
@@ -83,7 +83,7 @@ def check_zip_spaces(path: str | os.PathLike, obs_shape: tuple[int, ...], action
     A HeliosSAC zip acts in its skill model's latent space, not on the env's actions: only its observations are compared.
     """
     zip_obs, zip_act = zip_space_shapes(path)
-    skill = detect_algo_family(path) == "helios"
+    skill = detect_algo_family(path) == SKILL_LOAD_FAMILY
     obs_shape, action_shape = tuple(obs_shape), tuple(action_shape)
     if (zip_obs is None or zip_obs == obs_shape) and (skill or zip_act is None or zip_act == action_shape):
         return
@@ -119,9 +119,6 @@ def load_replay_buffer_checked(model: BaseAlgorithm, path: Path) -> None:
         ) from None
 
 
-_FAMILY_NAMES = {"helios": "a HeliosSAC (skill-space)", "flat_prior": "a FlatPriorSAC (flat-prior)", "sac": "a flat SAC"}
-
-
 def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **kwargs: Any) -> BaseAlgorithm:
     """Load a zip of ``algo``'s class; a zip of another load family is refused with a one-line error.
 
@@ -135,7 +132,7 @@ def load_algorithm(algo: str, path: str | os.PathLike, device: str = "auto", **k
     kind = detect_algo_family(path)
     if kind != spec.load_family:
         choices = "/".join(name for name, other in METHODS.items() if other.load_family == kind)
-        what = _FAMILY_NAMES.get(kind, f"a {kind}")
+        what = LOAD_FAMILIES.get(kind, f"a {kind}")
         raise HeliosError(f"{str(path)!r} is {what} model; it cannot be used as --algo {algo} (use --algo {choices})")
     model = spec.algo_class().load(path, device=device, **kwargs)
     setattr(model, METHOD_ATTR, algo)  # the method it is used as (an older zip had none): saved with it from now on
