@@ -332,6 +332,11 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
             ["bench", "--out", str(work / "b7"), "--methods", "bc", "-n", "100", *with_missing],
         ),  # fmt: skip
         ("collect", "negative seed", ["collect", "--out", str(work / "c1"), "--seed", "-1"]),
+        (
+            "collect",
+            "a kitchen flag for PointMaze",
+            ["collect", "--env", "PointMaze_Large-v3", "--out", str(work / "c2"), "--profile", "v2"],
+        ),  # fmt: skip
     ]
 
 

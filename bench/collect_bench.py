@@ -28,17 +28,16 @@ import numpy as np
 warnings.filterwarnings("ignore")
 
 from sb3_helios.common.io import atomic_write_text  # noqa: E402
-from sb3_helios.data.collect import (  # noqa: E402
+from sb3_helios.data.kitchen_collect import (  # noqa: E402
     DEFAULT_DATASET_ID,
-    SUMMARY_FILENAME,
     PlayConfig,
     check_config,
     collect_dataset,
-    episode_seed,
     make_play_env,
     play_episode,
-    resolve_output,
 )
+from sb3_helios.data.minari_io import SUMMARY_FILENAME, resolve_output  # noqa: E402
+from sb3_helios.data.play_pool import episode_seed  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         "Mean subtasks over seeds at each common budget, and the difference with its 95 % Welch interval over seeds:",
         "",
     ]
-    lines += gap_table([g for mode in reversed(MODES) for g in method_gaps(rows, a, b, mode)], a, b, published=False)
+    lines += gap_table([g for mode in reversed(MODES) for g in method_gaps(rows, a, b, mode)], a, b)
     lines += ["", f"Each seed scored by its mean over its last {args.late} points:", ""]
     for mode in reversed(MODES):
         gap = late_gap(rows, a, b, mode, args.late)

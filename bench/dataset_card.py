@@ -15,7 +15,8 @@ from pathlib import Path
 
 from sb3_helios.common.io import atomic_write_text
 from sb3_helios.data.card import card_markdown, dataset_card
-from sb3_helios.data.collect import SUMMARY_FILENAME, PlayConfig, check_config, episode_draws, resolve_output
+from sb3_helios.data.kitchen_collect import PlayConfig, check_config, episode_draws
+from sb3_helios.data.minari_io import SUMMARY_FILENAME, resolve_output
 from sb3_helios.envs.kitchen import DEFAULT_TASKS
 
 

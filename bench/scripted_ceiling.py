@@ -27,9 +27,10 @@ import numpy as np
 
 warnings.filterwarnings("ignore")
 
-from sb3_helios.data.collect import DEFAULT_PROFILE, PLAY_PROFILES, episode_seed, make_play_env, play_config, play_episode  # noqa: E402
+from sb3_helios.data.kitchen_collect import DEFAULT_PROFILE, PLAY_PROFILES, make_play_env, play_config, play_episode  # noqa: E402
 from sb3_helios.data.kitchen_controller import CartesianController  # noqa: E402
 from sb3_helios.data.kitchen_skills import DEFAULT_PACE, PACES, make_skill  # noqa: E402
+from sb3_helios.data.play_pool import episode_seed  # noqa: E402
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, make_kitchen_env  # noqa: E402
 
 

@@ -24,7 +24,7 @@ import minari
 import numpy as np
 import torch
 
-from sb3_helios.data.collect import DEFAULT_DATASET_ID
+from sb3_helios.data.kitchen_collect import DEFAULT_DATASET_ID
 from sb3_helios.data.minari_data import load_episodes, split_episodes
 from sb3_helios.envs.kitchen import KITCHEN_TASKS, make_kitchen_env
 from sb3_helios.skills.skill_model import SkillModel

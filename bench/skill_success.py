@@ -22,7 +22,7 @@ import numpy as np
 warnings.filterwarnings("ignore")
 
 from sb3_helios.common.io import atomic_write_text  # noqa: E402
-from sb3_helios.data.collect import PlayConfig, check_config, generate_episodes  # noqa: E402
+from sb3_helios.data.kitchen_collect import PlayConfig, check_config, generate_episodes  # noqa: E402
 from sb3_helios.envs.kitchen import DEFAULT_TASKS  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -59,6 +59,8 @@ class DomainSpec:
     :param zoo_env_id: its skill-level env of the rl_zoo3 plugin (None: none).
     :param label: its name in reports.
     :param paper: whether the paper's figures (:attr:`sb3_helios.methods.MethodSpec.paper_result`) are for it.
+    :param zero_shot_tasks: the task list of the paper's zero-shot claim (its default tasks and the new ones), which
+        the report's section on the tasks beyond the default ones cites (on the :attr:`paper` domain; empty: none).
     """
 
     name: str
@@ -74,6 +76,7 @@ class DomainSpec:
     zoo_env_id: str | None = None
     label: str = ""
     paper: bool = False
+    zero_shot_tasks: tuple[str, ...] = ()
 
     # --------------------------------------------------------------- kwargs and tasks
     def check_env_kwargs(self, env_kwargs: Mapping[str, Any] | None, name: str = "--env-kwargs") -> dict[str, Any]:
@@ -256,8 +259,8 @@ def ensure_play_data(dataset: Any = None, env_id: str | None = None, progress: b
 
     Any other dataset is left as it is (a missing one is the caller's check, before any collection).
     """
-    from sb3_helios.data.collect import dataset_exists, resolve_output
     from sb3_helios.data.minari_data import is_several
+    from sb3_helios.data.minari_io import dataset_exists, resolve_output
 
     if dataset is None:
         domain = default_domain() if env_id is None else get_domain(env_id)
@@ -290,9 +293,9 @@ register_domain(DomainSpec(
     default_env_kwargs={"tasks": list(kitchen.DEFAULT_TASKS), "max_episode_steps": kitchen.DEFAULT_MAX_EPISODE_STEPS},
     kwargs_check="sb3_helios.envs.kitchen:check_kitchen_kwargs", task_key="tasks",
     info_wrapper="sb3_helios.envs.kitchen:SubtaskInfo", dataset_id="helios/kitchen-scripted-v2",
-    collector="sb3_helios.data.collect:collect_dataset",
+    collector="sb3_helios.data.kitchen_collect:collect_dataset",
     prior_configs={"helios": "kitchen", "spirl": "spirl", "flat_prior": "flat_prior"},
-    zoo_env_id="HeliosKitchenSkill-v0", label="Franka Kitchen", paper=True,
+    zoo_env_id="HeliosKitchenSkill-v0", label="Franka Kitchen", paper=True, zero_shot_tasks=kitchen.ZERO_SHOT_TASKS,
 ))  # fmt: skip
 register_domain(DomainSpec(
     name="pointmaze", env_id=pointmaze.POINTMAZE_ENV_ID, factory="sb3_helios.envs.pointmaze:make_pointmaze_env",

@@ -73,6 +73,11 @@ class MethodSpec:
     :param paper_result: the paper's Franka Kitchen figure (subtasks of 4 at 1.5 M env steps).
     :param compare_to: the method the benchmark report tests this one against, budget by budget, with Welch
         intervals over seeds (helios against spirl: the paper's claim); None: none.
+    :param zoo: whether the rl_zoo3 plugin (:mod:`sb3_helios.zoo`) adds it to rl_zoo3's ``ALGOS`` (a skill method:
+        a HeliosSAC whose arguments, :attr:`model_kwargs` included, are those of ``zoo_configs/rl_zoo3/<name>.yml``).
+    :param published_curve: its published learning curve on the paper's domain (env steps -> subtasks), which the
+        benchmark report sets beside it there when another method is tested against it; empty: none.
+    :param published_source: what :attr:`published_curve` is and where it comes from, as the report names it.
     """
 
     name: str
@@ -87,6 +92,9 @@ class MethodSpec:
     model_kwargs: Mapping[str, Any] = field(default_factory=dict)
     extra_keys: tuple[str, ...] = ()
     build_model: ModelBuilder | None = None
+    zoo: bool = False
+    published_curve: Mapping[int, float] = field(default_factory=dict)
+    published_source: str = ""
 
     @property
     def is_skill(self) -> bool:
@@ -152,6 +160,8 @@ def register_method(spec: MethodSpec) -> MethodSpec:
         raise HeliosError(f"method {spec.name!r} needs prior {spec.prior!r}, which is not registered")
     if spec.is_skill and (spec.prior is None or PRIORS[spec.prior].kind != "skill"):
         raise HeliosError(f"skill method {spec.name!r} needs a skill prior")
+    if spec.zoo and not spec.is_skill:
+        raise HeliosError(f"method {spec.name!r}: only a skill method can be an rl_zoo3 algorithm (zoo=True)")
     METHODS[spec.name] = spec
     return spec
 
@@ -191,10 +201,14 @@ register_prior(PriorSpec("spirl", config="spirl", artifact="skill_model.pt", kin
 register_prior(PriorSpec("flat_prior", config="flat_prior", artifact="flat_prior.pt", kind="flat", flag="flat"))
 
 _HELIOS = "sb3_helios.helios_sac:HeliosSAC"
+# Published closed-loop SPIRL ("SPiRLv2", clvrai/spirl README, read off docs/resources/kitchen_results_cl.png).
+_SPIRL_CL = {200_000: 2.5, 320_000: 2.6, 1_000_000: 2.9, 1_300_000: 2.95}
+_SPIRL_CL_SOURCE = "closed-loop SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes)"
 register_method(MethodSpec("helios", _HELIOS, "skill", "helios", prior="helios", label="HELIOS", paper_result="> 3.7",
-                           compare_to="spirl", model_kwargs={"regularization": "prior"}))  # fmt: skip
+                           compare_to="spirl", model_kwargs={"regularization": "prior"}, zoo=True))  # fmt: skip
 register_method(MethodSpec("spirl", _HELIOS, "skill", "helios", prior="spirl", label="SPIRL (closed loop)",
-                           paper_result="below HELIOS", model_kwargs={"regularization": "prior"}))  # fmt: skip
+                           paper_result="below HELIOS", model_kwargs={"regularization": "prior"}, zoo=True,
+                           published_curve=_SPIRL_CL, published_source=_SPIRL_CL_SOURCE))  # fmt: skip
 # SSP runs in the skill space of the SPIRL model (no DPM) without using its prior network.
 register_method(MethodSpec("ssp", _HELIOS, "skill", "helios", prior="spirl", label="SSP (skill space, no prior)",
                            paper_result="< 0.5", model_kwargs={"regularization": "entropy"}))  # fmt: skip

@@ -105,6 +105,19 @@ def test_pretrain_writes_a_validated_artifact(synthetic_dataset, tmp_path):
     assert len(FlatActionPrior.load(out).metadata["metrics"]) == 1  # a directory gets flat_prior.pt inside
 
 
+def test_the_default_config_is_the_datas_domains(synthetic_dataset, tmp_path):
+    """The flat prior's packaged config of the data's domain (``DomainSpec.prior_configs``), else the generic defaults."""
+    from sb3_helios.baselines.flat_action_prior import default_flat_config
+
+    assert default_flat_config("helios/kitchen-scripted-v2") == "flat_prior"
+    assert default_flat_config("helios/pointmaze-large-v0") == "pointmaze_flat_prior"
+    assert default_flat_config(synthetic_dataset.path) is None  # data of no registered domain
+    # The generic defaults take the dims from the data (the kitchen's config would refuse these 6-D observations).
+    tiny = {k: TINY_PRETRAIN[k] for k in ("net", "optim")}
+    prior = pretrain_flat_prior(synthetic_dataset.path, tmp_path / "p.pt", overrides=tiny)
+    assert prior.obs_dim == 6 and prior.metadata["config"]["data"]["obs_dim"] is None
+
+
 def test_loader_refuses_foreign_and_damaged_files(tmp_path, tiny_skill_model):
     good = _tiny_prior().save(tmp_path / "good.pt")
     truncated = tmp_path / "truncated.pt"
@@ -127,8 +140,8 @@ def test_loader_refuses_foreign_and_damaged_files(tmp_path, tiny_skill_model):
 
 
 def test_pretrain_refuses_bad_data(synthetic_dataset, make_minari_dataset, tmp_path):
-    with pytest.raises(HeliosError, match="data.obs_dim=59"):  # the packaged config expects kitchen data
-        pretrain_flat_prior(synthetic_dataset.path, tmp_path / "p.pt")
+    with pytest.raises(HeliosError, match="data.obs_dim=59"):  # the kitchen's packaged config expects kitchen data
+        pretrain_flat_prior(synthetic_dataset.path, tmp_path / "p.pt", config="flat_prior")
     rng = np.random.default_rng(0)
     wide = gym.spaces.Box(-3.0, 3.0, (2,), np.float32)  # actions of 2 inside their space: loud, not damaged
     loud = make_minari_dataset("tests/loud-v0", [(rng.normal(size=(11, 3)), 2 * np.ones((10, 2))) for _ in range(2)],
@@ -221,7 +234,8 @@ def test_warmup_actions_come_from_the_prior(make_toy_env):
 def test_kitchen_pretrain_learn_save_load(kitchen_dataset, tmp_path):
     # The packaged config's data section (59-D observations, 9-D actions) on real kitchen episodes.
     prior_path = tmp_path / "flat_prior.pt"
-    pretrain_flat_prior(kitchen_dataset.path, prior_path, overrides={k: TINY_PRETRAIN[k] for k in ("net", "optim")})
+    prior = pretrain_flat_prior(kitchen_dataset.path, prior_path, overrides={k: TINY_PRETRAIN[k] for k in ("net", "optim")})
+    assert prior.metadata["config"]["data"]["obs_dim"] == 59  # the kitchen's config, found from the data's env
     env = make_kitchen_env(tasks=["microwave"], max_episode_steps=20)
     model = make_flat_prior_model(env, prior_path, target_divergence=2.0, **{**SMALL, "learning_starts": 20})
     model.learn(60)

@@ -12,7 +12,6 @@ from scipy import stats
 from sb3_helios.benchmark import read_rows, write_rows
 from sb3_helios.benchmark import stats as bench_stats
 from sb3_helios.benchmark.stats import (
-    PUBLISHED_SPIRL_CL,
     gap_table,
     iqm,
     iqm_intervals,
@@ -20,11 +19,13 @@ from sb3_helios.benchmark.stats import (
     method_gaps,
     performance_profiles,
     profile_thresholds,
-    published_spirl,
+    published_value,
     welch_interval,
 )
 from sb3_helios.cli import main
+from sb3_helios.domains import DomainSpec
 from sb3_helios.envs.kitchen import DEFAULT_TASKS
+from sb3_helios.methods import METHODS
 
 
 def test_welch_interval_matches_scipy() -> None:
@@ -48,9 +49,10 @@ def test_gaps_per_budget_and_verdicts() -> None:
     assert gaps[1].difference == pytest.approx(2.5) and gaps[1].n_first == gaps[1].n_second == 2
     reversed_gaps = method_gaps(rows, "spirl", "helios", "stochastic")
     assert reversed_gaps[1].verdict == "below"
-    table = gap_table(gaps, "helios", "spirl")
+    table = gap_table(gaps, "helios", "spirl", published=METHODS["spirl"].published_curve, published_name="SPIRL")
     assert len(table) == 2 + 2 and "| 2.50 |" in table[-1] and "| – |" in table[-2]  # published SPIRL: from 200 k on
-    plain = gap_table(gaps, "helios", "spirl", published=False)  # an A/B study of one method: no SPIRL column
+    assert " published SPIRL |" in table[0]
+    plain = gap_table(gaps, "helios", "spirl")  # an A/B study of one method: no SPIRL column
     assert "published" not in plain[0] and all(line.count("|") == 7 for line in plain) and "| 2.50 |" not in plain[-1]
 
 
@@ -121,10 +123,30 @@ def test_a_task_reached_and_lost_counts_as_reached_not_learnt() -> None:
 
 
 def test_published_spirl_curve() -> None:
-    assert published_spirl(200_000) == 2.5 and published_spirl(1_000_000) == 2.9
-    assert published_spirl(260_000) == pytest.approx(2.55)
-    assert published_spirl(100_000) is None and published_spirl(2_000_000) is None
-    assert sorted(PUBLISHED_SPIRL_CL) == list(PUBLISHED_SPIRL_CL)
+    curve = METHODS["spirl"].published_curve  # the registry holds the published curves
+    assert published_value(curve, 200_000) == 2.5 and published_value(curve, 1_000_000) == 2.9
+    assert published_value(curve, 260_000) == pytest.approx(2.55)
+    assert published_value(curve, 100_000) is None and published_value(curve, 2_000_000) is None
+    assert sorted(curve) == list(curve) and published_value({}, 200_000) is None
+    assert [n for n, spec in METHODS.items() if spec.published_curve] == ["spirl"]
+
+
+def test_the_zero_shot_claim_is_the_domains() -> None:
+    """The claim's new tasks are those of ``DomainSpec.zero_shot_tasks`` beyond the default list; without: no claim."""
+    from sb3_helios.benchmark.report import _new_task_section
+
+    rows = [{"method": "helios", "seed": 0, "env_steps": 25_000 * i, "mode": "stochastic", "task": "c", "rate": 0.8,
+             "episodes": 10} for i in range(7)]  # fmt: skip
+    toy = DomainSpec("toy", "HeliosToyTasks-v0", factory=dict, default_env_kwargs={"tasks": ["a", "b"]}, task_key="tasks",
+                     paper=True, zero_shot_tasks=("a", "b", "c"))  # fmt: skip
+    lines = _new_task_section(rows, ["helios"], ["a", "b", "c"], {"dataset": "toy/play"}, toy)
+    assert lines[0] == "## Tasks beyond the paper's 2 (its zero-shot claim)"
+    assert "pretrained on the 2-task play data" in lines[2] and "adds c, completes" in lines[2] and "toy/play" in lines[2]
+    assert "| helios | c | stochastic | 1 of 1 |" in "\n".join(lines)
+    quiet = _new_task_section(rows, ["helios"], ["a", "b", "c"], {}, DomainSpec("toy", "HeliosToyTasks-v0", dict,
+                              {"tasks": ["a", "b"]}, task_key="tasks", paper=True))  # fmt: skip
+    assert quiet[0] == "## Tasks beyond the paper's 2" and "zero-shot" not in "\n".join(quiet)
+    assert "| helios | c | stochastic | 1 of 1 |" in "\n".join(quiet)  # the tasks' table all the same
 
 
 # --------------------------------------------------------------------------- rliable
@@ -282,3 +304,24 @@ def test_a_report_off_the_papers_domain_draws_the_registrys_comparison_without_t
     assert main(["bench", "--report-only", "--out", str(other), "--verbose", "0"]) == 0
     md = (other / "results.md").read_text()
     assert "against spirl" not in md and "Welch interval below" not in md
+
+
+def test_the_published_column_is_the_compared_methods_curve(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On the paper's domain, helios against spirl sets spirl's ``MethodSpec.published_curve`` beside; none: no column."""
+    from dataclasses import replace
+
+    out = tmp_path / "kitchen"
+    _published_bench(out, {"helios": [3.0, 3.5], "spirl": [2.0, 2.2]})
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "| env steps | mode | helios | spirl (seeds) | published SPIRL | helios − spirl [95 % CI] |" in md
+    assert "and the published closed-loop SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where" in md
+    assert "| 2.10 (2) | 2.50 |" in md  # spirl's mean at 200 k, then the published 2.5 there
+    monkeypatch.setitem(METHODS, "spirl", replace(METHODS["spirl"], published_curve={100_000: 1.0, 200_000: 1.25}))
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    assert "| 2.10 (2) | 1.25 |" in (out / "results.md").read_text()  # the registry's curve, read when the report is made
+    monkeypatch.setitem(METHODS, "spirl", replace(METHODS["spirl"], published_curve={}))
+    assert main(["bench", "--report-only", "--out", str(out), "--verbose", "0"]) == 0
+    md = (out / "results.md").read_text()
+    assert "## helios against spirl, budget by budget (the paper's claim: helios above)" in md
+    assert "published SPIRL" not in md and "clvrai" not in md and "| helios − spirl [95 % CI] |" in md

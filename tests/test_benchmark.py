@@ -377,7 +377,7 @@ def test_an_overlapped_bench_trains_each_run_with_its_env_in_a_worker(tmp_path: 
 
 def test_bc_clones_from_several_datasets(tmp_path: Path, kitchen_dataset, monkeypatch) -> None:
     """``dataset=[A, B]`` reaches bc's train() (its args.yml) and bench.yml as both records, and the report names both."""
-    from sb3_helios.data.collect import PlayConfig, collect_dataset
+    from sb3_helios.data.kitchen_collect import PlayConfig, collect_dataset
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     other = tmp_path / "light"

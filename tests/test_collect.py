@@ -12,7 +12,8 @@ from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDIC
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.data.card import card_markdown, dataset_card
-from sb3_helios.data.collect import (
+from sb3_helios.data.d4rl_plans import MIXED_PLANS, links
+from sb3_helios.data.kitchen_collect import (
     DATASET_PROFILES,
     DEFAULT_DATASET_ID,
     DEFAULT_EPISODE_STEPS,
@@ -20,19 +21,16 @@ from sb3_helios.data.collect import (
     PlayConfig,
     collect_dataset,
     ensure_default_dataset,
-    episode_seed,
-    is_dataset_id,
-    load_collected,
     make_play_env,
     play_config,
     play_episode,
     played_tasks,
     profile_for,
-    resolve_output,
 )
-from sb3_helios.data.d4rl_plans import MIXED_PLANS, links
 from sb3_helios.data.kitchen_controller import CartesianController
 from sb3_helios.data.kitchen_skills import DEFAULT_PACE, PACES, SKILL_STEP_BUDGET, get_pace, make_skill, task_done
+from sb3_helios.data.minari_io import is_dataset_id, load_collected, resolve_output
+from sb3_helios.data.play_pool import episode_seed
 from sb3_helios.envs.kitchen import DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env
 
 warnings.filterwarnings("ignore", module="gymnasium")
@@ -232,6 +230,39 @@ def test_bad_input(tmp_path, minari_root):
     assert not (tmp_path / "d").exists()
 
 
+def test_collect_passes_a_collector_only_the_flags_it_takes(tmp_path, capsys, monkeypatch):
+    """A flag the domain's collector does not take is refused in one line naming its env; the rest reach it as given."""
+    from sb3_helios import domains
+    from sb3_helios.cli import main
+
+    maze = ["--env", "PointMaze_Large-v3", "--out", str(tmp_path / "m")]
+    assert main(["collect", *maze, "--profile", "v2"]) == 2
+    assert main(["collect", "--out", "helios/pointmaze-large-v0", "--tasks", "kettle", "--episode-steps", "100"]) == 2
+    takes = "PointMaze_Large-v3's takes: --episodes, --seed, --workers, --force, --no-progress"
+    assert capsys.readouterr().err.splitlines() == [
+        f"error: --profile is for FrankaKitchen-v1's collector; {takes}",
+        f"error: --tasks, --episode-steps are for FrankaKitchen-v1's collector; {takes}",
+    ]
+    assert not (tmp_path / "m").exists()
+    calls = []
+    monkeypatch.setattr(domains.DomainSpec, "collect", lambda self, out, **kwargs: calls.append((self.env_id, out, kwargs)))
+    assert main(["collect", *maze, "--episodes", "3", "--no-progress"]) == 0
+    assert main(["collect", "--out", str(tmp_path / "k"), "--tasks", "kettle", "--profile", "v1", "--force"]) == 0
+    assert calls == [
+        ("PointMaze_Large-v3", str(tmp_path / "m"), {"episodes": 3, "progress": False}),
+        ("FrankaKitchen-v1", str(tmp_path / "k"), {"tasks": ["kettle"], "profile": "v1", "force": True}),
+    ]
+
+
+def test_the_collect_parser_imports_no_simulator():
+    """``helios-sb3 --help`` reads the collectors' signatures and options without importing MuJoCo."""
+    import subprocess
+    import sys
+
+    code = "import sys; from sb3_helios.cli import build_parser; build_parser(); print(sorted({'mujoco', 'gymnasium_robotics'} & set(sys.modules)))"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+
+
 # --- the mixed-like profile: D4RL kitchen-mixed's plans, the target chain never played in full
 def test_mixed_plans_never_play_the_target_chain_but_every_link_of_it():
     assert len(MIXED_PLANS) == 25 and len(set(MIXED_PLANS)) == 24  # one plan is held by two folders
@@ -305,7 +336,7 @@ def test_the_committed_mixed_card_never_completes_the_target_and_shows_every_lin
 
 def test_collect_off_a_terminal_prints_progress_lines_and_always_its_summary_line(tmp_path, minari_root, capsys):
     from sb3_helios.cli import main
-    from sb3_helios.data.collect import _PlainProgress
+    from sb3_helios.data.play_pool import PlainProgress
 
     out = tmp_path / "d"
     assert main(["collect", "--out", str(out), "--episodes", "2", "--episode-steps", "220"]) == 0
@@ -318,7 +349,7 @@ def test_collect_off_a_terminal_prints_progress_lines_and_always_its_summary_lin
     assert main(["collect", "--out", str(out), "--episodes", "1", "--episode-steps", "220", "--no-progress", "--force"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 1 and ": 1 episodes, " in lines[0] and lines[0].endswith(str(out)), lines  # only the bar goes
-    with _PlainProgress(25) as bar:  # a line every ~10 % of the episodes, and at the end
+    with PlainProgress(25) as bar:  # a line every ~10 % of the episodes, and at the end
         for _ in range(25):
             bar.update(bar.add_task("collecting", total=25), advance=1, description="collecting")
     done = [line.split(": ")[1].split(" ")[0] for line in capsys.readouterr().out.splitlines()]

@@ -46,7 +46,7 @@ def _one_thread() -> None:
 @pytest.fixture(scope="module")
 def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny dataset written by ``collect_dataset`` (one 60-step episode of the light switch), with its checksums."""
-    from sb3_helios.data.collect import PlayConfig, collect_dataset
+    from sb3_helios.data.kitchen_collect import PlayConfig, collect_dataset
 
     root = tmp_path_factory.mktemp("collected")
     with minari_env(root / "minari"):

@@ -50,6 +50,9 @@ def test_the_registered_domains_and_their_envs() -> None:
         assert domain.dataset_id and domain.collector and domain.zoo_env_id
         assert set(domain.prior_configs) == {"helios", "spirl", "flat_prior"}
     assert dataset_domain("helios/kitchen-scripted-v1") is kitchen and dataset_domain("helios/pointmaze-large-v0") is maze
+    # The paper's zero-shot claim: the kitchen's four tasks and three more; PointMaze has no such claim.
+    assert kitchen.zero_shot_tasks[:4] == kitchen.task_names() and len(kitchen.zero_shot_tasks) == 7
+    assert maze.zero_shot_tasks == ()
 
 
 def test_each_domain_checks_its_own_kwargs() -> None:

@@ -53,6 +53,9 @@ def test_builtin_specs() -> None:
         get_method("ppo")
     with pytest.raises(HeliosError, match="needs a skill prior"):
         register_method(MethodSpec("bad", "stable_baselines3:SAC", "skill", "helios"))
+    assert [n for n in classes if METHODS[n].zoo] == ["helios", "spirl"]  # the rl_zoo3 plugin's algorithms
+    with pytest.raises(HeliosError, match="only a skill method can be an rl_zoo3 algorithm"):
+        register_method(MethodSpec("bad", "stable_baselines3:SAC", "flat", "sac", zoo=True))
     assert "bad" not in METHODS
 
 

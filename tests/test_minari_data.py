@@ -161,7 +161,8 @@ def test_several_datasets_load_as_one(tmp_path, monkeypatch):
     env specs differ), load_episodes concatenates them in order."""
     import minari
 
-    from sb3_helios.data.collect import PlayConfig, collect_dataset, load_collected
+    from sb3_helios.data.kitchen_collect import PlayConfig, collect_dataset
+    from sb3_helios.data.minari_io import load_collected
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     known, new = tmp_path / "known", tmp_path / "new"

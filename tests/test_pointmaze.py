@@ -12,8 +12,8 @@ import pytest
 from stable_baselines3.common.env_checker import check_env
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.data.collect import SUMMARY_FILENAME
 from sb3_helios.data.minari_data import load_episodes
+from sb3_helios.data.minari_io import SUMMARY_FILENAME
 from sb3_helios.data.pointmaze_play import (
     MazePlayConfig,
     collect_pointmaze_dataset,

@@ -74,6 +74,28 @@ def test_registration_and_packaged_configs(prior: Path) -> None:
         assert not extra, extra
 
 
+def test_a_method_the_registry_marks_zoo_is_an_rl_zoo3_algorithm() -> None:
+    """``MethodSpec.zoo``: registering a toy skill method with it, then the plugin, adds it to rl_zoo3."""
+    from rl_zoo3 import hyperparams_opt, utils
+
+    from sb3_helios.methods import MethodSpec, register_method, unregister_method
+    from sb3_helios.zoo.__main__ import _with_defaults
+
+    assert zoo.ZOO_ALGOS == zoo.zoo_algos() == ("helios", "spirl")
+    register_method(MethodSpec("toy_zoo", "sb3_helios.helios_sac:HeliosSAC", "skill", "helios", prior="helios", zoo=True))
+    try:
+        zoo.register()
+        assert zoo.zoo_algos() == ("helios", "spirl", "toy_zoo") and utils.ALGOS["toy_zoo"] is zoo.ZooHeliosSAC
+        assert hyperparams_opt.HYPERPARAMS_SAMPLER["toy_zoo"] is zoo.sample_helios_params
+        argv = _with_defaults(["train", "--algo", "toy_zoo", "--env", ENV])
+        assert argv[-2:] == ["-conf", str(zoo.config_path("toy_zoo"))]  # its own zoo_configs/rl_zoo3/<name>.yml
+    finally:
+        unregister_method("toy_zoo")
+        for table in (utils.ALGOS, hyperparams_opt.HYPERPARAMS_SAMPLER, hyperparams_opt.HYPERPARAMS_CONVERTER):
+            table.pop("toy_zoo", None)
+    assert "-conf" not in _with_defaults(["train", "--algo", "sac", "--env", ENV])  # not one of the plugin's
+
+
 def test_sampler_gives_heliossac_arguments() -> None:
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     params = zoo.sample_helios_params(study.ask(), 4, 1, {})

@@ -295,10 +295,23 @@ def episode_pairs(episodes: Any) -> tuple[np.ndarray, np.ndarray]:
     return obs, act
 
 
+def default_flat_config(dataset: Any) -> str | None:
+    """The packaged flat-prior config of ``dataset``'s domain (:attr:`~sb3_helios.domains.DomainSpec.prior_configs`);
+    None, the generic defaults (dims from the data), for data of no registered domain or one without such a config."""
+    from sb3_helios.domains import dataset_domain
+    from sb3_helios.methods import PRIORS
+
+    domain = dataset_domain(dataset)
+    prior = next((name for name, spec in PRIORS.items() if spec.kind == "flat"), None)
+    if domain is None or prior is None or prior not in domain.prior_configs:
+        return None
+    return domain.prior_config(prior)
+
+
 def pretrain_flat_prior(
     dataset: Any,
     out_path: str | os.PathLike,
-    config: Any = "flat_prior",
+    config: Any = None,
     epochs: int | None = None,
     seed: int = 0,
     device: str | th.device = "cpu",
@@ -309,7 +322,7 @@ def pretrain_flat_prior(
     """Fit the flat action prior to a Minari dataset and write it atomically to ``out_path``.
 
     The config is a Phase I pretraining config (:func:`sb3_helios.skills.pretrain.load_config`;
-    default the packaged ``flat_prior``). Used: ``data`` (obs key, expected sizes, the split by
+    default: :func:`default_flat_config` of the dataset). Used: ``data`` (obs key, expected sizes, the split by
     episode, observation normalisation), ``net.hidden_size``, ``net.prior_layers``,
     ``net.batch_norm``, ``net.log_std_bounds`` and ``optim`` (RAdam lr, batch size, epochs, steps
     per epoch, weight decay, gradient clip); the skill-model keys (encoder, decoder, latent size,
@@ -324,7 +337,7 @@ def pretrain_flat_prior(
     from sb3_helios.data.minari_data import load_episodes, split_episodes
     from sb3_helios.skills.pretrain import load_config
 
-    cfg = load_config(config, overrides)
+    cfg = load_config(default_flat_config(dataset) if config is None else config, overrides)
     out = Path(out_path)
     if out.is_dir():
         out = out / PRIOR_NAME

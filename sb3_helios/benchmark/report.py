@@ -7,9 +7,10 @@ figures are drawn by :mod:`sb3_helios.plots`, the statistics computed by :mod:`s
 
 What the report says depends on the env's domain (:mod:`sb3_helios.domains`): a domain with a task
 list (the kitchen) scores runs in subtasks completed, one without in the success rate (goal
-reached); the paper's figures, the published SPIRL curve, its zero-shot claim and its DPM counts
-appear only for the domain the paper is about (``DomainSpec.paper``). What it says of a method is
-its registry entry (:mod:`sb3_helios.methods`: its prior, the method it is tested against).
+reached); the paper's figures, a compared method's published curve (``MethodSpec.published_curve``),
+its zero-shot claim (``DomainSpec.zero_shot_tasks``) and its DPM counts appear only for the domain the
+paper is about (``DomainSpec.paper``). What it says of a method is its registry entry
+(:mod:`sb3_helios.methods`: its prior, the method it is tested against, its published curve).
 """
 
 from __future__ import annotations
@@ -40,7 +41,6 @@ from sb3_helios.benchmark.stats import LATE_POINTS, late_means, seed_curves
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, atomic_write_text
 from sb3_helios.domains import DomainSpec
-from sb3_helios.envs.kitchen import ZERO_SHOT_TASKS
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
 from sb3_helios.methods import method_names
@@ -464,18 +464,23 @@ def _gap_section(rows: Sequence[Mapping[str, Any]], first: str, second: str, pap
                  scoring: _Scoring | None = None) -> list[str]:  # fmt: skip
     """``first`` against ``second`` at every budget, with Welch intervals (empty without a common budget).
 
-    :param paper: the paper's domain: the comparison is its claim, with the published SPIRL curve beside it.
+    :param paper: the paper's domain: the comparison is its claim, with ``second``'s published curve beside it
+        (:attr:`~sb3_helios.methods.MethodSpec.published_curve`, where it has one).
     """
     noun = "subtasks" if scoring is None else scoring.noun
     gaps = [g for mode in reversed(MODES) for g in stats.method_gaps(rows, first, second, mode)]
-    gap_lines = stats.gap_table(gaps, first, second, published=paper)
+    spec = METHOD_SPECS.get(second) if paper else None  # a published curve is one of the paper's domain
+    curve = spec.published_curve if spec is not None else {}
+    # Its column is headed by the method's label without its parenthesis ("SPIRL (closed loop)": "published SPIRL").
+    name = (spec.label or second).partition(" (")[0] if spec is not None else second
+    gap_lines = stats.gap_table(gaps, first, second, published=curve, published_name=name)
     if not gap_lines:
         return []
     late = [g for mode in reversed(MODES) if (g := stats.late_gap(rows, first, second, mode, LATE_POINTS))]
     late_lines = [g.summary(first, second) for g in late]
     claim = f" (the paper's claim: {first} above)" if paper else ""
-    published = (", and the published closed-loop SPIRL curve (clvrai/spirl, kitchen-mixed, 280-step episodes) where "
-                 "it has points" if paper else "")  # fmt: skip
+    source = spec.published_source if spec is not None and spec.published_source else "curve"
+    published = f", and the published {source} where it has points" if curve else ""
     return [f"## {first} against {second}, budget by budget{claim}", "",
             f"Mean {noun} over seeds at each budget (stochastic first: the reference evaluates by sampling), "
             f"the difference with its 95 % Welch confidence interval over seeds{published}.", "",
@@ -529,22 +534,27 @@ def _dataset_text(settings: Mapping[str, Any]) -> str:
     return " + ".join(f"`{d}`" for d in dataset) if isinstance(dataset, list) else f"`{dataset}`"
 
 
-def _paper_zero_shot(paper_tasks: Sequence[str]) -> str:
-    """The paper's second claim (on the kitchen, ``paper_tasks`` its four), which :func:`_new_task_section` sets the
-    runs beside (it gives no figure for it)."""
-    new_tasks = [t for t in ZERO_SHOT_TASKS if t not in paper_tasks]
+def _paper_zero_shot(domain: DomainSpec) -> str:
+    """The paper's second claim (the tasks :attr:`~sb3_helios.domains.DomainSpec.zero_shot_tasks` adds to ``domain``'s
+    default ones), which :func:`_new_task_section` sets the runs beside (it gives no figure for it); empty: none."""
+    paper_tasks = domain.task_names()
+    new_tasks = [t for t in domain.zero_shot_tasks if t not in paper_tasks]
+    if not new_tasks:
+        return ""
+    added = f"{', '.join(new_tasks[:-1])} and {new_tasks[-1]}" if len(new_tasks) > 1 else new_tasks[0]
     return (f"The paper claims zero-shot adaptation: HELIOS, with its skill prior pretrained on the {len(paper_tasks)}-task "
-            "play data (like D4RL kitchen-mixed) and trained on a task list that adds "
-            f"{', '.join(new_tasks[:-1])} and {new_tasks[-1]}, completes those new subtasks too.")  # fmt: skip
+            f"play data (like D4RL kitchen-mixed) and trained on a task list that adds {added}, completes those new "
+            "subtasks too.")  # fmt: skip
 
 
 def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str],
                       settings: Mapping[str, Any], domain: DomainSpec | None = None) -> list[str]:  # fmt: skip
-    """For tasks beyond the paper's: how many seeds learnt each one, beside the paper's zero-shot claim.
+    """For tasks beyond the paper's: how many seeds learnt each one, beside the paper's zero-shot claim (if any).
 
     :param domain: the paper's domain, whose default task list is the paper's (None: the default domain).
     """
-    paper_tasks = (bench_domain() if domain is None else domain).task_names()
+    domain = bench_domain() if domain is None else domain
+    paper_tasks = domain.task_names()
     new_tasks = [t for t in tasks if t not in paper_tasks]
     learning = [lt for m in methods for t in new_tasks for mode in reversed(MODES)
                 if (lt := stats.task_learning(rows, m, t, mode))]  # fmt: skip
@@ -555,9 +565,10 @@ def _new_task_section(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
     def percents(values: Sequence[float | None]) -> str:
         return ", ".join("–" if v is None else f"{100 * v:.0f}" for v in values)
 
-    lines = [f"## Tasks beyond the paper's {len(paper_tasks)} (its zero-shot claim)", "", _paper_zero_shot(paper_tasks) + " "
-             f"Here the play data is {_dataset_text(settings)}: zero-shot in the paper's sense only if that data "
-             "never shows these tasks.", "",
+    claim = _paper_zero_shot(domain)
+    said = [f"{claim} Here the play data is {_dataset_text(settings)}: zero-shot in the paper's sense only if that "
+            "data never shows these tasks.", ""] if claim else []  # fmt: skip
+    lines = [f"## Tasks beyond the paper's {len(paper_tasks)}" + (" (its zero-shot claim)" if claim else ""), "", *said,
              f"A seed has learnt a task when it completes it in at least {threshold} of the evaluation episodes, "
              f"averaged over its last {LATE_POINTS} points after the one before training (every run on disk with "
              f"per-task arrays, finished or not; a seed with fewer such points is not judged yet: –). The point "

@@ -134,8 +134,8 @@ def run_learning_benchmark(
 
 def ensure_play_data(config: BenchConfig, progress: bool = True) -> None:
     """Collect the domain's default play data once (``DomainSpec.collect``) if the bench reads it and it is missing."""
-    from sb3_helios.data.collect import dataset_exists, resolve_output
     from sb3_helios.data.minari_data import is_several
+    from sb3_helios.data.minari_io import dataset_exists, resolve_output
 
     domain = bench_domain(config.env_id)
     names = [str(d) for d in (config.dataset if is_several(config.dataset) else [config.dataset])]

@@ -1,11 +1,12 @@
-"""Statistics of the benchmark report: one method against another budget by budget, beside published SPIRL.
+"""Statistics of the benchmark report: one method against another budget by budget, beside a published curve.
 
 The paper's claim is that HELIOS is above SPIRL (the pair is the registry's
 :attr:`~sb3_helios.methods.MethodSpec.compare_to`). :func:`method_gaps` states such a claim per
 budget as the difference of the two methods' means over seeds with a 95 % Welch confidence
 interval (seeds are few, 3-5, so a t interval, not a bootstrap, which would be too narrow there).
-:data:`PUBLISHED_SPIRL_CL` holds the published closed-loop SPIRL curve on the kitchen so our
-spirl can be set beside its own paper's level there.
+:func:`gap_table` can set the second method's published curve beside (the registry's
+:attr:`~sb3_helios.methods.MethodSpec.published_curve`: spirl's closed-loop one on the kitchen), so
+our spirl is seen beside its own paper's level there.
 
 The rest follows Agarwal et al. (2021), "Deep RL at the edge of the statistical precipice", with
 their library rliable (the ``report`` extra; imported only when a report asks for it):
@@ -29,17 +30,13 @@ from typing import Any
 
 import numpy as np
 
-#: Published closed-loop SPIRL ("SPiRLv2", clvrai/spirl README, kitchen-mixed, 280-step
-#: episodes, read off ``docs/resources/kitchen_results_cl.png``): env steps -> subtasks of 4.
-PUBLISHED_SPIRL_CL: dict[int, float] = {200_000: 2.5, 320_000: 2.6, 1_000_000: 2.9, 1_300_000: 2.95}
 
-
-def published_spirl(env_steps: int) -> float | None:
-    """The published SPIRL curve at ``env_steps`` (linear between its points; None outside them)."""
-    steps = sorted(PUBLISHED_SPIRL_CL)
-    if not steps[0] <= env_steps <= steps[-1]:
+def published_value(curve: Mapping[int, float], env_steps: int) -> float | None:
+    """A published curve (env steps -> score) at ``env_steps``: linear between its points; None outside them or empty."""
+    steps = sorted(curve)
+    if not steps or not steps[0] <= env_steps <= steps[-1]:
         return None
-    return float(np.interp(env_steps, steps, [PUBLISHED_SPIRL_CL[s] for s in steps]))
+    return float(np.interp(env_steps, steps, [curve[s] for s in steps]))
 
 
 @dataclass(frozen=True)
@@ -233,20 +230,24 @@ def shown_budgets(budgets: Sequence[int], every: int = 100_000, max_points: int 
 
 
 def gap_table(gaps: Sequence[Gap], first: str, second: str, every: int = 100_000, max_points: int = 12,
-              published: bool = True) -> list[str]:  # fmt: skip
+              published: Mapping[int, float] | None = None, published_name: str = "") -> list[str]:  # fmt: skip
     """Markdown rows of :func:`method_gaps`: every budget if there are at most ``max_points``,
-    else multiples of ``every`` and the last budget; with ``published``, the published SPIRL curve beside."""
+    else multiples of ``every`` and the last budget.
+
+    :param published: a published curve of ``second`` (:func:`published_value`), set beside in a column
+        ``published <published_name>`` (None or empty: no such column).
+    """
     if not gaps:
         return []
     budgets = shown_budgets([g.env_steps for g in gaps], every, max_points)
     shown = [g for g in gaps if g.env_steps in set(budgets)]
-    spirl = " published SPIRL |" if published else ""
+    column = f" published {published_name or second} |" if published else ""
     lines = [
-        f"| env steps | mode | {first} | {second} (seeds) |{spirl} {first} − {second} [95 % CI] | {first} is |",
+        f"| env steps | mode | {first} | {second} (seeds) |{column} {first} − {second} [95 % CI] | {first} is |",
         "|---:|---|---:|---:|" + ("---:|" if published else "") + "---|---|",
     ]
     for g in shown:
-        value = published_spirl(g.env_steps)
+        value = published_value(published, g.env_steps) if published else None
         cell = (" – |" if value is None else f" {value:.2f} |") if published else ""
         lines.append(
             f"| {g.env_steps:,} | {g.mode} | {g.first_mean:.2f} ({g.n_first}) | {g.second_mean:.2f} ({g.n_second}) |"

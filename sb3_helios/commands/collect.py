@@ -1,21 +1,70 @@
-"""``helios-sb3 collect``: a domain's scripted play data as a Minari dataset (no download)."""
+"""``helios-sb3 collect``: a domain's scripted play data as a Minari dataset (no download).
+
+Past ``--env`` and ``--out``, the flags are the collectors': those of :data:`COMMON_FLAGS` and those a
+collector's module declares in ``COLLECT_OPTIONS`` (argparse keyword arguments by parameter name, e.g.
+the kitchen's ``--tasks``, ``--profile``, ``--episode-steps``). A flag reaches the chosen domain's
+collector only if its signature takes that parameter; any other given flag is refused in one line.
+A collector's module is imported to build the parser, so it must import its simulator where it plays.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import inspect
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
-from sb3_helios.envs.kitchen import KITCHEN_TASKS
+if TYPE_CHECKING:
+    from sb3_helios.domains import DomainSpec
 
-#: Flags only the kitchen's collector takes (its play profiles and task chains).
-_KITCHEN_FLAGS = ("tasks", "profile", "episode_steps")
+#: The command's flags every collector may take, by the collector parameter each sets (``--no-progress``: ``progress=False``).
+COMMON_FLAGS: Mapping[str, str] = {
+    "episodes": "--episodes",
+    "seed": "--seed",
+    "workers": "--workers",
+    "force": "--force",
+    "progress": "--no-progress",
+}
+
+
+def collector_function(domain: DomainSpec) -> Callable[..., Any]:
+    """The domain's collector (its ``"module:function"`` imported)."""
+    if callable(domain.collector):
+        return domain.collector
+    module, _, name = str(domain.collector).partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def collector_options(collector: Callable[..., Any]) -> dict[str, Mapping[str, Any]]:
+    """The flags of ``collector``'s own parameters: its module's ``COLLECT_OPTIONS`` that its signature takes."""
+    declared = getattr(inspect.getmodule(collector), "COLLECT_OPTIONS", {})
+    return {name: kwargs for name, kwargs in declared.items() if takes(collector, name)}
+
+
+def takes(collector: Callable[..., Any], name: str) -> bool:
+    """Whether ``collector`` accepts the keyword argument ``name`` (a ``**kwargs`` collector accepts any)."""
+    parameters = inspect.signature(collector).parameters
+    return name in parameters or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
+
+
+def default_of(collector: Callable[..., Any], name: str) -> Any:
+    """The default of ``collector``'s parameter ``name`` (None: it has none)."""
+    parameter = inspect.signature(collector).parameters.get(name)
+    return None if parameter is None or parameter.default is inspect.Parameter.empty else parameter.default
+
+
+def flag(name: str) -> str:
+    """The command-line flag that sets the collector parameter ``name``."""
+    return COMMON_FLAGS.get(name, "--" + name.replace("_", "-"))
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``collect`` sub-command."""
-    from sb3_helios.data.collect import DATASET_PROFILES, DEFAULT_EPISODES, PLAY_PROFILES
     from sb3_helios.domains import DOMAINS, default_domain
 
     collecting = [spec for spec in DOMAINS.values() if spec.collector is not None]
+    collectors = {spec.env_id: collector_function(spec) for spec in collecting}
     with_data = {spec.env_id: spec.dataset_id for spec in collecting}
     parser = subparsers.add_parser(
         "collect",
@@ -35,46 +84,62 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--out", default=None,
         help="Minari id or directory (default: the env's play data: " + ", ".join(with_data.values()) + ")",
     )  # fmt: skip
-    parser.add_argument(
-        "--episodes", type=int, default=None,
-        help=f"number of episodes (default: the collector's; the kitchen's {DEFAULT_EPISODES})",
-    )  # fmt: skip
-    parser.add_argument(
-        "--tasks",
-        nargs="+",
-        default=None,
-        metavar="TASK",
-        help=f"kitchen: tasks the play chains use (quote names with spaces); valid: {', '.join(KITCHEN_TASKS)}",
-    )
-    versions = ", ".join(f"{k} -> {v}" for k, v in DATASET_PROFILES.items())
-    parser.add_argument(
-        "--profile",
-        default=None,
-        metavar="{" + ",".join(PLAY_PROFILES) + "}",
-        help=f"kitchen: play profile (script pace, episode length, noise); default: the --out id's version ({versions}), "
-        "else the latest",
+    episodes = ", ".join(
+        f"{env_id} {default_of(fn, 'episodes')}" for env_id, fn in collectors.items() if takes(fn, "episodes")
     )
     parser.add_argument(
-        "--episode-steps",
-        type=int,
-        default=None,
-        help="kitchen: step limit per episode (default: the profile's: "
-        + ", ".join(f"{k} {v.episode_steps}" for k, v in PLAY_PROFILES.items())
-        + ")",
+        "--episodes", type=int, default=None, help=f"number of episodes (default: the collector's: {episodes})"
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed (the data is identical for any --workers)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing dataset at --out")
+    added: list[str] = []
+    for collector in collectors.values():  # a parameter two collectors share gets one flag, the first one's
+        for name, kwargs in collector_options(collector).items():
+            if name not in COMMON_FLAGS and name not in added:
+                parser.add_argument(flag(name), dest=name, **{**kwargs, "default": None})
+                added.append(name)
+    parser.add_argument("--seed", type=int, default=None, help="seed (the data is identical for any --workers)")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes")
+    parser.add_argument("--force", action="store_true", default=None, help="overwrite an existing dataset at --out")
     parser.add_argument(
-        "--no-progress", action="store_true",
+        "--no-progress", action="store_false", dest="progress", default=None,
         help="no progress bar (off a terminal: progress lines) or summary table; the one-line summary is still printed",
     )  # fmt: skip
+    parser.set_defaults(_collector_flags=(*COMMON_FLAGS, *added))
     return parser
+
+
+def collector_kwargs(domain: DomainSpec, args: argparse.Namespace) -> dict[str, Any]:
+    """The given flags as the collector's kwargs; one-line HeliosError naming any flag it does not take."""
+    from sb3_helios.common.errors import HeliosError
+
+    collector = collector_function(domain)
+    given = {name: getattr(args, name) for name in args._collector_flags if getattr(args, name) is not None}
+    refused = [name for name in given if not takes(collector, name)]
+    if refused:
+        accepted = [name for name in args._collector_flags if takes(collector, name)]
+        raise HeliosError(_refusal(domain, refused, accepted))
+    return given
+
+
+def _refusal(domain: DomainSpec, refused: list[str], accepted: list[str]) -> str:
+    """Which collectors the ``refused`` flags are for, and what ``domain``'s collector takes instead."""
+    from sb3_helios.domains import DOMAINS
+
+    owners = [
+        spec.env_id
+        for spec in DOMAINS.values()
+        if spec.collector is not None and all(takes(collector_function(spec), name) for name in refused)
+    ]
+    names = ", ".join(flag(name) for name in refused)
+    if owners:
+        whose = " and ".join(f"{env_id}'s" for env_id in owners)
+        subject = f"{names} {'is' if len(refused) == 1 else 'are'} for {whose} collector{'s' if len(owners) > 1 else ''}"
+    else:
+        subject = f"{names}: {domain.env_id}'s collector does not take {'it' if len(refused) == 1 else 'them'}"
+    return f"{subject}; {domain.env_id}'s takes: {', '.join(flag(name) for name in accepted) or 'no flag but --out'}"
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the domain's collector."""
-    from sb3_helios.common.errors import HeliosError
     from sb3_helios.common.validate import check_seed
     from sb3_helios.domains import default_domain, domain_of_dataset, get_domain
 
@@ -83,14 +148,6 @@ def run(args: argparse.Namespace) -> int:
         domain = get_domain(args.env)
     else:
         domain = (domain_of_dataset(str(args.out)) if args.out is not None else None) or default_domain()
-    kwargs = {"seed": args.seed, "workers": args.workers, "force": args.force, "progress": not args.no_progress}
-    if args.episodes is not None:
-        kwargs["episodes"] = args.episodes
-    given = [flag for flag in _KITCHEN_FLAGS if getattr(args, flag) is not None]
-    if domain.name == "kitchen":
-        kwargs.update({flag: getattr(args, flag) for flag in given})
-    elif given:
-        names = ", ".join("--" + flag.replace("_", "-") for flag in given)
-        raise HeliosError(f"{names}: kitchen collector flag(s); {domain.env_id}'s collector does not take them (drop them)")
-    domain.collect(args.out, **kwargs)
+    kwargs = collector_kwargs(domain, args) if domain.collector is not None else {}
+    domain.collect(args.out, **kwargs)  # no collector: the domain's own one-line error
     return 0

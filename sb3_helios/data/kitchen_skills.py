@@ -702,7 +702,7 @@ PACE_V2 = replace(
     kettle_clear_max=4,
 )
 
-#: Every named pace; the dataset versions map onto these in ``sb3_helios.data.collect``.
+#: Every named pace; the dataset versions map onto these in ``sb3_helios.data.kitchen_collect``.
 PACES: dict[str, SkillPace] = {"v1": PACE_V1, "v2": PACE_V2}
 DEFAULT_PACE = "v2"
 #: Time-outs and typical lengths of the default pace (the chain planner uses the pace's own).

@@ -1,14 +1,20 @@
 """The episode pool every scripted collector shares: episode i played from ``episode_seed(seed, i)``, in index order.
 
 The result does not depend on the number of worker processes: each episode is played from its own
-seed in a fresh draw, and the episodes come back in index order (``Pool.imap``).
+seed in a fresh draw, and the episodes come back in index order (``Pool.imap``). The pool's progress
+shows as a rich bar on a terminal and as plain lines elsewhere (:func:`progress_bar`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import sys
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
+
+import numpy as np
 
 from sb3_helios.common.io import die_with_parent
 
@@ -44,3 +50,50 @@ def generate_in_order(make_env: EnvMaker, play: EpisodePlayer, jobs: list[tuple[
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_worker_init, initargs=(make_env, play, config)) as pool:
         yield from pool.imap(_worker_run, jobs, chunksize=1)
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """Reset seed of episode ``index`` of a collection with ``seed`` (independent of workers)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def progress_bar(enabled: bool, total: int) -> Any:
+    """A rich progress bar on a terminal, plain progress lines elsewhere (a log file, a pipe), or a null context."""
+    if not enabled:
+        return contextlib.nullcontext(None)
+    if not sys.stdout.isatty():
+        return PlainProgress(total)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+
+
+class PlainProgress:
+    """The progress bar's calls as a flushed line every ~10 % of the episodes: rich draws a bar off a terminal only at its end."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.every = int(total), 0, max(1, -(-int(total) // 10))
+        self.start = time.perf_counter()
+
+    def __enter__(self) -> PlainProgress:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+    def add_task(self, description: str, total: int) -> int:
+        """The one task's id (the bar's interface; the total is the one given at construction)."""
+        return 0
+
+    def update(self, task_id: int, advance: int = 1, description: str = "collecting") -> None:
+        """Count ``advance`` more episodes; print a line at each tenth of the total and at the end."""
+        self.done += advance
+        if self.done % self.every == 0 or self.done == self.total:
+            elapsed = time.perf_counter() - self.start
+            print(f"{description}: {self.done}/{self.total} episodes, {elapsed:.0f} s", flush=True)

@@ -12,10 +12,11 @@ with no task in it. The dataset keeps the env's own Dict observation space (``ob
 models read its ``observation`` entry. Its eval env is the target task of
 :func:`sb3_helios.envs.pointmaze.make_pointmaze_env` (the fixed far start/goal pair).
 
-Output layout, seeds and checksums are those of :func:`sb3_helios.data.collect.collect_dataset`:
-``out`` is a Minari id or a directory, ``collect_summary.json`` and ``checksums.sha256`` lie
-beside ``data/``, and episode ``i`` is reset with ``episode_seed(seed, i)``, which also seeds its
-noise and goal draws, so a dataset regenerates exactly from its seed with any worker count.
+Output layout, seeds and checksums are those of every collector (:mod:`sb3_helios.data.minari_io`,
+:mod:`sb3_helios.data.play_pool`): ``out`` is a Minari id or a directory, ``collect_summary.json``
+and ``checksums.sha256`` lie beside ``data/``, and episode ``i`` is reset with
+``episode_seed(seed, i)``, which also seeds its noise and goal draws, so a dataset regenerates
+exactly from its seed with any worker count.
 Episode metadata (``goals_reached``, an int, and ``goal_cells``, a JSON list of the (row, col)
 goals in the order drawn) is in the episode attributes; per-step infos hold the env's
 ``success`` (the ball within 0.45 of the goal it was aiming at).
@@ -27,7 +28,6 @@ import json
 import os
 import shutil
 import time
-import uuid
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -38,20 +38,16 @@ import numpy as np
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import temporary_env
-from sb3_helios.common.validate import check_output_dir
-from sb3_helios.data.collect import (
-    SUMMARY_FILENAME,
-    _buffer,
-    _ensure_namespace,
-    _install,
-    _progress,
-    dataset_exists,
-    episode_seed,
-    remove_stale_tmp,
-    resolve_output,
-)
 from sb3_helios.data.minari_data import write_checksums
-from sb3_helios.data.play_pool import generate_in_order
+from sb3_helios.data.minari_io import (
+    SUMMARY_FILENAME,
+    ensure_namespace,
+    episode_buffer,
+    install_dataset,
+    prepare_output,
+    staging_dir,
+)
+from sb3_helios.data.play_pool import episode_seed, generate_in_order, progress_bar
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.pointmaze import POINTMAZE_ENV_ID, make_pointmaze_env
 
@@ -431,23 +427,13 @@ def collect_pointmaze_dataset(
     if int(workers) <= 0:
         raise HeliosError(f"--workers must be > 0, got {workers}")
     config = check_maze_config(MazePlayConfig() if config is None else config)
-    dataset_id, final, is_id = resolve_output(out)
-    check_output_dir(final, "--out")  # a file in the way or an unwritable place: one line, before any work
-    if final.exists():
-        if dataset_exists(final):
-            if not force:
-                raise HeliosError(f"{out} already holds a dataset ({final}); pass --force to overwrite it")
-        elif final.is_file() or any(final.iterdir()):
-            raise HeliosError(f"{final} exists and is not a dataset directory; choose a new or empty directory")
+    dataset_id, final, is_id = prepare_output(out, force)
 
     import minari
 
     env = make_maze_play_env(config.episode_steps)
     eval_env = make_pointmaze_env(target=True, flat_observation=False)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_tmp(final)
-    # The owner's pid in the name: a later collection to the same place removes it once that process is gone.
-    tmp_root = final.parent / f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp_root = staging_dir(final)
     stats = _MazeStats()
     start = time.perf_counter()
     try:
@@ -466,10 +452,10 @@ def collect_pointmaze_dataset(
             )
             storage = dataset.storage
             tmp_dataset = tmp_root / dataset_id
-        with _progress(progress, episodes) as prog:
+        with progress_bar(progress, episodes) as prog:
             task_id = prog.add_task("collecting maze play episodes", total=episodes) if prog else None
             for ep in generate_maze_episodes(int(episodes), int(seed), config, int(workers)):
-                storage.update_episodes([_buffer(ep)])
+                storage.update_episodes([episode_buffer(ep)])
                 storage.update_episode_metadata(
                     [{"goals_reached": ep.goals_reached, "goal_cells": json.dumps([list(c) for c in ep.goal_cells])}],
                     [ep.index],
@@ -492,13 +478,13 @@ def collect_pointmaze_dataset(
         )
         (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
         write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
-        _install(tmp_dataset, final)
+        install_dataset(tmp_dataset, final)
     finally:
         env.close()
         eval_env.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     if is_id:
-        _ensure_namespace(dataset_id)
+        ensure_namespace(dataset_id)
     print(maze_summary_line(summary), flush=True)
     return summary
 

@@ -1,4 +1,4 @@
-"""rl_zoo3 plugin: a skill-level env per domain, ``ALGOS["helios"]`` / ``["spirl"]`` and their Optuna samplers.
+"""rl_zoo3 plugin: a skill-level env per domain, the registry's zoo methods in ``ALGOS`` and their Optuna samplers.
 
 Importing this module (``--gym-packages sb3_helios.zoo``, or ``python -m sb3_helios.zoo``)
 registers:
@@ -7,9 +7,11 @@ registers:
   :data:`SKILL_ENV_ID` ``HeliosKitchenSkill-v0``, ``HeliosPointMazeSkill-v0``): the domain's env
   (flat observations) in a :class:`~sb3_helios.envs.skill_wrapper.SkillActionWrapper` around the
   skill model given by ``env_kwargs["prior"]`` or the ``HELIOS_PRIOR`` environment variable;
-- ``rl_zoo3.utils.ALGOS["helios"]`` and ``["spirl"]``: :class:`~sb3_helios.helios_sac.HeliosSAC`
-  taking its skill model from the env's wrapper (spirl differs by its prior only);
-- ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER`` entries for both.
+- ``rl_zoo3.utils.ALGOS[name]`` for each method the registry marks
+  :attr:`~sb3_helios.methods.MethodSpec.zoo` (:func:`zoo_algos`: helios and spirl):
+  :class:`~sb3_helios.helios_sac.HeliosSAC` taking its skill model from the env's wrapper (spirl
+  differs by its prior only);
+- ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER`` entries for each.
 
 rl_zoo3 counts agent steps: ``n_timesteps`` and ``learning_starts`` of
 ``zoo_configs/rl_zoo3/<algo>.yml`` are skills (L env steps each), unlike ``helios-sb3 train``'s
@@ -30,14 +32,22 @@ import gymnasium as gym
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.domains import DOMAINS, default_domain, get_domain
 from sb3_helios.helios_sac import HeliosSAC
+from sb3_helios.methods import METHODS
 from sb3_helios.priors import shipped_names
 
 #: The gymnasium id of the default domain's skill-level env (the kitchen's).
 SKILL_ENV_ID = str(default_domain().zoo_env_id)
 #: Environment variable naming the skill model (``skill_model.pt``) when ``env_kwargs`` has no ``prior``.
 PRIOR_ENV_VAR = "HELIOS_PRIOR"
-#: The methods this plugin adds to rl_zoo3.
-ZOO_ALGOS: tuple[str, ...] = ("helios", "spirl")
+
+
+def zoo_algos() -> tuple[str, ...]:
+    """The methods this plugin adds to rl_zoo3: those the registry marks :attr:`~sb3_helios.methods.MethodSpec.zoo`."""
+    return tuple(name for name, spec in METHODS.items() if spec.zoo)
+
+
+#: The methods this plugin added to rl_zoo3 when imported (:func:`zoo_algos` reads the registry now).
+ZOO_ALGOS: tuple[str, ...] = zoo_algos()
 
 
 def config_path(algo: str) -> Path:
@@ -122,7 +132,7 @@ def register() -> None:
         from rl_zoo3 import hyperparams_opt, utils
     except ImportError:  # the env id alone is useful without rl_zoo3 (gym.make)
         return
-    for algo in ZOO_ALGOS:
+    for algo in zoo_algos():
         utils.ALGOS[algo] = ZooHeliosSAC
         hyperparams_opt.HYPERPARAMS_SAMPLER[algo] = sample_helios_params
         hyperparams_opt.HYPERPARAMS_CONVERTER[algo] = convert_helios_params

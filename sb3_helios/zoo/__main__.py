@@ -18,7 +18,7 @@ def _with_defaults(argv: list[str]) -> list[str]:
         argv += ["--gym-packages", "sb3_helios.zoo"]
     if argv and argv[0] == "train" and "-conf" not in argv and "--conf-file" not in argv and "--algo" in argv:
         algo = argv[argv.index("--algo") + 1]
-        if algo in plugin.ZOO_ALGOS:
+        if algo in plugin.zoo_algos():
             argv += ["-conf", str(plugin.config_path(algo))]
     return argv
 

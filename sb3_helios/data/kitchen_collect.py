@@ -5,18 +5,12 @@ with randomised offsets, speeds, action noise and free "explore" motion in betwe
 data is unstructured play like ``D4RL/kitchen/mixed-v2`` and has the same spaces: dict
 observations (``observation``, ``achieved_goal``, ``desired_goal``), actions Box(-1, 1, (9,)).
 
-Output layout. ``out`` is either
-
-* a Minari id (``namespace/name-vN``, e.g. ``helios/kitchen-scripted-v2``): the dataset goes
-  to ``$MINARI_DATASETS_PATH/<id>/data`` and loads with ``minari.load_dataset(id)``; or
-* a filesystem path (anything that is not such an id: absolute, ``./x``, or without the
-  ``-vN`` suffix): a directory holding ``data/`` that loads with
-  ``minari.MinariDataset(Path(out) / "data")`` (or :func:`load_collected`).
-
-Either way ``collect_summary.json`` and ``checksums.sha256`` (the sha256 of the files in
-``data/``, verified by every load) lie beside ``data/``. Each episode stores its reset seed
-(Minari's episode ``seed``) so that ``env.reset(seed=seed)`` and the stored actions replay it
-exactly; per-episode metadata (``tasks_attempted``, ``tasks_completed``, JSON lists) is in the
+Output layout (:mod:`sb3_helios.data.minari_io`). ``out`` is a Minari id (``namespace/name-vN``,
+e.g. ``helios/kitchen-scripted-v2``, under ``$MINARI_DATASETS_PATH``) or a directory holding
+``data/`` (:func:`~sb3_helios.data.minari_io.load_collected` loads either). ``collect_summary.json``
+and ``checksums.sha256`` (the sha256 of the files in ``data/``, verified by every load) lie beside
+``data/``. Each episode stores its reset seed (Minari's episode ``seed``) so that
+``env.reset(seed=seed)`` and the stored actions replay it exactly; per-episode metadata (``tasks_attempted``, ``tasks_completed``, JSON lists) is in the
 episode attributes (``dataset.storage.get_episode_metadata``), and per-step infos hold the
 running skill (``skill``: index into ``KITCHEN_TASKS``, -1 = explore) and the cumulative
 completion mask over the env's tasks (``tasks_completed``).
@@ -26,43 +20,48 @@ profile in :data:`PLAY_PROFILES` (script pace, episode length, noise, exploratio
 id always regenerates the same data: ``helios/kitchen-scripted-v1`` is the original pace
 (~85 steps a task, 450-step episodes), ``helios/kitchen-scripted-v2`` (the default) is paced to
 the env's own 280-step episodes. Any other id or path gets :data:`DEFAULT_PROFILE` unless a
-profile is named (``--profile``).
+profile is named (``--profile``); ``helios-sb3 collect`` offers this collector's own parameters as
+the flags of :data:`COLLECT_OPTIONS`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import re
 import shutil
-import sys
 import time
-import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import _pid_alive, temporary_env
-from sb3_helios.common.validate import check_output_dir
+from sb3_helios.common.io import temporary_env
 from sb3_helios.data.d4rl_plans import MIXED_PLANS
-from sb3_helios.data.kitchen_controller import HAND_FORWARD, CartesianController, rot_axis
-from sb3_helios.data.kitchen_skills import PACES, get_pace, make_skill, task_done
-from sb3_helios.data.minari_data import is_several, write_checksums
-from sb3_helios.data.play_pool import generate_in_order
+from sb3_helios.data.minari_data import write_checksums
+from sb3_helios.data.minari_io import (
+    SUMMARY_FILENAME,
+    dataset_exists,
+    ensure_namespace,
+    episode_buffer,
+    install_dataset,
+    prepare_output,
+    resolve_output,
+    staging_dir,
+)
+from sb3_helios.data.play_pool import episode_seed, generate_in_order, progress_bar
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
+# The controller and the skills (MuJoCo) are imported where episodes are played: `helios-sb3 collect`
+# reads this module's COLLECT_OPTIONS and collect_dataset's signature while it builds its parser.
+if TYPE_CHECKING:
+    from sb3_helios.data.kitchen_controller import CartesianController
+
 DEFAULT_DATASET_ID = domain_by_name("kitchen").dataset_id
 DEFAULT_EPISODES = 600
-SUMMARY_FILENAME = "collect_summary.json"
-#: ``namespace/name-vN``; relative paths that look like this need a ``./`` prefix.
-_ID_RE = re.compile(r"^[A-Za-z0-9_][-_\w]*(/[-_\w]+)*-v\d+$")
 
 
 @dataclass(frozen=True)
@@ -118,6 +117,28 @@ DEFAULT_PROFILE = DATASET_PROFILES[DEFAULT_DATASET_ID]
 DEFAULT_EPISODE_STEPS = PLAY_PROFILES[DEFAULT_PROFILE].episode_steps
 
 
+#: ``helios-sb3 collect``'s flags for this collector's own parameters (argparse keyword arguments by parameter name).
+COLLECT_OPTIONS: Mapping[str, Mapping[str, Any]] = {
+    "tasks": {
+        "nargs": "+",
+        "metavar": "TASK",
+        "help": f"kitchen: tasks the play chains use (quote names with spaces); valid: {', '.join(KITCHEN_TASKS)}",
+    },
+    "profile": {
+        "metavar": "{" + ",".join(PLAY_PROFILES) + "}",
+        "help": "kitchen: play profile (script pace, episode length, noise); default: the --out id's version ("
+        + ", ".join(f"{k} -> {v}" for k, v in DATASET_PROFILES.items())
+        + "), else the latest",
+    },
+    "episode_steps": {
+        "type": int,
+        "help": "kitchen: step limit per episode (default: the profile's: "
+        + ", ".join(f"{k} {v.episode_steps}" for k, v in PLAY_PROFILES.items())
+        + ")",
+    },
+}
+
+
 def profile_for(out: str | os.PathLike) -> str:
     """The play profile of the dataset ``out``: its version's for a published id, else the default."""
     return DATASET_PROFILES.get(str(out), DEFAULT_PROFILE)
@@ -162,11 +183,6 @@ class EpisodeResult:
         return int(len(self.actions))
 
 
-def episode_seed(seed: int, index: int) -> int:
-    """Reset seed of episode ``index`` of a collection with ``seed`` (independent of workers)."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0] & 0x7FFFFFFF)
-
-
 def make_play_env(tasks: Sequence[str] = DEFAULT_TASKS, episode_steps: int = DEFAULT_EPISODE_STEPS) -> gym.Env:
     """FrankaKitchen-v1 configured like the official mixed data (dict observations)."""
     return make_kitchen_env(
@@ -180,6 +196,8 @@ def make_play_env(tasks: Sequence[str] = DEFAULT_TASKS, episode_steps: int = DEF
 
 def check_config(config: PlayConfig) -> PlayConfig:
     """Validate ``config``: known tasks and pace, and every task fits an episode on its own."""
+    from sb3_helios.data.kitchen_skills import PACES
+
     tasks = tuple(validate_tasks(config.tasks))
     if config.pace not in PACES:
         raise HeliosError(f"unknown script pace {config.pace!r}; valid paces are: {', '.join(PACES)}")
@@ -219,6 +237,8 @@ def _explore(
     controller: CartesianController, rng: np.random.Generator, max_steps: int, steps: tuple[int, int] = (6, 20)
 ) -> Iterator[np.ndarray]:
     """Free motion to a random pose in open space in front of the kitchen (``steps``: length range)."""
+    from sb3_helios.data.kitchen_controller import HAND_FORWARD, rot_axis
+
     target = np.array([rng.uniform(-0.55, -0.05), rng.uniform(0.22, 0.42), rng.uniform(2.0, 2.4)])
     axis = rng.normal(size=3)
     rot = rot_axis(axis, rng.uniform(0.0, 0.35)) @ HAND_FORWARD
@@ -265,6 +285,9 @@ def play_episode(env: gym.Env, index: int, seed: int, config: PlayConfig, chain:
     Completion is tracked for the env's tasks (from its infos) and for every task of the chain
     (by the env's own threshold on the true state), so plans beyond the goals are scored too.
     """
+    from sb3_helios.data.kitchen_controller import CartesianController
+    from sb3_helios.data.kitchen_skills import get_pace, make_skill, task_done
+
     rng, noise, chain = episode_draws(seed, config, chain)
     env_tasks = list(env.unwrapped.goal.keys())
     obs, _ = env.reset(seed=int(seed))
@@ -379,57 +402,6 @@ def generate_episodes(episodes: int, seed: int, config: PlayConfig, workers: int
     return generate_in_order(_play_env, play_episode, jobs, config, workers)
 
 
-# --- output ----------------------------------------------------------------------------
-def is_dataset_id(out: str) -> bool:
-    """Whether ``out`` names a Minari id (``namespace/name-vN``) rather than a path."""
-    out = str(out)
-    return bool(_ID_RE.fullmatch(out)) and not out.startswith((".", "/", "~"))
-
-
-def resolve_output(out: str | os.PathLike) -> tuple[str, Path, bool]:
-    """(dataset id stored in the metadata, dataset directory holding ``data/``, is a Minari id)."""
-    from minari.storage.datasets_root_dir import get_dataset_path
-
-    out = str(out)
-    if is_dataset_id(out):
-        return out, Path(get_dataset_path(out)), True
-    path = Path(out).expanduser().resolve()
-    name = re.sub(r"[^-_\w]", "-", path.name) or "kitchen-scripted"
-    if not re.search(r"-v\d+$", name):
-        name += "-v0"
-    return f"helios/{name}", path, False
-
-
-def dataset_exists(path: Path) -> bool:
-    """Whether ``path`` holds a Minari dataset (``data/metadata.json``)."""
-    return (path / "data" / "metadata.json").is_file()
-
-
-def load_collected(out: str | os.PathLike):
-    """Load a dataset written by :func:`collect_dataset` from its id or directory."""
-    import minari
-
-    _, path, is_id = resolve_output(out)
-    if not dataset_exists(path):
-        raise HeliosError(f"no dataset at {path}; run `helios-sb3 collect --out {out}` first")
-    return minari.load_dataset(str(out)) if is_id else minari.MinariDataset(path / "data")
-
-
-def _buffer(ep: EpisodeResult):
-    from minari.data_collector import EpisodeBuffer
-
-    return EpisodeBuffer(
-        id=ep.index,
-        seed=ep.seed,
-        observations=ep.observations,
-        actions=ep.actions,
-        rewards=ep.rewards,
-        terminations=ep.terminations,
-        truncations=ep.truncations,
-        infos=ep.infos,
-    )
-
-
 class _Stats:
     """Running per-task counts for the summary."""
 
@@ -525,22 +497,12 @@ def collect_dataset(
         profile = profile_for(out) if profile is None else profile
         config = play_config(profile, tasks=tasks, episode_steps=episode_steps)
     config = check_config(config)
-    dataset_id, final, is_id = resolve_output(out)
-    check_output_dir(final, "--out")  # a file in the way or an unwritable place: one line, before any work
-    if final.exists():
-        if dataset_exists(final):
-            if not force:
-                raise HeliosError(f"{out} already holds a dataset ({final}); pass --force to overwrite it")
-        elif final.is_file() or any(final.iterdir()):
-            raise HeliosError(f"{final} exists and is not a dataset directory; choose a new or empty directory")
+    dataset_id, final, is_id = prepare_output(out, force)
 
     import minari
 
     env = make_play_env(config.tasks, config.episode_steps)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_tmp(final)
-    # The owner's pid in the name: a later collection to the same place removes it once that process is gone.
-    tmp_root = final.parent / f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp_root = staging_dir(final)
     stats = _Stats(played_tasks(config))
     start = time.perf_counter()
     try:
@@ -552,18 +514,18 @@ def collect_dataset(
                 eval_env=env.spec,
                 author="sb3-helios",
                 author_email="sb3-helios@users.noreply.github.com",
-                code_permalink="sb3_helios/data/collect.py",
+                code_permalink="sb3_helios/data/kitchen_collect.py",
                 algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
                 description=_description(config),
                 requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
             )
             storage = dataset.storage
             tmp_dataset = tmp_root / dataset_id
-        bar = _progress(progress, episodes)
+        bar = progress_bar(progress, episodes)
         with bar as prog:
             task_id = prog.add_task("collecting play episodes", total=episodes) if prog else None
             for ep in generate_episodes(int(episodes), int(seed), config, int(workers)):
-                storage.update_episodes([_buffer(ep)])
+                storage.update_episodes([episode_buffer(ep)])
                 storage.update_episode_metadata(
                     [{"tasks_attempted": json.dumps(ep.attempted), "tasks_completed": json.dumps(ep.completed)}],
                     [ep.index],
@@ -586,36 +548,17 @@ def collect_dataset(
         )
         (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
         write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
-        _install(tmp_dataset, final)
+        install_dataset(tmp_dataset, final)
     finally:
         env.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     if is_id:
-        _ensure_namespace(dataset_id)
+        ensure_namespace(dataset_id)
     if progress:
         print_summary(summary)
     else:  # the summary's last line, without the table: a log still says what was made
         print(summary_line(summary), flush=True)
     return summary
-
-
-def remove_stale_tmp(final: Path) -> list[Path]:
-    """Remove the temporary folders beside ``final`` of collections whose process is gone (killed, crashed); returns them.
-
-    A collection builds its dataset in ``.<name>.tmp-<pid>-<hex>`` and removes it itself, unless it
-    is killed outright; a folder whose process still runs is another collection at work and is kept.
-    """
-    pattern = re.compile(rf"^\.{re.escape(final.name)}\.tmp-(?P<pid>\d+)-[0-9a-f]{{8}}$")
-    removed = []
-    for child in sorted(final.parent.iterdir()) if final.parent.is_dir() else ():
-        match = pattern.match(child.name)
-        if match is None or not child.is_dir() or int(match["pid"]) == os.getpid() or _pid_alive(int(match["pid"])):
-            continue
-        shutil.rmtree(child, ignore_errors=True)
-        removed.append(child)
-        print(f"warning: removed {child}, left by a collection (process {match['pid']}) that did not finish",
-              file=sys.stderr, flush=True)  # fmt: skip
-    return removed
 
 
 def played_tasks(config: PlayConfig) -> list[str]:
@@ -637,69 +580,6 @@ def _description(config: PlayConfig) -> str:
         f"Scripted multi-task play in FrankaKitchen-v1 (tasks: {', '.join(config.tasks)}); "
         "random task subsets and orders, randomised skills, action noise, explore motion; " + pace
     )
-
-
-def _progress(enabled: bool, total: int):
-    """A rich progress bar on a terminal, plain progress lines elsewhere (a log file, a pipe), or a null context."""
-    if not enabled:
-        return contextlib.nullcontext(None)
-    if not sys.stdout.isatty():
-        return _PlainProgress(total)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-
-
-class _PlainProgress:
-    """The progress bar's calls as a flushed line every ~10 % of the episodes: rich draws a bar off a terminal only at its end."""
-
-    def __init__(self, total: int) -> None:
-        self.total, self.done, self.every = int(total), 0, max(1, -(-int(total) // 10))
-        self.start = time.perf_counter()
-
-    def __enter__(self) -> _PlainProgress:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        return None
-
-    def add_task(self, description: str, total: int) -> int:
-        """The one task's id (the bar's interface; the total is the one given at construction)."""
-        return 0
-
-    def update(self, task_id: int, advance: int = 1, description: str = "collecting") -> None:
-        """Count ``advance`` more episodes; print a line at each tenth of the total and at the end."""
-        self.done += advance
-        if self.done % self.every == 0 or self.done == self.total:
-            elapsed = time.perf_counter() - self.start
-            print(f"{description}: {self.done}/{self.total} episodes, {elapsed:.0f} s", flush=True)
-
-
-def _install(tmp_dataset: Path, final: Path) -> None:
-    """Move the finished dataset onto ``final``, replacing an old one only now."""
-    old = None
-    if final.exists():
-        old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
-        os.replace(final, old)
-    os.replace(tmp_dataset, final)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-def _ensure_namespace(dataset_id: str) -> None:
-    from minari.dataset.minari_dataset import parse_dataset_id
-    from minari.namespace import create_namespace, list_local_namespaces
-
-    namespace = parse_dataset_id(dataset_id)[0]
-    if namespace is not None and namespace not in list_local_namespaces():
-        with contextlib.suppress(ValueError):
-            create_namespace(namespace, description="sb3-helios datasets")
 
 
 def print_summary(summary: dict[str, Any]) -> None:
@@ -746,10 +626,3 @@ def ensure_default_dataset(
     workers = workers or max(1, min(4, os.cpu_count() or 1))
     collect_dataset(dataset_id, episodes=episodes, seed=seed, workers=workers, progress=progress)
     return dataset_id
-
-
-def ensure_named_default(dataset: Any, progress: bool = True) -> None:
-    """Collect the default dataset once if ``dataset`` names it (alone or in a list of datasets) and it is missing."""
-    names = dataset if is_several(dataset) else [dataset]
-    if DEFAULT_DATASET_ID in (str(name) for name in names):
-        ensure_default_dataset(progress=progress)
