@@ -439,6 +439,44 @@ def test_a_stop_during_an_atomic_torch_save_lands_the_file_then_stops(tmp_path: 
     assert [p.name for p in tmp_path.iterdir()] == ["state.pt"]
 
 
+def test_a_held_stop_waits_for_nested_writes_and_a_late_second_ctrl_c_stops_at_once(tmp_path: Path, monkeypatch) -> None:
+    import sb3_helios.common.io as io_module
+    from sb3_helios.common.io import atomic_write_text, deferred_interrupts, terminate_as_interrupt
+
+    # Nested blocks (a checkpoint's buffer, then its zip): a stop inside the first waits for the second.
+    written = []
+    with pytest.raises(KeyboardInterrupt), terminate_as_interrupt(), deferred_interrupts():
+        with io_module.atomic_path(tmp_path / "buffer.pkl") as tmp:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            tmp.write_text("buffer")
+        atomic_write_text("zip", tmp_path / "model.zip")
+        written.append("both")
+    assert written == ["both"] and (tmp_path / "model.zip").read_text() == "zip"
+    # The save a stop makes: a Ctrl-C past the grace period stops it at once, its file left unwritten.
+    monkeypatch.setattr(io_module, "REPEAT_GRACE_S", 0.05)
+    old = signal.signal(signal.SIGINT, io_module.ignore_repeated_signals())
+    try:
+        time.sleep(0.1)
+        with pytest.raises(KeyboardInterrupt, match="second interrupt"):
+            with io_module.atomic_path(tmp_path / "hung.zip") as tmp:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                written.append("after the second Ctrl-C")
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert written == ["both"] and not (tmp_path / "hung.zip").exists()
+    # An ignored signal stays ignored inside and after the block.
+    old = signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        with deferred_interrupts():
+            assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer.pkl", "model.zip"]
+
+
 # --------------------------------------------------------------------------- 7. counts, levels, dataset lists, foreign zips
 def test_thread_counts_verbosity_and_checkpoint_periods_out_of_range_are_refused_up_front(
     tmp_path: Path, trained: Path, capsys: pytest.CaptureFixture[str]

@@ -431,8 +431,11 @@ def deferred_interrupts() -> Iterator[None]:
 
     Why: a KeyboardInterrupt raised inside ``torch.save`` surfaces from its zip writer's cleanup as
     ``RuntimeError: [enforce fail at inline_container.cc] ... unexpected pos``, a traceback where the
-    run should save and stop. A Ctrl-C more than :data:`REPEAT_GRACE_S` after the held one still stops at
-    once (a write that hangs). Ignored signals stay ignored; only the main thread can set handlers: elsewhere a no-op.
+    run should save and stop; and a snapshot of several files (a checkpoint's buffer and zip) must land
+    whole or not at all. A Ctrl-C more than :data:`REPEAT_GRACE_S` after the stop began (the held signal,
+    or the one whose save this is) still stops at once: a write that hangs. Blocks nest (the outermost
+    delivers); ignored signals and handlers set outside Python are left alone; elsewhere than the
+    main thread a no-op.
     """
     import signal
     import threading
@@ -441,28 +444,36 @@ def deferred_interrupts() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    held: list[tuple[int, float]] = []
+    held: list[tuple[int, float, Any]] = []
+    old: dict[int, Any] = {}
 
     def _hold(signum: int, frame: Any) -> None:
-        if held and signum == signal.SIGINT and time.monotonic() - held[0][1] > REPEAT_GRACE_S:
+        began, now = _hold.stop_began, time.monotonic()  # type: ignore[attr-defined]
+        held.append((signum, now, frame))
+        if began is None:
+            _hold.stop_began = now  # type: ignore[attr-defined]  # a block nested from here on knows the stop began
+        if signum == signal.SIGINT and began is not None and now - began > REPEAT_GRACE_S:
             raise KeyboardInterrupt("a second interrupt: stopping at once")
-        held.append((signum, time.monotonic()))
 
-    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    old = {sig: handler for sig, handler in old.items() if handler is not signal.SIG_IGN}
-    for sig in old:
-        signal.signal(sig, _hold)
     try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(sig)
+            if handler is not signal.SIG_IGN and handler is not None:
+                old[sig] = handler
+        # When the stop began, if this save is a stop's (ignore_repeated_signals' handler, or an outer block's).
+        _hold.stop_began = getattr(old.get(signal.SIGINT), "stop_began", None)  # type: ignore[attr-defined]
+        for sig in old:
+            signal.signal(sig, _hold)
         yield
     finally:
         for sig, handler in old.items():
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            signal.signal(sig, handler)
         if held:
-            signum = held[0][0]
+            signum, _, frame = held[0]
             handler = old[signum]
             if callable(handler):
-                handler(signum, None)  # raises KeyboardInterrupt / Terminated, or ignores a repeat, as it would have
-            elif handler in (signal.SIG_DFL, None):
+                handler(signum, frame)  # raises KeyboardInterrupt / Terminated, or ignores a repeat, as it would have
+            elif handler == signal.SIG_DFL:
                 os.kill(os.getpid(), signum)
 
 
@@ -490,6 +501,7 @@ def ignore_repeated_signals(first: float | None = None) -> Any:
         if signum == signal.SIGINT and time.monotonic() - start > REPEAT_GRACE_S:
             raise KeyboardInterrupt("a second interrupt: stopping at once")
 
+    _handler.stop_began = start  # type: ignore[attr-defined]  # read by deferred_interrupts: a save after a stop
     return _handler
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, configure
 
+from sb3_helios.common.io import deferred_interrupts
 from sb3_helios.training.evaluation import EvalEnvCallback, read_evaluations_npz, write_evaluations_npz
 from sb3_helios.training.zips import atomic_save_model, atomic_save_replay_buffer
 
@@ -31,13 +32,14 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
-            if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
-                buffer_path = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
-                atomic_save_replay_buffer(self.model, buffer_path)
-                for old in buffer_path.parent.glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
-                    if old != buffer_path:
-                        old.unlink(missing_ok=True)
-            atomic_save_model(self.model, self._checkpoint_path(extension="zip"))
+            with deferred_interrupts():  # the buffer and its zip land together, or neither
+                if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+                    buffer_path = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+                    atomic_save_replay_buffer(self.model, buffer_path)
+                    for old in buffer_path.parent.glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
+                        if old != buffer_path:
+                            old.unlink(missing_ok=True)
+                atomic_save_model(self.model, self._checkpoint_path(extension="zip"))
             if self.verbose >= 2:
                 print(f"Saving model checkpoint to {self._checkpoint_path(extension='zip')}")
         return True

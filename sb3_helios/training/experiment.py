@@ -35,7 +35,7 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import clean_stale_tmp, terminate_as_interrupt, writer_lock
+from sb3_helios.common.io import clean_stale_tmp, deferred_interrupts, terminate_as_interrupt, writer_lock
 from sb3_helios.common.validate import (
     check_datasets,
     check_device,
@@ -591,11 +591,13 @@ def _apply_continuation_hyperparams(model: BaseAlgorithm, algo_kwargs: Mapping[s
 
 
 def _save_final(model: BaseAlgorithm, save_path: Path, env_id: str, save_replay_buffer: bool) -> Path:
+    """The run's buffer and zip, a stop held until both are written (a buffer newer than its zip would resume inexactly)."""
     buffer_path = save_path / "replay_buffer.pkl"
-    if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
-        atomic_save_replay_buffer(model, buffer_path)
-    else:  # an interrupt's buffer would not match the newer zip: a later --resume must not load it
-        buffer_path.unlink(missing_ok=True)
     model_path = save_path / f"{env_id}.zip"
-    atomic_save_model(model, model_path)
+    with deferred_interrupts():
+        if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
+            atomic_save_replay_buffer(model, buffer_path)
+        else:  # an interrupt's buffer would not match the newer zip: a later --resume must not load it
+            buffer_path.unlink(missing_ok=True)
+        atomic_save_model(model, model_path)
     return model_path
