@@ -11,7 +11,8 @@ set -eu
 cd ~/helios-runs  # the long runs live outside the work tree
 export PYTHONPATH=$HOME/helios-code/current
 env_id=PointMaze_Large-v3
-[ -d ~/.minari/datasets/helios/pointmaze-large-v0 ] || helios-sb3 collect --env $env_id --seed 0 --workers 1
+[ -f "${MINARI_DATASETS_PATH:-$HOME/.minari/datasets}/helios/pointmaze-large-v0/data/metadata.json" ] \
+    || helios-sb3 collect --env $env_id --seed 0 --workers 1
 for method in helios spirl; do
     out=prior_maze_${method}
     config=$([ $method = helios ] && echo pointmaze || echo pointmaze_spirl)
