@@ -61,6 +61,8 @@ class DomainSpec:
     :param paper: whether the paper's figures (:attr:`sb3_helios.methods.MethodSpec.paper_result`) are for it.
     :param zero_shot_tasks: the task list of the paper's zero-shot claim (its default tasks and the new ones), which
         the report's section on the tasks beyond the default ones cites (on the :attr:`paper` domain; empty: none).
+    :param obs_feature_sets: named subsets of its observation vector a pretrain config may give as
+        ``net.obs_features`` (the kitchen's ``kitchen_positions``); names are unique across domains.
     """
 
     name: str
@@ -77,6 +79,7 @@ class DomainSpec:
     label: str = ""
     paper: bool = False
     zero_shot_tasks: tuple[str, ...] = ()
+    obs_feature_sets: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
 
     # --------------------------------------------------------------- kwargs and tasks
     def check_env_kwargs(self, env_kwargs: Mapping[str, Any] | None, name: str = "--env-kwargs") -> dict[str, Any]:
@@ -153,10 +156,15 @@ DEFAULT_DOMAIN = "kitchen"
 
 
 def register_domain(spec: DomainSpec) -> DomainSpec:
-    """Add (or replace) a domain; its env id must be new or its own."""
+    """Add (or replace) a domain; its env id and its feature-set names must be new or its own."""
     for other in DOMAINS.values():
-        if other.env_id == spec.env_id and other.name != spec.name:
+        if other.name == spec.name:
+            continue
+        if other.env_id == spec.env_id:
             raise HeliosError(f"domain {spec.name!r}: env id {spec.env_id!r} is already domain {other.name!r}")
+        shared = sorted(set(other.obs_feature_sets) & set(spec.obs_feature_sets))
+        if shared:
+            raise HeliosError(f"domain {spec.name!r}: obs feature set(s) {shared} already belong to domain {other.name!r}")
     DOMAINS[spec.name] = spec
     return spec
 
@@ -184,6 +192,11 @@ def _ensure_registered(env_id: str) -> bool:
         except ImportError:
             pass
     return env_id in gym.registry
+
+
+def obs_feature_sets() -> dict[str, tuple[int, ...]]:
+    """Every registered domain's named observation subsets (``net.obs_features`` names), by name."""
+    return {name: tuple(indices) for spec in DOMAINS.values() for name, indices in spec.obs_feature_sets.items()}
 
 
 def canonical_env_id(env_id: str) -> str:
@@ -296,6 +309,7 @@ register_domain(DomainSpec(
     collector="sb3_helios.data.kitchen_collect:collect_dataset",
     prior_configs={"helios": "kitchen", "spirl": "spirl", "flat_prior": "flat_prior"},
     zoo_env_id="HeliosKitchenSkill-v0", label="Franka Kitchen", paper=True, zero_shot_tasks=kitchen.ZERO_SHOT_TASKS,
+    obs_feature_sets=kitchen.OBS_FEATURE_SETS,
 ))  # fmt: skip
 register_domain(DomainSpec(
     name="pointmaze", env_id=pointmaze.POINTMAZE_ENV_ID, factory="sb3_helios.envs.pointmaze:make_pointmaze_env",

@@ -21,7 +21,7 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -59,6 +59,9 @@ from sb3_helios.training.evaluation import FrameCapture as FrameCapture
 from sb3_helios.training.evaluation import find_skill_wrapper as find_skill_wrapper
 from sb3_helios.training.run_folders import read_run_args
 from sb3_helios.training.zips import detect_algo_family, load_algorithm, method_of_zip
+
+if TYPE_CHECKING:
+    from sb3_helios.skills.skill_model import SkillModel
 
 #: ``--algo`` choices at import (``auto`` reads the zip; the others insist on its kind); methods
 #: registered later are accepted too.
@@ -409,6 +412,20 @@ def load_skill_model(model_path: str | os.PathLike, algo: str = "auto", device: 
     return SkillModel.load(model_path, device=device)
 
 
+def skill_model_env_id(skill_model: SkillModel) -> str | None:
+    """The env a skill model's data was recorded in: its ``env_id`` metadata, else the domain of its dataset id(s)."""
+    from sb3_helios.domains import dataset_domain
+
+    metadata = skill_model.metadata
+    if metadata.get("env_id"):
+        return str(metadata["env_id"])
+    for dataset_id in metadata.get("datasets") or [metadata.get("dataset_id")]:  # priors from before env_id was recorded
+        domain = dataset_domain(str(dataset_id)) if dataset_id else None
+        if domain is not None:
+            return domain.env_id
+    return None
+
+
 def record_skill_gallery(
     model_path: str | os.PathLike,
     gallery_path: str | os.PathLike,
@@ -422,16 +439,12 @@ def record_skill_gallery(
 ) -> tuple[Path, list[GalleryRow]]:
     """A skill gallery PNG: one row per DPM component, its mean latent decoded for L env steps from ``reset(seed)``.
 
-    :param env_id: the env it is decoded in; None: the domain of the data the skill model was trained on
-        (its recorded ``dataset_id``), else the default domain.
+    :param env_id: the env it is decoded in; None: the env of the data the skill model was trained on
+        (see :func:`skill_model_env_id`), else the default domain's.
     """
-    from sb3_helios.domains import dataset_domain
-
     settings = settings or RenderSettings()
     skill_model = load_skill_model(model_path, algo, device)
-    if env_id is None and skill_model.metadata.get("dataset_id"):
-        domain = dataset_domain(str(skill_model.metadata["dataset_id"]))
-        env_id = domain.env_id if domain is not None else None
+    env_id = env_id or skill_model_env_id(skill_model)
     backend = backend or find_gl_backend()
     use_gl_backend(backend)
     kwargs = {k: v for k, v in (env_kwargs or {}).items() if k not in ("max_episode_steps", "width", "height")}

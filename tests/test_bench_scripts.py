@@ -92,3 +92,28 @@ def test_portable_records_leave_no_path_of_this_machine_in_a_published_bench(
     assert "written_in" not in record and record["priors"] == {"helios": "../prior/skill_model.pt"}
     assert read_settings(published / "bench")["priors"]["helios"] == str(published / "prior" / "skill_model.pt")
     assert "written_in" in yaml.safe_load((runs / "bench" / "bench.yml").read_text())  # (a bench of this machine)
+
+
+def test_final_eval_takes_only_the_runs_whose_final_zip_holds_the_budget(tmp_path: Path, capsys) -> None:
+    import json
+    import zipfile
+
+    import yaml
+
+    from sb3_helios.benchmark import run_dir_of
+    from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
+
+    final_eval = _load("final_eval")
+    settings = {"env_id": KITCHEN_ENV_ID, "methods": ["helios"], "seeds": [0, 1, 2], "n_timesteps": 1000}
+    for seed, skills in ((0, 100), (1, 99)):  # seed 1: a Ctrl-C's final zip, one skill short; seed 2: never started
+        run_dir = run_dir_of(tmp_path / "runs" / "helios" / f"seed_{seed}", "helios")
+        (run_dir / KITCHEN_ENV_ID).mkdir(parents=True)
+        (run_dir / KITCHEN_ENV_ID / "args.yml").write_text(yaml.safe_dump({"skill_horizon": 10}))
+        with zipfile.ZipFile(run_dir / f"{KITCHEN_ENV_ID}.zip", "w") as archive:
+            archive.writestr("data", json.dumps({"num_timesteps": skills}))
+    runs = final_eval.finished_runs(tmp_path, settings, None, None)
+    assert [(method, seed) for method, seed, _ in runs] == [("helios", 0)] and runs[0][2].name == f"{KITCHEN_ENV_ID}.zip"
+    assert capsys.readouterr().out.splitlines() == [
+        "helios seed 1: not finished (990 of 1000 env steps); skipped",
+        "helios seed 2: not finished (0 of 1000 env steps); skipped",
+    ]

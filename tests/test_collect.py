@@ -254,6 +254,27 @@ def test_collect_passes_a_collector_only_the_flags_it_takes(tmp_path, capsys, mo
     ]
 
 
+def test_a_domain_whose_collector_cannot_be_imported_breaks_only_its_own_collect(tmp_path, capsys):
+    """Every other command still parses; ``collect --env`` on that domain says why in one line."""
+    from sb3_helios.cli import main
+    from sb3_helios.domains import DomainSpec, register_domain, unregister_domain
+
+    register_domain(DomainSpec(name="broken", env_id="Pendulum-v1", factory="gymnasium:make",
+                               collector="no_such_module_for_sb3_helios:collect"))  # fmt: skip
+    try:
+        assert main(["collect", "--env", "FrankaKitchen-v1", "--out", str(tmp_path / "d"), "--episodes", "-1"]) == 2
+        assert capsys.readouterr().err.strip() == "error: --episodes must be > 0, got -1"
+        assert main(["collect", "--env", "Pendulum-v1", "--out", str(tmp_path / "p")]) == 2
+        assert capsys.readouterr().err.strip() == (
+            "error: Pendulum-v1's collector 'no_such_module_for_sb3_helios:collect' cannot be imported "
+            "(ModuleNotFoundError: No module named 'no_such_module_for_sb3_helios'); fix its DomainSpec.collector "
+            "or the module's install"
+        )
+    finally:
+        unregister_domain("broken")
+    assert not (tmp_path / "d").exists() and not (tmp_path / "p").exists()
+
+
 def test_the_collect_parser_imports_no_simulator():
     """``helios-sb3 --help`` reads the collectors' signatures and options without importing MuJoCo."""
     import subprocess

@@ -28,6 +28,7 @@ from sb3_helios.domains import (
     register_domain,
     unregister_domain,
 )
+from sb3_helios.evaluate import skill_model_env_id
 from sb3_helios.skills.skill_model import SkillModel
 
 TINY_PRETRAIN = {
@@ -149,6 +150,24 @@ def test_a_domain_added_as_one_entry_trains_and_evaluates(toy_domain, tmp_path: 
     assert "unknown env id 'HeliosToyReach-v0'" in capsys.readouterr().err
 
 
+def test_a_domain_names_its_observation_subsets_for_the_skill_networks() -> None:
+    from sb3_helios.skills.pretrain import load_config
+
+    with pytest.raises(HeliosError, match="unknown net.obs_features 'toy_position'"):
+        load_config({"net": {"obs_features": "toy_position"}})
+    register_domain(DomainSpec(name="toy", env_id="HeliosToyReach-v0", factory=make_toy_env,
+                               obs_feature_sets={"toy_position": (0,)}))  # fmt: skip
+    try:
+        assert load_config({"net": {"obs_features": "toy_position"}}).net.obs_features == (0,)
+        assert load_config("kitchen").net.obs_features == tuple(range(9)) + tuple(range(18, 39))
+        with pytest.raises(HeliosError, match=r"obs feature set\(s\) \['toy_position'\] already belong to domain 'toy'"):
+            register_domain(DomainSpec(name="toy2", env_id="HeliosToyReach-v1", factory=make_toy_env,
+                                       obs_feature_sets={"toy_position": (1,)}))  # fmt: skip
+    finally:
+        unregister_domain("toy")
+        unregister_domain("toy2")
+
+
 # --------------------------------------------------------------------------- any Gymnasium env + Minari dataset
 @pytest.fixture
 def umaze_dataset(tmp_path: Path) -> Path:
@@ -183,6 +202,8 @@ def test_any_env_and_its_minari_dataset_pretrain_train_and_evaluate(umaze_datase
                  "--no-progress", "--threads", "1"]) == 0, capsys.readouterr().err  # fmt: skip
     model = SkillModel.load(prior / "skill_model.pt")
     assert (model.obs_dim, model.action_dim, model.horizon) == (4, 2, 4)
+    # The prior knows its data's env (its gallery is decoded there), though no domain and no dataset id names it.
+    assert model.metadata["env_id"] == "PointMaze_UMaze-v3" and skill_model_env_id(model) == "PointMaze_UMaze-v3"
     capsys.readouterr()
     logs = tmp_path / "logs"
     assert main(["train", "--algo", "helios", "--env", "PointMaze_UMaze-v3", "--prior", str(prior / "skill_model.pt"),
@@ -197,6 +218,22 @@ def test_any_env_and_its_minari_dataset_pretrain_train_and_evaluate(umaze_datase
     data = json.loads(report.read_text())
     assert data["tasks"] == [SUCCESS_TASK] and {len(e["tasks_completed"]) for e in data["episodes"]} <= {0, 1}
     assert all(e["env_steps"] <= 40 for e in data["episodes"])  # the run's own episode length, from its args.yml
+
+
+def test_a_priors_env_comes_from_its_metadata_else_its_datasets_domain() -> None:
+    """Priors saved before ``env_id`` was recorded: their dataset id, or the first of several that a domain owns."""
+    from conftest import make_tiny_skill_model
+
+    model = make_tiny_skill_model(obs_dim=4, action_dim=2, latent_dim=3, horizon=3)
+    for metadata, env_id in (
+        ({"dataset_id": "/data/my_maze_run"}, None),
+        ({"dataset_id": "helios/pointmaze-large-v0"}, "PointMaze_Large-v3"),
+        ({"dataset_id": "/data/a + helios/pointmaze-large-v0", "datasets": ["/data/a", "helios/pointmaze-large-v0"]},
+         "PointMaze_Large-v3"),
+        ({"dataset_id": "helios/kitchen-mixed-v0", "env_id": "PointMaze_UMaze-v3"}, "PointMaze_UMaze-v3"),
+    ):  # fmt: skip
+        model.metadata = metadata
+        assert skill_model_env_id(model) == env_id, metadata
 
 
 def test_an_env_whose_dict_observation_has_no_state_entry_is_refused_in_one_line() -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -29,11 +29,32 @@ COMMON_FLAGS: Mapping[str, str] = {
 
 
 def collector_function(domain: DomainSpec) -> Callable[..., Any]:
-    """The domain's collector (its ``"module:function"`` imported)."""
+    """The domain's collector (its ``"module:function"`` imported); one-line HeliosError if it cannot be imported."""
+    from sb3_helios.common.errors import HeliosError
+
     if callable(domain.collector):
         return domain.collector
     module, _, name = str(domain.collector).partition(":")
-    return getattr(importlib.import_module(module), name)
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise HeliosError(
+            f"{domain.env_id}'s collector {domain.collector!r} cannot be imported ({type(exc).__name__}: {exc}); "
+            "fix its DomainSpec.collector or the module's install"
+        ) from None
+
+
+def importable_collectors(domains: Sequence[DomainSpec]) -> dict[str, Callable[..., Any]]:
+    """The collector of each of ``domains`` that imports, by env id (a broken one must not break every command's parser)."""
+    from sb3_helios.common.errors import HeliosError
+
+    found: dict[str, Callable[..., Any]] = {}
+    for spec in domains:
+        try:
+            found[spec.env_id] = collector_function(spec)
+        except HeliosError:  # `collect --env` on it says why, in one line
+            continue
+    return found
 
 
 def collector_options(collector: Callable[..., Any]) -> dict[str, Mapping[str, Any]]:
@@ -63,8 +84,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``collect`` sub-command."""
     from sb3_helios.domains import DOMAINS, default_domain
 
-    collecting = [spec for spec in DOMAINS.values() if spec.collector is not None]
-    collectors = {spec.env_id: collector_function(spec) for spec in collecting}
+    collectors = importable_collectors([spec for spec in DOMAINS.values() if spec.collector is not None])
+    collecting = [spec for spec in DOMAINS.values() if spec.env_id in collectors]
     with_data = {spec.env_id: spec.dataset_id for spec in collecting}
     parser = subparsers.add_parser(
         "collect",
@@ -124,11 +145,8 @@ def _refusal(domain: DomainSpec, refused: list[str], accepted: list[str]) -> str
     """Which collectors the ``refused`` flags are for, and what ``domain``'s collector takes instead."""
     from sb3_helios.domains import DOMAINS
 
-    owners = [
-        spec.env_id
-        for spec in DOMAINS.values()
-        if spec.collector is not None and all(takes(collector_function(spec), name) for name in refused)
-    ]
+    others = importable_collectors([spec for spec in DOMAINS.values() if spec.collector is not None])
+    owners = [env_id for env_id, collector in others.items() if all(takes(collector, name) for name in refused)]
     names = ", ".join(flag(name) for name in refused)
     if owners:
         whose = " and ".join(f"{env_id}'s" for env_id in owners)

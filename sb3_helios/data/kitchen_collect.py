@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
@@ -38,20 +36,9 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import temporary_env
 from sb3_helios.data.d4rl_plans import MIXED_PLANS
-from sb3_helios.data.minari_data import write_checksums
-from sb3_helios.data.minari_io import (
-    SUMMARY_FILENAME,
-    dataset_exists,
-    ensure_namespace,
-    episode_buffer,
-    install_dataset,
-    prepare_output,
-    resolve_output,
-    staging_dir,
-)
-from sb3_helios.data.play_pool import episode_seed, generate_in_order, progress_bar
+from sb3_helios.data.minari_io import check_collect_counts, dataset_exists, resolve_output, write_play_dataset
+from sb3_helios.data.play_pool import episode_seed, generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
 
@@ -489,76 +476,42 @@ def collect_dataset(
         :func:`profile_for`: ``helios/kitchen-scripted-v1`` regenerates the v1 data).
     :return: the summary (also saved as ``collect_summary.json`` beside ``data/``).
     """
-    if int(episodes) <= 0:
-        raise HeliosError(f"--episodes must be > 0, got {episodes}")
-    if int(workers) <= 0:
-        raise HeliosError(f"--workers must be > 0, got {workers}")
+    check_collect_counts(episodes, workers)
     if config is None:
         profile = profile_for(out) if profile is None else profile
         config = play_config(profile, tasks=tasks, episode_steps=episode_steps)
     config = check_config(config)
-    dataset_id, final, is_id = prepare_output(out, force)
-
-    import minari
-
-    env = make_play_env(config.tasks, config.episode_steps)
-    tmp_root = staging_dir(final)
-    stats = _Stats(played_tasks(config))
-    start = time.perf_counter()
-    try:
-        with temporary_env("MINARI_DATASETS_PATH", str(tmp_root)):
-            dataset = minari.create_dataset_from_buffers(
-                dataset_id,
-                [],
-                env=env,
-                eval_env=env.spec,
-                author="sb3-helios",
-                author_email="sb3-helios@users.noreply.github.com",
-                code_permalink="sb3_helios/data/kitchen_collect.py",
-                algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
-                description=_description(config),
-                requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
-            )
-            storage = dataset.storage
-            tmp_dataset = tmp_root / dataset_id
-        bar = progress_bar(progress, episodes)
-        with bar as prog:
-            task_id = prog.add_task("collecting play episodes", total=episodes) if prog else None
-            for ep in generate_episodes(int(episodes), int(seed), config, int(workers)):
-                storage.update_episodes([episode_buffer(ep)])
-                storage.update_episode_metadata(
-                    [{"tasks_attempted": json.dumps(ep.attempted), "tasks_completed": json.dumps(ep.completed)}],
-                    [ep.index],
-                )
-                stats.add(ep)
-                if prog:
-                    prog.update(task_id, advance=1, description=f"collecting ({stats.steps} steps)")
-        wall = time.perf_counter() - start
-        summary = stats.summary(
-            wall,
-            {
-                "dataset_id": dataset_id,
-                "path": str(final),
-                "loaded_by": "id" if is_id else "path",
-                "seed": int(seed),
-                "workers": int(workers),
-                "profile": config.pace,
-                "config": {**asdict(config), "tasks": list(config.tasks)},
-            },
-        )
-        (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
-        write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
-        install_dataset(tmp_dataset, final)
-    finally:
-        env.close()
-        shutil.rmtree(tmp_root, ignore_errors=True)
-    if is_id:
-        ensure_namespace(dataset_id)
+    summary = write_play_dataset(
+        out,
+        force=force,
+        make_env=lambda: make_play_env(config.tasks, config.episode_steps),
+        code_permalink="sb3_helios/data/kitchen_collect.py",
+        algorithm_name="sb3-helios scripted play (DLS Cartesian controller)",
+        description=_description(config),
+        requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
+        episodes=generate_episodes(int(episodes), int(seed), config, int(workers)),
+        total=episodes,
+        episode_metadata=_episode_metadata,
+        stats=_Stats(played_tasks(config)),
+        summary_fields={
+            "seed": int(seed),
+            "workers": int(workers),
+            "profile": config.pace,
+            "config": {**asdict(config), "tasks": list(config.tasks)},
+        },
+        progress=progress,
+        progress_description="collecting play episodes",
+    )
     if progress:
         print_summary(summary)
     else:  # the summary's last line, without the table: a log still says what was made
         print(summary_line(summary), flush=True)
     return summary
+
+
+def _episode_metadata(ep: EpisodeResult) -> dict[str, Any]:
+    """An episode's attributes in the dataset: the tasks it attempted and completed (JSON lists)."""
+    return {"tasks_attempted": json.dumps(ep.attempted), "tasks_completed": json.dumps(ep.completed)}
 
 
 def played_tasks(config: PlayConfig) -> list[str]:

@@ -65,8 +65,9 @@ class Episodes:
 
     @property
     def sources(self) -> dict[str, Any]:
-        """For episodes of several datasets: ``datasets`` and ``episodes_per_dataset`` (for artifacts' metadata)."""
-        return {key: self.info[key] for key in ("datasets", "episodes_per_dataset") if key in self.info}
+        """For artifacts' metadata: the ``env_id`` the data records and, for several datasets, ``datasets`` and
+        ``episodes_per_dataset``."""
+        return {key: self.info[key] for key in ("env_id", "datasets", "episodes_per_dataset") if self.info.get(key)}
 
     def subset(self, indices: np.ndarray | list[int]) -> "Episodes":
         """The episodes at ``indices`` (positions, not dataset ids)."""
@@ -226,10 +227,9 @@ def _resolve_minari_dataset(dataset: Any) -> Any:
 def dataset_env_id(dataset: Any) -> str | None:
     """The env id a Minari dataset records (its ``env_spec``; None when it records none or cannot be opened)."""
     try:
-        spec = _resolve_minari_dataset(dataset).spec.env_spec
+        return _env_id(_resolve_minari_dataset(dataset))
     except HeliosError:
         return None
-    return None if spec is None else str(spec.id)
 
 
 def _flat_array(values: Any, obs_key: str | None, what: str, episode_id: int) -> np.ndarray:
@@ -298,6 +298,8 @@ def _concatenate(parts: list[Episodes]) -> Episodes:
             "skipped_episodes": [i for part in parts for i in part.info.get("skipped_episodes", [])],
             "datasets": [part.dataset_id for part in parts],
             "episodes_per_dataset": [len(part) for part in parts],
+            # one env's data, as its sizes say; the id only when every part records the same one
+            "env_id": first.info.get("env_id") if len({part.info.get("env_id") for part in parts}) == 1 else None,
         },
     )
 
@@ -346,11 +348,19 @@ def load_episodes(
             f" ({len(skipped)} too short); use longer episodes or a smaller horizon"
         )
     episodes = _check_dims(
-        Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped}), obs_dim, action_dim
+        Episodes(observations, actions, ids, dataset_id, {"skipped_episodes": skipped, "env_id": _env_id(ds)}),
+        obs_dim,
+        action_dim,
     )
     if any(o.shape[1] != episodes.obs_dim for o in observations) or any(a.shape[1] != episodes.action_dim for a in actions):
         raise HeliosError(f"episodes of {dataset_id!r} have differing observation or action sizes")
     return episodes
+
+
+def _env_id(ds: Any) -> str | None:
+    """The env id an open Minari dataset records (its ``env_spec``; None without one)."""
+    spec = getattr(getattr(ds, "spec", None), "env_spec", None)
+    return None if spec is None else str(spec.id)
 
 
 def _read_episodes(

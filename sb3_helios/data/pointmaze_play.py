@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import time
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -37,17 +35,8 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.common.io import temporary_env
-from sb3_helios.data.minari_data import write_checksums
-from sb3_helios.data.minari_io import (
-    SUMMARY_FILENAME,
-    ensure_namespace,
-    episode_buffer,
-    install_dataset,
-    prepare_output,
-    staging_dir,
-)
-from sb3_helios.data.play_pool import episode_seed, generate_in_order, progress_bar
+from sb3_helios.data.minari_io import check_collect_counts, write_play_dataset
+from sb3_helios.data.play_pool import episode_seed, generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.pointmaze import POINTMAZE_ENV_ID, make_pointmaze_env
 
@@ -391,6 +380,11 @@ class _MazeStats:
         }
 
 
+def _episode_metadata(ep: MazeEpisode) -> dict[str, Any]:
+    """An episode's attributes in the dataset: the goals it reached and the goal cells it drew (a JSON list)."""
+    return {"goals_reached": ep.goals_reached, "goal_cells": json.dumps([list(c) for c in ep.goal_cells])}
+
+
 def maze_summary_line(summary: dict[str, Any]) -> str:
     """The collection in one line: episodes, steps, goals reached and failed, speed, where it went."""
     per_goal = summary["mean_steps_per_goal"]
@@ -422,69 +416,30 @@ def collect_pointmaze_dataset(
     :param config: how episodes are played (default :class:`MazePlayConfig`).
     :return: the summary (also saved as ``collect_summary.json`` beside ``data/``).
     """
-    if int(episodes) <= 0:
-        raise HeliosError(f"--episodes must be > 0, got {episodes}")
-    if int(workers) <= 0:
-        raise HeliosError(f"--workers must be > 0, got {workers}")
+    check_collect_counts(episodes, workers)
     config = check_maze_config(MazePlayConfig() if config is None else config)
-    dataset_id, final, is_id = prepare_output(out, force)
-
-    import minari
-
-    env = make_maze_play_env(config.episode_steps)
-    eval_env = make_pointmaze_env(target=True, flat_observation=False)
-    tmp_root = staging_dir(final)
-    stats = _MazeStats()
-    start = time.perf_counter()
-    try:
-        with temporary_env("MINARI_DATASETS_PATH", str(tmp_root)):
-            dataset = minari.create_dataset_from_buffers(
-                dataset_id,
-                [],
-                env=env,
-                eval_env=eval_env.spec,
-                author="sb3-helios",
-                author_email="sb3-helios@users.noreply.github.com",
-                code_permalink="sb3_helios/data/pointmaze_play.py",
-                algorithm_name="sb3-helios scripted maze play (BFS grid planner + PD waypoint controller)",
-                description=_description(config),
-                requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
-            )
-            storage = dataset.storage
-            tmp_dataset = tmp_root / dataset_id
-        with progress_bar(progress, episodes) as prog:
-            task_id = prog.add_task("collecting maze play episodes", total=episodes) if prog else None
-            for ep in generate_maze_episodes(int(episodes), int(seed), config, int(workers)):
-                storage.update_episodes([episode_buffer(ep)])
-                storage.update_episode_metadata(
-                    [{"goals_reached": ep.goals_reached, "goal_cells": json.dumps([list(c) for c in ep.goal_cells])}],
-                    [ep.index],
-                )
-                stats.add(ep)
-                if prog:
-                    prog.update(task_id, advance=1, description=f"collecting ({stats.steps} steps)")
-        wall = time.perf_counter() - start
-        summary = stats.summary(
-            wall,
-            {
-                "dataset_id": dataset_id,
-                "path": str(final),
-                "loaded_by": "id" if is_id else "path",
-                "env_id": POINTMAZE_ENV_ID,
-                "seed": int(seed),
-                "workers": int(workers),
-                "config": asdict(config),
-            },
-        )
-        (tmp_dataset / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2))
-        write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
-        install_dataset(tmp_dataset, final)
-    finally:
-        env.close()
-        eval_env.close()
-        shutil.rmtree(tmp_root, ignore_errors=True)
-    if is_id:
-        ensure_namespace(dataset_id)
+    summary = write_play_dataset(
+        out,
+        force=force,
+        make_env=lambda: make_maze_play_env(config.episode_steps),
+        make_eval_env=lambda: make_pointmaze_env(target=True, flat_observation=False),
+        code_permalink="sb3_helios/data/pointmaze_play.py",
+        algorithm_name="sb3-helios scripted maze play (BFS grid planner + PD waypoint controller)",
+        description=_description(config),
+        requirements=["gymnasium-robotics>=1.4,<1.5", "mujoco>=3.3,<3.12"],
+        episodes=generate_maze_episodes(int(episodes), int(seed), config, int(workers)),
+        total=episodes,
+        episode_metadata=_episode_metadata,
+        stats=_MazeStats(),
+        summary_fields={
+            "env_id": POINTMAZE_ENV_ID,
+            "seed": int(seed),
+            "workers": int(workers),
+            "config": asdict(config),
+        },
+        progress=progress,
+        progress_description="collecting maze play episodes",
+    )
     print(maze_summary_line(summary), flush=True)
     return summary
 

@@ -27,6 +27,11 @@ DEFAULT_TASKS: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light
 #: Tasks left out of the default play data, for zero-shot transfer.
 ZERO_SHOT_TASKS: tuple[str, ...] = DEFAULT_TASKS + ("slide cabinet", "hinge cabinet", "top burner")
 DEFAULT_MAX_EPISODE_STEPS = 280
+#: Named subsets of the 59-D observation the skill networks may see (``net.obs_features``): robot joint
+#: positions (0-8), joint velocities (9-17), object positions (18-38), object velocities (39-58).
+OBS_FEATURE_SETS: dict[str, tuple[int, ...]] = {
+    "kitchen_positions": tuple(range(0, 9)) + tuple(range(18, 39)),  # joint and object positions, no velocities
+}
 
 
 def register_kitchen() -> None:

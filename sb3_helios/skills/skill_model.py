@@ -25,12 +25,6 @@ from sb3_helios.skills.networks import SkillDecoder, SkillEncoder, SkillPrior
 ARTIFACT_FORMAT = "sb3-helios-skill-model"
 FORMAT_VERSION = 1
 
-#: Named observation subsets for ``net.obs_features``. FrankaKitchen-v1's 59-D vector is robot
-#: joint positions (0-8), joint velocities (9-17), object positions (18-38), object velocities (39-58).
-OBS_FEATURE_SETS: dict[str, tuple[int, ...]] = {
-    "kitchen_positions": tuple(range(0, 9)) + tuple(range(18, 39)),
-}
-
 
 @dataclass
 class SkillNetConfig:
@@ -46,8 +40,8 @@ class SkillNetConfig:
     batch_norm: bool = True
     squash_actions: bool = True
     log_std_bounds: tuple[float, float] = (-10.0, 2.0)
-    #: observation entries the three networks see: None (all), a list of indices, or a name of
-    #: :data:`OBS_FEATURE_SETS` (``kitchen_positions``: joint and object positions, no velocities).
+    #: observation entries the three networks see: None (all), a list of indices, or the name of a domain's
+    #: subset (:attr:`sb3_helios.domains.DomainSpec.obs_feature_sets`, e.g. ``kitchen_positions``).
     obs_features: tuple[int, ...] | None = None
 
     @classmethod
@@ -72,14 +66,16 @@ class SkillNetConfig:
 
 
 def resolve_obs_features(value: str | Sequence[int]) -> tuple[int, ...]:
-    """Indices of ``net.obs_features``: a name of :data:`OBS_FEATURE_SETS` or a list of ints."""
+    """Indices of ``net.obs_features``: a domain's named subset (:func:`sb3_helios.domains.obs_feature_sets`) or a list of ints."""
     if isinstance(value, str):
-        if value not in OBS_FEATURE_SETS:
+        from sb3_helios.domains import obs_feature_sets  # the registry names them; imported on use
+
+        named = obs_feature_sets()
+        if value not in named:
             raise HeliosError(
-                f"unknown net.obs_features {value!r}; use null (all), a list of indices or one of: "
-                f"{', '.join(OBS_FEATURE_SETS)}"
+                f"unknown net.obs_features {value!r}; use null (all), a list of indices or one of: {', '.join(named)}"
             )
-        return OBS_FEATURE_SETS[value]
+        return named[value]
     try:
         indices = tuple(int(v) for v in value)
     except (TypeError, ValueError):
