@@ -5,7 +5,8 @@ grid has finished; a grid that takes several sessions has seeds done long before
 the runs whose final zip holds the folder's budget with the bench's own function and episodes
 (:func:`sb3_helios.benchmark.final.evaluate_finals`: episode i seeded ``FINAL_SEED + i``, both
 policy modes), writing ``final_evaluations.csv`` in the folder; the bench keeps those rows when it
-reaches its own final evaluation, and ``--report-only`` shows them. Runs still training are skipped.
+reaches its own final evaluation (at the same env steps), and ``--report-only`` shows them. Runs still
+training are skipped. Not while the bench's own final evaluation runs: both rewrite the same file.
 
     python bench/final_eval.py ~/helios-runs/bench_mixed_helios --methods helios --seeds 0
 """
@@ -16,29 +17,26 @@ import argparse
 from pathlib import Path
 
 from sb3_helios.benchmark.final import DEFAULT_FINAL_EPISODES, FINAL_CSV, evaluate_finals
-from sb3_helios.benchmark.jobs import final_zip_steps, run_dir_of
-from sb3_helios.benchmark.settings import read_settings, recorded_env_id
-from sb3_helios.training.envs import default_env_kwargs
-from sb3_helios.training.hyperparams import read_yaml
+from sb3_helios.benchmark.jobs import final_zip_steps, run_dir_of, run_folder_state
+from sb3_helios.benchmark.settings import read_settings, recorded_env_id, recorded_eval_kwargs
 
 
 def finished_runs(
     out: Path, settings: dict, methods: list[str] | None, seeds: list[int] | None
 ) -> list[tuple[str, int, Path]]:
-    """``(method, seed, final zip)`` of every run of the folder whose final zip holds its budget."""
-    env_id = recorded_env_id(settings)
+    """``(method, seed, final zip)`` of every run of the folder the bench calls done (its final zip holds the budget)."""
+    env_id, budget = recorded_env_id(settings), int(settings["n_timesteps"])
     runs = []
     for method in methods or settings["methods"]:
         for seed in seeds if seeds is not None else settings["seeds"]:
             run_dir = run_dir_of(out / "runs" / method / f"seed_{seed}", method, env_id)
-            args_path = run_dir / env_id / "args.yml"
-            horizon = int(read_yaml(args_path, "run arguments").get("skill_horizon", 1)) if args_path.is_file() else 1
-            steps = final_zip_steps(run_dir, env_id) if run_dir.is_dir() else None  # agent steps: skills of `horizon`
-            budget = int(settings["n_timesteps"])
-            if steps is not None and steps >= budget // horizon:
+            if run_folder_state(run_dir, env_id, budget) == "done":
                 runs.append((method, int(seed), run_dir / f"{env_id}.zip"))
             else:
-                print(f"{method} seed {seed}: not finished ({(steps or 0) * horizon} of {budget} env steps); skipped")
+                skills = final_zip_steps(run_dir, env_id) if run_dir.is_dir() else None
+                print(
+                    f"{method} seed {seed}: not finished (final zip: {skills or 0} agent steps; budget {budget} env steps); skipped"
+                )
     return runs
 
 
@@ -52,10 +50,12 @@ def main() -> None:
     settings = read_settings(args.out)
     if not settings:
         raise SystemExit(f"error: {args.out} has no bench.yml; give a bench folder")
-    env_id = recorded_env_id(settings)
-    eval_kwargs = default_env_kwargs(settings.get("eval_tasks"), settings.get("env_kwargs"), env_id)
+    if args.episodes < 1:
+        raise SystemExit(f"error: --episodes must be >= 1, got {args.episodes}")
     runs = finished_runs(args.out, settings, args.methods, args.seeds)
-    rows = evaluate_finals(args.out / FINAL_CSV, runs, eval_kwargs, args.episodes, env_id)
+    rows = evaluate_finals(
+        args.out / FINAL_CSV, runs, recorded_eval_kwargs(settings), args.episodes, recorded_env_id(settings)
+    )
     print(f"{args.out / FINAL_CSV}: {len(rows)} row(s)")
 
 

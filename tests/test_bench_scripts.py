@@ -114,6 +114,20 @@ def test_final_eval_takes_only_the_runs_whose_final_zip_holds_the_budget(tmp_pat
     runs = final_eval.finished_runs(tmp_path, settings, None, None)
     assert [(method, seed) for method, seed, _ in runs] == [("helios", 0)] and runs[0][2].name == f"{KITCHEN_ENV_ID}.zip"
     assert capsys.readouterr().out.splitlines() == [
-        "helios seed 1: not finished (990 of 1000 env steps); skipped",
-        "helios seed 2: not finished (0 of 1000 env steps); skipped",
+        "helios seed 1: not finished (final zip: 99 agent steps; budget 1000 env steps); skipped",
+        "helios seed 2: not finished (final zip: 0 agent steps; budget 1000 env steps); skipped",
     ]
+    (run_dir_of(tmp_path / "runs" / "helios" / "seed_0", "helios") / KITCHEN_ENV_ID / "args.yml").write_text("[: not yaml")
+    assert final_eval.finished_runs(tmp_path, settings, None, [0]) == []  # a damaged run folder: the bench retrains it
+
+
+def test_final_eval_builds_the_benchs_own_evaluation_env_for_each_domain() -> None:
+    from sb3_helios.benchmark.settings import recorded_eval_kwargs
+
+    kitchen = {"env_id": "FrankaKitchen-v1", "tasks": ["kettle"], "eval_tasks": ["kettle", "microwave"],
+               "env_kwargs": {"max_episode_steps": 280}}  # fmt: skip
+    assert recorded_eval_kwargs(kitchen) == {"tasks": ["kettle", "microwave"], "max_episode_steps": 280}
+    assert recorded_eval_kwargs({**kitchen, "eval_tasks": None})["tasks"] == ["kettle"]  # as the bench: the training tasks
+    # A task-less domain records its one task, 'success', which is no --tasks value.
+    maze = {"env_id": "PointMaze_Large-v3", "tasks": ["success"], "eval_tasks": ["success"], "env_kwargs": {}}
+    assert recorded_eval_kwargs(maze) == {"max_episode_steps": 800}

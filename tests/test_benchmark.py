@@ -189,6 +189,12 @@ def test_a_larger_budget_resumes_the_run_and_keeps_its_curve(bench: tuple[Path, 
     assert {r["method"] for r in after} == set(METHODS)  # the report still covers every run in the folder
     args = yaml.safe_load((final_zip(out, "sac").parent / ENV / "args.yml").read_text())
     assert args["n_timesteps"] == 90
+    # Its held-out final score is the continued zip's, not the one kept from the 60-step budget.
+    from sb3_helios.benchmark.final import FINAL_CSV, read_final_rows
+
+    finals = read_final_rows(out / FINAL_CSV)
+    assert sorted(r["env_steps"] for r in finals if r["method"] == "sac") == [90, 90]
+    assert len(finals) == 2 * len(METHODS)  # one row per run and mode: the old sac rows replaced
 
 
 def test_every_run_writes_the_evaluations_npz_rl_zoo3_plots(bench: tuple[Path, Any, Path]) -> None:

@@ -275,6 +275,28 @@ def test_a_domain_whose_collector_cannot_be_imported_breaks_only_its_own_collect
     assert not (tmp_path / "d").exists() and not (tmp_path / "p").exists()
 
 
+@pytest.mark.parametrize(
+    ("source", "why"),
+    [("raise RuntimeError('simulator build mismatch')", "(RuntimeError: simulator build mismatch)"),
+     ("def collect(:", "(SyntaxError: "), ("collect = 3", "is not a function")],
+)  # fmt: skip
+def test_any_failure_of_a_collectors_module_leaves_the_other_commands_working(tmp_path, capsys, monkeypatch, source, why):
+    from sb3_helios.cli import main
+    from sb3_helios.domains import DomainSpec, register_domain, unregister_domain
+
+    (tmp_path / "bad_collector_for_sb3_helios.py").write_text(source + "\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    register_domain(DomainSpec(name="broken", env_id="Pendulum-v1", factory="gymnasium:make",
+                               collector="bad_collector_for_sb3_helios:collect"))  # fmt: skip
+    try:
+        assert main(["train", "--algo", "sac", "-n", "-5"]) == 2  # parsed, then refused for its own reason
+        assert "bad_collector" not in capsys.readouterr().err
+        assert main(["collect", "--env", "Pendulum-v1", "--out", str(tmp_path / "p")]) == 2
+        assert why in capsys.readouterr().err
+    finally:
+        unregister_domain("broken")
+
+
 def test_the_collect_parser_imports_no_simulator():
     """``helios-sb3 --help`` reads the collectors' signatures and options without importing MuJoCo."""
     import subprocess

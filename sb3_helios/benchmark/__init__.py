@@ -70,6 +70,7 @@ from sb3_helios.benchmark.jobs import (
     final_zip_steps,
     lacks_final_point,
     run_dir_of,
+    run_folder_state,
     run_state,
 )
 from sb3_helios.benchmark.report import (
@@ -192,6 +193,7 @@ __all__ = [
     "rliable_section",
     "run_dir_of",
     "run_finished",
+    "run_folder_state",
     "run_learning_benchmark",
     "run_state",
     "schedule",

@@ -82,6 +82,14 @@ def evaluate_final_zip(
     return rows
 
 
+def zip_env_steps(zip_path: str | os.PathLike) -> int:
+    """The env steps a final zip holds, read without loading it (as :func:`evaluate_final_zip` records them)."""
+    from sb3_helios.training.zips import zip_data
+
+    data = zip_data(zip_path)
+    return int(data.get("num_env_steps", data.get("num_timesteps", 0)))
+
+
 def evaluate_finals(
     csv_path: str | os.PathLike,
     runs: Sequence[tuple[str, int, Path]],
@@ -92,13 +100,16 @@ def evaluate_finals(
 ) -> list[dict[str, Any]]:
     """Evaluate each ``(method, seed, final zip)`` not yet in ``csv_path`` with these episodes; returns every row.
 
-    A run already evaluated with the same number of episodes and first seed is kept as it is, so
-    a second call (or one after an interruption) evaluates only what is missing.
+    A run already evaluated with the same number of episodes and first seed, at the env steps its final zip
+    holds now, is kept as it is, so a second call (or one after an interruption) evaluates only what is
+    missing; a run continued to a larger budget since is evaluated again.
     """
     rows = read_final_rows(csv_path)
-    have = {(r["method"], r["seed"]) for r in rows if r["episodes"] == episodes and r["first_seed"] == FINAL_SEED}
+    have = {
+        (r["method"], r["seed"], r["env_steps"]) for r in rows if r["episodes"] == episodes and r["first_seed"] == FINAL_SEED
+    }
     for method, seed, zip_path in runs:
-        if (method, int(seed)) in have:
+        if (method, int(seed), zip_env_steps(zip_path)) in have:
             continue
         log(f"final evaluation: {method} seed {seed}, {episodes} episodes per mode from seed {FINAL_SEED} ...")
         new = [

@@ -160,17 +160,21 @@ def run_state(spec: RunSpec) -> str:
     resumes: ``train(resume=True)`` makes its end from the newest intact snapshot, at the budget
     without training more.
     """
-    run_dir = spec.run_dir
-    args_path = run_dir / spec.env_id / "args.yml"
+    return run_folder_state(spec.run_dir, spec.env_id, spec.n_timesteps)
+
+
+def run_folder_state(run_dir: Path, env_id: str, n_timesteps: int) -> str:
+    """:func:`run_state` of train()'s run folder ``run_dir`` on ``env_id`` with a budget of ``n_timesteps`` env steps."""
+    args_path = run_dir / env_id / "args.yml"
     if not args_path.is_file():
         return "new"
     try:
         args = read_yaml(args_path, "run arguments")
         horizon = int(args.get("skill_horizon", 1))
-        steps = final_zip_steps(run_dir, spec.env_id)
-        if steps is not None and steps >= spec.n_timesteps // horizon:
+        steps = final_zip_steps(run_dir, env_id)
+        if steps is not None and steps >= n_timesteps // horizon:
             return "done"
-        return "resume" if latest_snapshot(run_dir, spec.env_id) is not None else "new"
+        return "resume" if latest_snapshot(run_dir, env_id) is not None else "new"
     except (HeliosError, AttributeError, TypeError, ValueError):
         return "new"  # a damaged run folder: start it over
 

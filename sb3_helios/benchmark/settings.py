@@ -371,6 +371,14 @@ def _env_kwargs(domain: DomainSpec, tasks: Sequence[str] | None, eval_tasks: Seq
     return train_kwargs, default_env_kwargs(eval_tasks or same_tasks, env_kwargs, domain.env_id)
 
 
+def recorded_eval_kwargs(saved: Mapping[str, Any]) -> dict[str, Any]:
+    """The evaluation env's kwargs of a folder's recorded settings (``bench.yml``), as the bench that wrote it built them."""
+    domain = bench_domain(recorded_env_id(saved))
+    tasks = saved.get("tasks") if domain.task_key is not None else None  # a task-less domain records ['success']
+    eval_tasks = saved.get("eval_tasks") if domain.task_key is not None else None
+    return _env_kwargs(domain, tasks, eval_tasks, saved.get("env_kwargs"))[1]
+
+
 def collected_datasets(domain: DomainSpec) -> tuple[str, ...]:
     """The dataset ids the bench collects when missing: the domain's default play data, if it has a collector."""
     return (domain.dataset_id,) if domain.dataset_id is not None and domain.collector is not None else ()

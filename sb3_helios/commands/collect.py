@@ -35,13 +35,16 @@ def collector_function(domain: DomainSpec) -> Callable[..., Any]:
     if callable(domain.collector):
         return domain.collector
     module, _, name = str(domain.collector).partition(":")
+    fix = "fix its DomainSpec.collector or the module's install"
     try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as exc:
+        collector = getattr(importlib.import_module(module), name)
+    except Exception as exc:  # any failure of its module (a SyntaxError too) must not break every command's parser
         raise HeliosError(
-            f"{domain.env_id}'s collector {domain.collector!r} cannot be imported ({type(exc).__name__}: {exc}); "
-            "fix its DomainSpec.collector or the module's install"
+            f"{domain.env_id}'s collector {domain.collector!r} cannot be imported ({type(exc).__name__}: {exc}); {fix}"
         ) from None
+    if not callable(collector):
+        raise HeliosError(f"{domain.env_id}'s collector {domain.collector!r} is not a function; {fix}")
+    return collector
 
 
 def importable_collectors(domains: Sequence[DomainSpec]) -> dict[str, Callable[..., Any]]:

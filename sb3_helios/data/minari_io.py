@@ -19,7 +19,7 @@ import shutil
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -219,10 +219,11 @@ def write_play_dataset(
     import minari
 
     env = make_env()
-    eval_env = None if make_eval_env is None else make_eval_env()
-    tmp_root = staging_dir(final)
+    eval_env, tmp_root = None, None
     start = time.perf_counter()
-    try:
+    try:  # from the first env on, every exit closes what was made and removes the staging folder
+        eval_env = None if make_eval_env is None else make_eval_env()
+        tmp_root = staging_dir(final)
         with temporary_env("MINARI_DATASETS_PATH", str(tmp_root)):
             dataset = minari.create_dataset_from_buffers(
                 dataset_id,
@@ -253,10 +254,13 @@ def write_play_dataset(
         write_checksums(tmp_dataset)  # verified by every load: a damaged copy is refused, not trained on
         install_dataset(tmp_dataset, final)
     finally:
+        if isinstance(episodes, Generator):  # a worker pool's generator: its workers stop now, not when collected
+            episodes.close()
         env.close()
         if eval_env is not None:
             eval_env.close()
-        shutil.rmtree(tmp_root, ignore_errors=True)
+        if tmp_root is not None:
+            shutil.rmtree(tmp_root, ignore_errors=True)
     if is_id:
         ensure_namespace(dataset_id)
     return summary
