@@ -37,7 +37,13 @@ import numpy as np
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.data.d4rl_plans import MIXED_PLANS
-from sb3_helios.data.minari_io import check_collect_counts, dataset_exists, resolve_output, write_play_dataset
+from sb3_helios.data.minari_io import (
+    PlayedEpisode,
+    check_collect_counts,
+    dataset_exists,
+    resolve_output,
+    write_play_dataset,
+)
 from sb3_helios.data.play_pool import episode_seed, generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.kitchen import DEFAULT_MAX_EPISODE_STEPS, DEFAULT_TASKS, KITCHEN_TASKS, make_kitchen_env, validate_tasks
@@ -147,27 +153,15 @@ def play_config(
 
 
 @dataclass
-class EpisodeResult:
+class EpisodeResult(PlayedEpisode):
     """One generated episode: Minari buffers plus what the scripts did."""
 
-    index: int
-    seed: int
-    observations: dict[str, Any]
-    actions: np.ndarray
-    rewards: np.ndarray
-    terminations: np.ndarray
-    truncations: np.ndarray
-    infos: dict[str, np.ndarray]
     attempted: list[str] = field(default_factory=list)
     completed: list[str] = field(default_factory=list)
     #: (task, steps the skill ran, success) per attempt.
     attempts: list[tuple[str, int, bool]] = field(default_factory=list)
     #: the chain the episode set out to play (its tail is dropped where the episode ran out of steps).
     plan: list[str] = field(default_factory=list)
-
-    @property
-    def steps(self) -> int:
-        return int(len(self.actions))
 
 
 def make_play_env(tasks: Sequence[str] = DEFAULT_TASKS, episode_steps: int = DEFAULT_EPISODE_STEPS) -> gym.Env:

@@ -20,8 +20,11 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import _pid_alive, temporary_env
@@ -149,7 +152,26 @@ def ensure_namespace(dataset_id: str) -> None:
             create_namespace(namespace, description="sb3-helios datasets")
 
 
-def episode_buffer(episode: Any) -> Any:
+@dataclass
+class PlayedEpisode:
+    """One scripted episode as Minari stores it; a collector's episode class adds what its script did."""
+
+    index: int
+    seed: int
+    observations: dict[str, Any]
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+    infos: dict[str, np.ndarray]
+
+    @property
+    def steps(self) -> int:
+        """Actions taken (one fewer than the observations)."""
+        return int(len(self.actions))
+
+
+def episode_buffer(episode: PlayedEpisode) -> Any:
     """Minari's ``EpisodeBuffer`` of a played episode (its ``index``, ``seed``, observations, actions, ... and infos)."""
     from minari.data_collector import EpisodeBuffer
 

@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_helios.common.errors import HeliosError
-from sb3_helios.data.minari_io import check_collect_counts, write_play_dataset
+from sb3_helios.data.minari_io import PlayedEpisode, check_collect_counts, write_play_dataset
 from sb3_helios.data.play_pool import episode_seed, generate_in_order
 from sb3_helios.domains import domain_by_name
 from sb3_helios.envs.pointmaze import POINTMAZE_ENV_ID, make_pointmaze_env
@@ -204,27 +204,15 @@ def reach_goal(env: gym.Env, seed: int, config: MazePlayConfig = MazePlayConfig(
 
 # --- episodes --------------------------------------------------------------------------
 @dataclass
-class MazeEpisode:
+class MazeEpisode(PlayedEpisode):
     """One generated maze play episode: Minari buffers plus the goals it drew and reached."""
 
-    index: int
-    seed: int
-    observations: dict[str, np.ndarray]
-    actions: np.ndarray
-    rewards: np.ndarray
-    terminations: np.ndarray
-    truncations: np.ndarray
-    infos: dict[str, np.ndarray]
     #: the (row, col) cells of the goals, in the order drawn (the last one may be unreached).
     goal_cells: list[Cell] = field(default_factory=list)
     #: steps each reached goal took.
     goal_steps: list[int] = field(default_factory=list)
     #: goals given up after ``goal_timeout`` steps.
     timeouts: int = 0
-
-    @property
-    def steps(self) -> int:
-        return int(len(self.actions))
 
     @property
     def goals_reached(self) -> int:
