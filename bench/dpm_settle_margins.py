@@ -1,4 +1,4 @@
-"""Issue 16: the synthetic settle check of ``bench/dpm_settle.py`` at other component margins.
+"""The synthetic settle check of ``bench/dpm_settle.py`` at other component margins.
 
 For each ``--settings MARGIN[:MERGE_MARGIN]`` (MERGE_MARGIN omitted: the same as MARGIN), the
 clustered 12-D case at 60 k points (count, ARI) and the unclustered curve + sheet at 100 k

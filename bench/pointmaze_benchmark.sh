@@ -1,16 +1,23 @@
 #!/bin/bash
-# The PointMaze benchmark, start to end on one core:
-#   bench/pointmaze_benchmark.sh
-# collects helios/pointmaze-large-v0 if missing, pretrains the helios and the spirl prior (100 epochs,
-# zoo_configs/pretrain/pointmaze*.yml) into ~/helios-runs/prior_maze_<method>, then benches helios, spirl and
-# sac (3 seeds x 500k env steps, the far-corner target) into ~/helios-runs/bench_maze. Every step resumes:
-# the same command again continues where it stopped. Run from a frozen copy of the code
+# The PointMaze benchmark on one core, in two bench folders merged for the report by bench/merge_bench.py:
+#   bench/pointmaze_benchmark.sh         collects helios/pointmaze-large-v0 if missing, pretrains the helios and
+#                                        the spirl prior (100 epochs, zoo_configs/pretrain/pointmaze*.yml) into
+#                                        ~/helios-runs/prior_maze_<method>, then benches helios and spirl
+#                                        (3 seeds x 500k env steps, the far-corner target) into ~/helios-runs/bench_maze
+#   bench/pointmaze_benchmark.sh sac     benches sac (no prior, no data) into ~/helios-runs/bench_maze_sac, at once
+# sac makes one update per 10 env steps (train_freq 10), as many as the skill methods make, as the kitchen's
+# baselines do (bench/results/bench280_others/): the reference's one per env step costs ~5 h a run here.
+# Every step resumes: the same command again continues where it stopped. Run from a frozen copy of the code
 # (~/helios-code/current, made by `git archive HEAD sb3_helios zoo_configs cli.py | tar -x -C ~/helios-code/current`)
 # so edits in the work tree cannot reach it.
 set -eu
 cd ~/helios-runs  # the long runs live outside the work tree
 export PYTHONPATH=$HOME/helios-code/current
 env_id=PointMaze_Large-v3
+common=(--env $env_id --seeds 0 1 2 -n 500000 --workers 1 --num-threads 1)
+if [ "${1:-}" = sac ]; then
+    exec helios-sb3 bench --out ~/helios-runs/bench_maze_sac --methods sac "${common[@]}" -params sac.train_freq:10
+fi
 [ -f "${MINARI_DATASETS_PATH:-$HOME/.minari/datasets}/helios/pointmaze-large-v0/data/metadata.json" ] \
     || helios-sb3 collect --env $env_id --seed 0 --workers 1
 for method in helios spirl; do
@@ -25,6 +32,6 @@ for method in helios spirl; do
             --threads 1 --no-progress
     fi
 done
-exec helios-sb3 bench --env $env_id --out ~/helios-runs/bench_maze --methods helios spirl sac --seeds 0 1 2 \
-    -n 500000 --workers 1 --prior-helios prior_maze_helios/skill_model.pt \
-    --prior-spirl prior_maze_spirl/skill_model.pt --dataset helios/pointmaze-large-v0 --num-threads 1
+exec helios-sb3 bench --out ~/helios-runs/bench_maze --methods helios spirl "${common[@]}" \
+    --prior-helios prior_maze_helios/skill_model.pt --prior-spirl prior_maze_spirl/skill_model.pt \
+    --dataset helios/pointmaze-large-v0
