@@ -23,6 +23,7 @@ from pathlib import Path
 
 from sb3_helios.benchmark import run_dir_of, run_finished
 from sb3_helios.cli import main as cli_main
+from sb3_helios.common.machine import MACHINE_NAME
 from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -91,7 +92,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int], maps: list[tuple[str, str
             text(run_dir / "progress.csv", out / "progress.csv")
         if (run_dir / "evaluations.npz").is_file():  # the episodes (and tasks) of every point: the report reads it
             binary(run_dir / "evaluations.npz", out / "evaluations.npz")
-        for name in ("args.yml", "config.yml"):
+        for name in ("args.yml", "config.yml", MACHINE_NAME):
             if (run_dir / KITCHEN_ENV_ID / name).is_file():
                 text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)
         if (method, seed) in zips:

@@ -32,9 +32,10 @@ from sb3_helios.benchmark import (
     run_state,
     write_rows,
 )
-from sb3_helios.benchmark.evaluations import task_rates
+from sb3_helios.benchmark.evaluations import read_task_rates, task_rates
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.machine import cpu_model
 from sb3_helios.envs.kitchen import DEFAULT_TASKS
 from sb3_helios.evaluate import load_for_evaluation
 from sb3_helios.train import read_run_args, zip_data
@@ -126,6 +127,7 @@ def test_every_method_is_trained_evaluated_and_reported(bench: tuple[Path, Any, 
     for method in METHODS:
         assert f"| {method} | 1 | 60 |" in md
     assert "> 3.7" in md and "< 0.5" in md and "not comparable" in md  # the paper's figures, and the budget warning
+    assert f"Made on {cpu_model()} ({torch.backends.cpu.get_cpu_capability()}):" in md  # the runs' machine.yml
     assert "| last 5 points, det. |" in md
     # helios against spirl at every budget, stochastic and deterministic (one seed each: no interval yet)
     gaps = md.split("## helios against spirl, budget by budget")[1].split("## Phase I")[0]
@@ -423,6 +425,26 @@ def test_the_report_keeps_unfinished_runs_out_of_the_table(bench: tuple[Path, An
     assert "| helios | 0 | – |" in md and "| spirl | 1 |" in md
     assert "helios seed 0 (last point 60 env steps)" in md and "the same command resumes them" in md
     assert {r["method"] for r in read_rows(out / "evaluations.csv")} == set(METHODS)  # the CSV keeps every point
+
+
+def test_report_only_keeps_the_points_of_runs_whose_folders_are_gone(bench: tuple[Path, Any, Path], tmp_path: Path) -> None:
+    """A report copied without its run folders (as a committed in-progress bench is) loses no point when made again."""
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(bench[0], out)
+    assert main(["bench", "--out", str(out), "--report-only", "--verbose", "0"]) == 0
+    points, rates = read_rows(out / "evaluations.csv"), read_task_rates(out / "task_rates.csv")
+    assert any(r["method"] == "helios" for r in rates)  # helios's per-task rows, to be kept
+    shutil.rmtree(out / "runs" / "helios")
+    assert main(["bench", "--out", str(out), "--report-only", "--verbose", "0"]) == 0
+    assert read_rows(out / "evaluations.csv") == points  # helios's points kept, in the same order
+    assert sorted(read_task_rates(out / "task_rates.csv"), key=str) == sorted(rates, key=str)
+    md = (out / "results.md").read_text()
+    assert "| helios | 0 | – |" in md and "| spirl | 1 |" in md  # out of the table: no run to tell it finished
+    last = max(r["env_steps"] for r in points if r["method"] == "helios")
+    assert f"earlier `evaluations.csv` (a run folder under `runs/` replaces them): helios seed 0 (to {last} env steps)" in md
+    assert "## Each task along the curve" in md and f"| helios | {last} |" in md
 
 
 def test_zero_shot_evaluation_on_other_tasks(tmp_path: Path, kitchen_dataset) -> None:

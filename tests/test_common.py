@@ -1,4 +1,4 @@
-"""Shared helpers (sb3_helios.common): worker processes end with their parent."""
+"""Shared helpers (sb3_helios.common): worker processes end with their parent, records, machine records."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
+import torch
+import yaml
 
 PARENT = """
 import concurrent.futures as cf, multiprocessing, time
@@ -126,3 +129,21 @@ def test_a_record_moved_without_what_it_names_finds_it_where_it_was(tmp_path) ->
     assert read_settings(moved)["priors"] == {"helios": str(copy)} and read_run_args(moved / "args.yml")["prior"] == str(copy)
     write_settings(moved, read_settings(moved), record_folder=False)  # a published copy names no folder of this machine
     assert "written_in" not in yaml.safe_load((moved / "bench.yml").read_text())
+
+
+def test_machine_records_append_and_name_each_cpu_kind_once(tmp_path: Path) -> None:
+    from sb3_helios.common.machine import MACHINE_NAME, append_machine_record, machine_kinds, read_machine_records
+
+    assert read_machine_records(tmp_path) == []  # none yet
+    append_machine_record(tmp_path, epoch=0)
+    append_machine_record(tmp_path, epoch=5)
+    entries = read_machine_records(tmp_path)
+    assert [entry["epoch"] for entry in entries] == [0, 5]
+    assert entries[0]["versions"]["torch"] == torch.__version__ and entries[0]["cpu_count"] >= 1
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / MACHINE_NAME).write_text(yaml.safe_dump([{**entries[0], "cpu": "Other CPU", "cpu_capability": "AVX512"}]))
+    here = f"{entries[0]['cpu'] or 'unknown CPU'} ({entries[0]['cpu_capability']})"
+    assert machine_kinds([tmp_path, other, tmp_path]) == [here, "Other CPU (AVX512)"]
+    (other / MACHINE_NAME).write_text("[: not yaml")  # a damaged record is no record, never an error
+    assert read_machine_records(other) == [] and machine_kinds([other]) == []

@@ -13,6 +13,7 @@ from torch.distributions import Normal, kl_divergence
 
 from sb3_helios.cli import main
 from sb3_helios.common.errors import HeliosError
+from sb3_helios.common.machine import read_machine_records
 from sb3_helios.skills.losses import HALF_LOG_2PI, LossConfig, kl_mixture, kl_prior, kl_standard_normal, skill_loss
 from sb3_helios.skills.pretrain import (
     CONFIG_DIR,
@@ -363,6 +364,7 @@ def test_resume_equals_uninterrupted_and_seed_repeats(synthetic_dataset, tmp_pat
     assert not all(torch.equal(ref[k], v) for k, v in _weights(other).items())
     drop_time = lambda rows: [{k: v for k, v in r.items() if not k.endswith("time_s")} for r in rows]  # noqa: E731
     assert drop_time(_rows(tmp_path / "a")) == drop_time(_rows(tmp_path / "b"))
+    assert [entry["epoch"] for entry in read_machine_records(tmp_path / "b")] == [0, 2]  # each part's machine
     with pytest.raises(HeliosError, match="already has 4 epochs"):
         pretrain(synthetic_dataset.path, tmp_path / "b", None, epochs=3, resume=True, progress=False)
 

@@ -180,6 +180,7 @@ def test_bc_clones_once_then_fine_tunes(tmp_path: Path, kitchen_dataset, monkeyp
 
 
 def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, prior: Path) -> None:
+    from sb3_helios.common.machine import read_machine_records
     from sb3_helios.helios_sac import HeliosSAC
 
     first = train_args("helios", tmp_path, prior, 60, "--save-freq", "30", "--save-replay-buffer")
@@ -208,6 +209,8 @@ def test_resume_continues_the_latest_run_with_its_replay_buffer(tmp_path: Path, 
         assert len(evals["timesteps"]) > n_evals  # earlier evaluations kept, new ones appended
         assert list(evals["timesteps"][:n_evals]) == [20]
     assert yaml.safe_load((run / ENV / "args.yml").read_text())["n_timesteps"] == 120
+    # Each part of the run records the machine it ran on, from the agent step it started at.
+    assert [entry["agent_steps"] for entry in read_machine_records(run / ENV)] == [0, 20]
     # The SB3 log continues the earlier one (one header, more rows).
     log = (run / "progress.csv").read_text().splitlines()
     assert len(log) > n_log_rows and sum(line.startswith("time/") or ",time/" in line for line in log) == 1

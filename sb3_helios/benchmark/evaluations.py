@@ -34,8 +34,21 @@ from sb3_helios.training.evaluation import (
     write_evaluations_npz,
 )
 
-__all__ = ["CSV_COLUMNS", "EVAL_SEED", "MODES", "TASK_RATE_COLUMNS", "WALL_TIME_ATTR", "LearningCurveCallback", "curve_row",
-           "env_steps_of", "read_rows", "task_rates", "write_rows"]  # fmt: skip
+__all__ = [
+    "CSV_COLUMNS",
+    "EVAL_SEED",
+    "MODES",
+    "TASK_RATES_CSV",
+    "TASK_RATE_COLUMNS",
+    "WALL_TIME_ATTR",
+    "LearningCurveCallback",
+    "curve_row",
+    "env_steps_of",
+    "read_rows",
+    "read_task_rates",
+    "task_rates",
+    "write_rows",
+]  # fmt: skip
 
 CSV_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "mean_subtasks", "std_subtasks", "success_rate",
                                 "episodes", "wall_time_s")  # fmt: skip
@@ -77,6 +90,18 @@ def curve_row(method: str, seed: int, env_steps: int, result: PolicyEvaluation, 
 
 #: Columns of the benchmark's ``task_rates.csv``: each task's completion rate at each point of each run and policy.
 TASK_RATE_COLUMNS: tuple[str, ...] = ("method", "seed", "env_steps", "mode", "task", "rate", "episodes")
+#: The bench folder's table of per-task rates (the report writes it).
+TASK_RATES_CSV = "task_rates.csv"
+
+
+def read_task_rates(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``task_rates.csv`` (:data:`TASK_RATE_COLUMNS`, typed; none if there is no file)."""
+    if not path.is_file():
+        return []
+    with open(path, newline="") as handle:
+        return [{"method": raw["method"], "seed": int(raw["seed"]), "env_steps": int(raw["env_steps"]), "mode": raw["mode"],
+                 "task": raw["task"], "rate": float(raw["rate"]), "episodes": int(raw["episodes"])}
+                for raw in csv.DictReader(handle)]  # fmt: skip
 
 
 def task_rates(npz_path: Path, method: str, seed: int) -> list[dict[str, Any]]:

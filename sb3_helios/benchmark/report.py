@@ -25,7 +25,16 @@ import numpy as np
 
 from sb3_helios import plots
 from sb3_helios.benchmark import stats
-from sb3_helios.benchmark.evaluations import EVAL_SEED, MODES, TASK_RATE_COLUMNS, read_rows, task_rates, write_rows
+from sb3_helios.benchmark.evaluations import (
+    EVAL_SEED,
+    MODES,
+    TASK_RATE_COLUMNS,
+    TASK_RATES_CSV,
+    read_rows,
+    read_task_rates,
+    task_rates,
+    write_rows,
+)
 from sb3_helios.benchmark.final import FINAL_CSV, final_markdown, final_table, read_final_rows
 from sb3_helios.benchmark.jobs import RunOutcome, env_id_of, final_zip_steps, run_dir_of
 from sb3_helios.benchmark.settings import (
@@ -40,6 +49,7 @@ from sb3_helios.benchmark.settings import (
 from sb3_helios.benchmark.stats import LATE_POINTS, late_means, seed_curves
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_write_csv, atomic_write_text
+from sb3_helios.common.machine import MACHINE_NAME, machine_kinds
 from sb3_helios.domains import DomainSpec
 from sb3_helios.methods import METHODS as METHOD_SPECS
 from sb3_helios.methods import PRIORS as PRIOR_SPECS
@@ -71,11 +81,41 @@ def collect_rows(out: Path) -> list[dict[str, Any]]:
     rows = []
     for path in (out / "runs").glob(f"*/seed_*/{RUN_CSV}"):
         rows.extend(read_rows(path))
+    return sort_rows(rows)
+
+
+def sort_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Evaluation rows in method order (the registry's), then seed, env steps and mode."""
     order = {m: i for i, m in enumerate(method_names())}
-    rows.sort(
-        key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"]))
+    return sorted(
+        rows,
+        key=lambda r: (order.get(r["method"], len(order)), r["method"], r["seed"], r["env_steps"], MODES.index(r["mode"])),
     )
-    return rows
+
+
+def rows_without_runs(out: Path, table: str = "evaluations.csv") -> list[dict[str, Any]]:
+    """The rows of ``out/<table>`` (``evaluations.csv`` or ``task_rates.csv``) whose run has no folder under ``runs/``
+    (a report copied without its runs, or a run folder removed): the report keeps them, so that ``--report-only`` never
+    drops a point it cannot make again."""
+    reader = read_task_rates if table == TASK_RATES_CSV else read_rows
+    try:
+        previous = reader(out / table)
+    except (OSError, KeyError, TypeError, ValueError, csv.Error):  # a damaged table: nothing to keep
+        return []
+    return [row for row in previous if not (out / "runs" / row["method"] / f"seed_{row['seed']}").is_dir()]
+
+
+def _kept_note(kept: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The runs whose points come from the folder's earlier table only (:func:`rows_without_runs`)."""
+    if not kept:
+        return []
+    last: dict[tuple[str, int], int] = {}
+    for row in kept:
+        key = (row["method"], int(row["seed"]))
+        last[key] = max(last.get(key, 0), int(row["env_steps"]))
+    return ["", "Not in the table or the figure, their run folders not being here: the points kept from this folder's "
+            "earlier `evaluations.csv` (a run folder under `runs/` replaces them): "
+            + ", ".join(f"{m} seed {k} (to {step:,} env steps)" for (m, k), step in last.items()) + "."]  # fmt: skip
 
 
 def run_finished(run_dir: Path, env_id: str | None = None) -> bool:
@@ -268,19 +308,23 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     settings = read_settings(out)
     domain = bench_domain(env_id or settings.get("env_id") or UNRECORDED_ENV_ID)
     scoring = _Scoring.of(domain, eval_tasks)
-    all_rows = collect_rows(out)
+    kept = rows_without_runs(out)
+    all_rows = sort_rows([*collect_rows(out), *kept])
     csv_path = out / "evaluations.csv"
     write_rows(all_rows, csv_path)  # every point, finished runs or not
     rows, in_progress = split_finished(out, all_rows, domain.env_id)  # the table and figure: finished runs only
+    kept_keys = {(row["method"], int(row["seed"])) for row in kept}
+    in_progress = {key: step for key, step in in_progress.items() if key not in kept_keys}
     curves_path = plots.plot_learning_curves(rows, out / "learning_curves.png", scoring.panels(), MODES, method_colours())
     methods = list(dict.fromkeys([*(r["method"] for r in all_rows), *(o.method for o in outcomes)]))
     facts = _phase1_facts(out, prior_paths, given, methods)
     phase1 = plots.plot_phase1(facts, out / "phase1" / "phase1.png", paper=domain.paper) if facts else None
     # The paper's figures are for its domain's default task list (the kitchen's four).
     paper_tasks = domain.paper and list(eval_tasks) == list(domain.task_names())
-    lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks, domain)
+    machines = machine_kinds(sorted({path.parent for path in out.glob(f"runs/*/seed_*/**/{MACHINE_NAME}")}))
+    lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks, domain, machines)
     lines += _final_table(rows, methods, paper_tasks, scoring)
-    lines += _table_notes(in_progress, paper_tasks, domain)
+    lines += _table_notes(in_progress, paper_tasks, domain, kept)
     finals = final_table(read_final_rows(out / FINAL_CSV), all_rows)
     lines += final_markdown(finals, len(eval_tasks), success_only=domain.task_key is None)
     lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png", scoring.subtasks, domain.paper)
@@ -314,8 +358,9 @@ def _phase1_facts(out: Path, prior_paths: Mapping[str, str], given: set[str] | f
 
 
 def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: int, eval_tasks: Sequence[str],
-            paper_tasks: bool, domain: DomainSpec) -> list[str]:  # fmt: skip
-    """The title and the paragraph of settings: tasks, dataset, env, budget, evaluation, overrides, comparability."""
+            paper_tasks: bool, domain: DomainSpec, machines: Sequence[str] = ()) -> list[str]:  # fmt: skip
+    """The title and the paragraph of settings: tasks, dataset, env, budget, evaluation, overrides, the machines the
+    runs were made on (``machines``: :func:`~sb3_helios.common.machine.machine_kinds`), comparability."""
     lines = [f"# Learning benchmark: {domain.env_id}", ""]
     if domain.task_key is not None:
         lines.append(f"Tasks evaluated: {', '.join(eval_tasks)} ({len(eval_tasks)} subtasks); trained on: "
@@ -342,6 +387,9 @@ def _header(settings: Mapping[str, Any], methods: Sequence[str], n_timesteps: in
     if settings.get("overlap"):
         lines.append("Collection overlapped with the updates (`--overlap`): each rollout's first action comes from the "
                      "policy one update earlier than in SB3's loop.")  # fmt: skip
+    if machines:  # (runs made before machine.yml have none)
+        lines.append(f"Made on {'; '.join(machines)}: seeded runs repeat exactly on one CPU kind, and part from their "
+                     "first evaluation on across kinds (each run's `machine.yml`).")  # fmt: skip
     if not domain.paper:  # no paper figures to compare with
         return lines
     # The paper's figures are for its task list; against another list they would mislead.
@@ -394,9 +442,10 @@ def _paper_text(domain: DomainSpec) -> str:
             f"{results}. ")  # fmt: skip
 
 
-def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool,
-                 domain: DomainSpec | None = None) -> list[str]:  # fmt: skip
-    """The runs left out (in progress), the paper's figures in words, what the columns mean, the curves figure.
+def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool, domain: DomainSpec | None = None,
+                 kept: Sequence[Mapping[str, Any]] = ()) -> list[str]:  # fmt: skip
+    """The runs left out (in progress, or only in the earlier table: ``kept``), the paper's figures in words, what the
+    columns mean, the curves figure.
 
     :param domain: the paper's domain, whose default task list is the paper's (None: the bench's default domain).
     """
@@ -405,6 +454,7 @@ def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool,
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
+    lines += _kept_note(kept)
     paper_text = _paper_text(bench_domain() if domain is None else domain) if paper_tasks else ""
     lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
@@ -499,14 +549,14 @@ def collect_task_rates(out: Path, env_id: str | None = None) -> list[dict[str, A
             continue  # not a run folder (seed_0.bak)
         npz = run_dir_of(folder, method, env_id) / "evaluations.npz"
         rows += task_rates(npz if npz.is_file() else folder / "evaluations.npz", method, int(seed))  # or a published copy
-    return rows
+    return rows + rows_without_runs(out, TASK_RATES_CSV)
 
 
 def _task_section(out: Path, rows: Sequence[Mapping[str, Any]], methods: Sequence[str], tasks: Sequence[str]) -> list[str]:
     """``task_rates.csv`` and, per method, each task's completion rate along the curve (empty without per-task arrays)."""
     if not rows:
         return []
-    atomic_write_csv(rows, out / "task_rates.csv", TASK_RATE_COLUMNS)
+    atomic_write_csv(rows, out / TASK_RATES_CSV, TASK_RATE_COLUMNS)
     tasks = [t for t in tasks if any(r["task"] == t for r in rows)]
     lines = ["## Each task along the curve", "",
              "Per-task completion in % of the evaluation episodes, stochastic / deterministic policy, mean over the seeds "

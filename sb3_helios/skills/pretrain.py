@@ -33,6 +33,7 @@ import yaml
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import atomic_torch_save, atomic_write_csv, atomic_write_text, check_torch_file, clean_stale_tmp
+from sb3_helios.common.machine import MACHINE_NAME, append_machine_record
 from sb3_helios.common.validate import check_device, check_free_space, check_output_dir, check_seed, dataset_read_errors
 from sb3_helios.data.minari_data import (
     Episodes,
@@ -508,7 +509,7 @@ def _resolve_device(device: str | torch.device) -> torch.device:
 
 
 def _run_files(out_dir: Path) -> list[Path]:
-    names = (CHECKPOINT_NAME, MODEL_NAME, METRICS_NAME, CONFIG_NAME)
+    names = (CHECKPOINT_NAME, MODEL_NAME, METRICS_NAME, CONFIG_NAME, MACHINE_NAME)
     return [out_dir / n for n in names if (out_dir / n).exists()]
 
 
@@ -902,6 +903,7 @@ def pretrain(
     try:
         clean_stale_tmp(out_dir)  # the leftovers of this run's interrupted atomic writes
         atomic_write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False), out_dir / CONFIG_NAME)
+        append_machine_record(out_dir, epoch=start)  # where this part of the run is made
         with _progress(progress) as bar:
             for epoch in range(start, n_epochs):
                 t0 = time.perf_counter()

@@ -36,6 +36,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import clean_stale_tmp, deferred_interrupts, terminate_as_interrupt, writer_lock
+from sb3_helios.common.machine import append_machine_record
 from sb3_helios.common.validate import (
     check_datasets,
     check_device,
@@ -487,6 +488,7 @@ def _learn_and_save(
         params_path.mkdir(parents=True, exist_ok=True)
         write_run_args(plan.args_record, params_path / "args.yml")  # its paths relative to the file
         _dump_yaml(plan.hyperparams, params_path / "config.yml")
+        append_machine_record(params_path, agent_steps=int(model.num_timesteps))  # where this part of the run is made
         # Env steps and subtasks per episode in the logs (HeliosSAC keeps the count in its zip).
         progress = SkillStatsCallback(stats_window_size=model._stats_window_size)
         callbacks: list[BaseCallback] = [progress]
