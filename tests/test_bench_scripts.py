@@ -131,3 +131,51 @@ def test_final_eval_builds_the_benchs_own_evaluation_env_for_each_domain() -> No
     # A task-less domain records its one task, 'success', which is no --tasks value.
     maze = {"env_id": "PointMaze_Large-v3", "tasks": ["success"], "eval_tasks": ["success"], "env_kwargs": {}}
     assert recorded_eval_kwargs(maze) == {"max_episode_steps": 800}
+
+
+def _run_script(tmp_path: Path, script: str, *args: str) -> tuple[int, list[str]]:
+    """Run a bench shell script with a recording ``helios-sb3`` first on PATH, HOME in ``tmp_path``: (rc, its calls).
+
+    The script's own logic (which prior, resume or not, which bench flags) is what is tested; the commands it calls
+    have their own tests.
+    """
+    import os
+    import stat
+    import subprocess
+
+    bin_dir, runs = tmp_path / "bin", tmp_path / "helios-runs"
+    bin_dir.mkdir(exist_ok=True)
+    runs.mkdir(exist_ok=True)
+    recorder = bin_dir / "helios-sb3"
+    recorder.write_text(f'#!/bin/bash\necho "$*" >> {tmp_path / "calls.txt"}\n')
+    recorder.chmod(recorder.stat().st_mode | stat.S_IEXEC)
+    env = {**os.environ, "HOME": str(tmp_path), "PATH": f"{bin_dir}:{os.environ['PATH']}",
+           "MINARI_DATASETS_PATH": str(tmp_path / "datasets")}  # fmt: skip
+    done = subprocess.run(["bash", str(BENCH / script), *args], env=env, capture_output=True, text=True, timeout=60)
+    calls = tmp_path / "calls.txt"
+    lines = calls.read_text().splitlines() if calls.is_file() else []
+    calls.unlink(missing_ok=True)
+    return done.returncode, lines
+
+
+def test_pointmaze_benchmark_script_runs_each_method_apart_and_resumes_its_prior(tmp_path: Path) -> None:
+    rc, calls = _run_script(tmp_path, "pointmaze_benchmark.sh", "sac", "1")
+    assert rc == 0 and len(calls) == 1  # no data, no prior
+    assert calls[0].startswith(f"bench --out {tmp_path}/helios-runs/bench_maze_sac --methods sac --env PointMaze_Large-v3 "
+                               "--seeds 1 -n 500000 ") and calls[0].endswith("-params sac.train_freq:10")  # fmt: skip
+    # helios, no data yet: collect, pretrain from nothing, then its own bench folder on its prior, seeds 0 1 2.
+    rc, calls = _run_script(tmp_path, "pointmaze_benchmark.sh", "helios")
+    assert rc == 0 and [c.split()[0] for c in calls] == ["collect", "pretrain", "bench"]
+    assert "--config pointmaze --out prior_maze_helios" in calls[1] and "--resume" not in calls[1]
+    assert "--out " + str(tmp_path / "helios-runs/bench_maze_helios") + " --methods helios" in calls[2]
+    assert "--seeds 0 1 2 " in calls[2] and calls[2].endswith(
+        "--prior-helios prior_maze_helios/skill_model.pt --dataset helios/pointmaze-large-v0"
+    )
+    # spirl with the data there and a checkpoint: its prior resumes, then its bench.
+    (tmp_path / "datasets/helios/pointmaze-large-v0/data").mkdir(parents=True)
+    (tmp_path / "datasets/helios/pointmaze-large-v0/data/metadata.json").write_text("{}")
+    (tmp_path / "helios-runs/prior_maze_spirl").mkdir()
+    (tmp_path / "helios-runs/prior_maze_spirl/checkpoint.pt").write_bytes(b"")
+    rc, calls = _run_script(tmp_path, "pointmaze_benchmark.sh", "prior", "spirl")
+    assert rc == 0 and calls == ["pretrain --out prior_maze_spirl --resume --threads 1 --no-progress"]
+    assert _run_script(tmp_path, "pointmaze_benchmark.sh", "td3")[0] == 2
