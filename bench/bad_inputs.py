@@ -59,6 +59,10 @@ def make_fixtures(work: Path, env: dict[str, str]) -> dict[str, Path]:
     f["not_a_model"].write_text("hello")
     f["config"] = work / "tiny.yml"
     f["config"].write_text(TINY_PRETRAIN)
+    f["config_clip"] = work / "tiny_clip.yml"  # a negative clip norm: torch would flip the gradient, silently
+    f["config_clip"].write_text(TINY_PRETRAIN.replace("steps_per_epoch: 3}", "steps_per_epoch: 3, grad_clip_norm: -1}"))
+    f["config_cell"] = work / "tiny_cell.yml"
+    f["config_cell"].write_text(TINY_PRETRAIN.replace("decoder_layers: 1}", "decoder_layers: 1, encoder_cell: lstmx}"))
     f["ro"] = Path("/sys/sb3_helios_bad_inputs") if os.geteuid() == 0 else _read_only(work)
     # A trained run with checkpoints and its replay buffer.
     rc, err = cli(["train", "--algo", "helios", "--prior", str(f["prior"]), "-n", "60", "-f", str(work / "logs"), "--seed",
@@ -271,6 +275,9 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
             ["pretrain", "--config", "flat_prior", "--out", str(work / "p10"), "--dataset", str(f["truncated_dataset"])],
         ),  # fmt: skip
         ("pretrain", "--threads 0", pre + ["--out", str(work / "p7"), "--threads", "0"]),
+        ("pretrain", "optim.grad_clip_norm: -1", [*pre[:4], str(f["config_clip"]), *pre[5:], "--out", str(work / "p11")]),
+        ("pretrain", "net.encoder_cell: lstmx", [*pre[:4], str(f["config_cell"]), *pre[5:], "--out", str(work / "p12")]),
+        ("pretrain", "--config a directory", [*pre[:4], str(work), *pre[5:], "--out", str(work / "p13")]),
         ("pretrain", "a missing dataset in a --dataset list", pre[:1] + with_missing + pre[3:] + ["--out", str(work / "p8")]),
         ("pretrain", "--resume of a finished run", ["pretrain", "--out", str(f["pretrained"]), "--resume", "--no-progress"]),
         ("evaluate", "negative seed", ev + ["--seed", "-2"]),
@@ -331,7 +338,53 @@ def cases(work: Path, f: dict[str, Path]) -> list[tuple[str, str, list[str]]]:
             "bc with a missing dataset in a --dataset list",
             ["bench", "--out", str(work / "b7"), "--methods", "bc", "-n", "100", *with_missing],
         ),  # fmt: skip
+        ("bench", "--seeds beyond 2**32 - 1", bench + ["--seeds", "99999999999"]),
+        (
+            "bench",
+            "an env with discrete actions",
+            ["bench", "--out", str(work / "b8"), "--env", "CartPole-v1", "--methods", "sac", "-n", "100"],
+        ),  # fmt: skip
+        (
+            "bench",
+            "a maze map without a goal cell",
+            [
+                "bench",
+                "--out",
+                str(work / "b9"),
+                "--env",
+                "PointMaze_Large-v3",
+                "--methods",
+                "sac",
+                "-n",
+                "100",
+                "--env-kwargs",
+                "maze_map:[[1]]",
+            ],
+        ),  # fmt: skip
+        ("bench", "--report-only of a folder no bench wrote", ["bench", "--out", str(work / "b10"), "--report-only"]),
+        (
+            "train",
+            "bc_epochs:0",
+            [
+                "train",
+                "--algo",
+                "bc",
+                "--dataset",
+                str(f["dataset"]),
+                "-n",
+                "100",
+                "-f",
+                str(work / "logs_bc0"),
+                "-params",
+                "bc_epochs:0",
+            ],
+        ),  # fmt: skip
         ("collect", "negative seed", ["collect", "--out", str(work / "c1"), "--seed", "-1"]),
+        (
+            "collect",
+            "PointMaze data under the kitchen's data id",
+            ["collect", "--env", "PointMaze_Large-v3", "--out", "helios/kitchen-scripted-v2", "--episodes", "1"],
+        ),  # fmt: skip
         (
             "collect",
             "a kitchen flag for PointMaze",

@@ -121,17 +121,40 @@ class DomainSpec:
         return self.task_info(self.make_env(**env_kwargs))
 
     def dims(self, env_kwargs: Mapping[str, Any] | None = None) -> tuple[int, int]:
-        """(obs_dim, action_dim) of the flat env."""
-        env = self.make_env(**self.env_kwargs(env_kwargs))
+        """(obs_dim, action_dim) of the flat env, once it has made, reset and stepped with these kwargs.
+
+        The reset and the one step (the action space's midpoint; no random number drawn) make a kwarg the env rejects
+        only when it runs (a maze map without a goal cell, a value of the wrong type) fail here, in one line, before
+        any run folder exists.
+        """
+        import warnings
+
+        import gymnasium as gym
+        import numpy as np
+
+        kwargs = self.env_kwargs(env_kwargs)
+        env = None
         try:
+            env = self.make_env(**kwargs)
             obs_space, action_space = env.observation_space, env.action_space
             if getattr(obs_space, "shape", None) is None or len(obs_space.shape) != 1:
                 raise HeliosError(f"{self.env_id}: observations must be flat vectors for sb3-helios; got {obs_space}")
-            if getattr(action_space, "shape", None) is None or len(action_space.shape) != 1:
+            if not isinstance(action_space, gym.spaces.Box) or len(action_space.shape) != 1:
                 raise HeliosError(f"{self.env_id}: actions must be a continuous Box vector for sb3-helios; got {action_space}")
+            low, high = np.nan_to_num(action_space.low, nan=0.0), np.nan_to_num(action_space.high, nan=0.0)
+            with warnings.catch_warnings():  # (the env checker's notes come with the run's own env, not this probe's)
+                warnings.simplefilter("ignore")
+                env.reset(seed=0)
+                env.step(np.clip((low + high) / 2, -1e6, 1e6).astype(action_space.dtype))
             return int(obs_space.shape[0]), int(action_space.shape[0])
+        except HeliosError:
+            raise
+        except Exception as err:  # the env's own error, from its constructor, reset or step
+            shown = ", ".join(f"{k}: {v!r}" for k, v in kwargs.items()) or "no kwargs"
+            raise HeliosError(f"{self.env_id} fails with {shown} ({_error_text(err)}); fix --env-kwargs") from None
         finally:
-            env.close()
+            if env is not None:
+                env.close()
 
     def prior_config(self, prior: str) -> str:
         """The packaged pretrain config of ``prior`` on this domain."""
@@ -177,6 +200,16 @@ def unregister_domain(name: str) -> None:
 def registered_env_ids() -> tuple[str, ...]:
     """The env ids of the registered domains, in registration order."""
     return tuple(spec.env_id for spec in DOMAINS.values())
+
+
+def _error_text(err: BaseException) -> str:
+    """``Type: message`` of an env's error; a bare ``assert`` says the line that failed (it has no message)."""
+    if str(err):
+        return f"{type(err).__name__}: {err}"
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    return f"{type(err).__name__} at {frames[-1].line!r}" if frames and frames[-1].line else type(err).__name__
 
 
 def _ensure_registered(env_id: str) -> bool:

@@ -120,3 +120,31 @@ def test_bad_config_is_refused(tmp_path):
         collect_pointmaze_dataset(tmp_path / "x", episodes=1, progress=False, config=MazePlayConfig(waypoint_radius=0.7))
     with pytest.raises(HeliosError, match="--episodes"):
         collect_pointmaze_dataset(tmp_path / "x", episodes=0, progress=False)
+
+
+def test_ctrl_c_stops_a_collection_of_two_workers_in_one_line_and_leaves_nothing(tmp_path):
+    """Ctrl-C reaches the whole process group: the workers ignore it (no traceback, no worker dying with the pool's
+    queue lock, which once hung the parent's shutdown) and the parent stops them, says so, removes its staging folder."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path)}
+    command = [sys.executable, "-m", "sb3_helios.cli", "collect", "--env", "PointMaze_Large-v3", "--out", "probe/ctrl-c-v0",
+               "--episodes", "5000", "--workers", "2", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not list((tmp_path / "probe").glob(".ctrl-c-v0.tmp-*")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)  # the workers spawned, importing or playing
+        os.killpg(proc.pid, signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode != 0 and output.strip().splitlines() == ["interrupted"], output
+    assert not list((tmp_path / "probe").glob(".ctrl-c-v0.tmp-*")) and not (tmp_path / "probe" / "ctrl-c-v0").exists()

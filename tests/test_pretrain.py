@@ -208,6 +208,26 @@ def test_config_errors_name_the_valid_keys(tmp_path):
         load_config(tmp_path / "missing.yml")
 
 
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("optim", "grad_clip_norm", -1.0, r"optim.grad_clip_norm must be > 0 \(or null"),  # torch would flip the gradient
+        ("optim", "grad_clip_norm", 0.0, "optim.grad_clip_norm must be > 0"),
+        ("optim", "lr", -1.0, "optim.lr must be > 0, not -1.0"),
+        ("optim", "weight_decay", -0.1, "optim.weight_decay must be >= 0"),
+        ("optim", "batch_size", 0, "optim.batch_size must be at least 1, not 0"),
+        ("net", "hidden_size", 0, "net.hidden_size must be at least 1, not 0"),
+        ("net", "latent_dim", 0, "net.latent_dim must be at least 1"),
+        ("net", "encoder_cell", "lstmx", "net.encoder_cell must be one of gru, lstm, not 'lstmx'"),
+        ("net", "log_std_bounds", [2.0, -10.0], "net.log_std_bounds must be .* low < high"),
+    ],
+)
+def test_config_values_out_of_range_are_refused_by_name(section, key, value, message):
+    with pytest.raises(HeliosError, match=message):
+        load_config({section: {key: value}})
+    load_config({"optim": {"grad_clip_norm": 1.0, "weight_decay": 0.0}, "net": {"decoder_layers": 0}})  # the bounds: fine
+
+
 # --------------------------------------------------------------------------- the loop
 def test_cli_end_to_end_on_kitchen_data(kitchen_dataset, tmp_path, capsys):
     out = tmp_path / "run"

@@ -74,11 +74,14 @@ def train_args(algo: str, logs: Path, prior: Path | None, n: int = 120, *extra: 
     return args + list(extra)
 
 
-def one_line_error(argv: list[str], capsys: pytest.CaptureFixture[str], expected: str) -> None:
+def one_line_error(argv: list[str], capsys: pytest.CaptureFixture[str], expected: str, notes: int = 0) -> None:
+    """``main(argv)`` exits 2 with one ``error:`` line holding ``expected`` (after at most ``notes`` lines of ``note:``,
+    which a process prints once)."""
     capsys.readouterr()
     assert main(argv) == 2
     err = [line for line in capsys.readouterr().err.strip().splitlines() if line.strip()]
-    assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0], err
+    assert 1 <= len(err) <= notes + 1 and all(line.startswith("note: ") for line in err[:-1]), err
+    assert err[-1].startswith("error: ") and expected in err[-1], err
 
 
 def no_gpu() -> bool:
@@ -363,7 +366,7 @@ def test_a_failed_bench_binds_no_settings(tmp_path: Path, capsys: pytest.Capture
     one_line_error(["bench", "--out", str(out), "--methods", "helios", "-n", "100", "--prior-helios", str(bad_prior)],
                    capsys, "--prior-helios")  # fmt: skip
     one_line_error(["bench", "--out", str(out), "--methods", "spirl", "-n", "100", "--pretrain-params", "optim.batchsize:8"],
-                   capsys, "--pretrain-params for the spirl prior")  # fmt: skip
+                   capsys, "the spirl prior's pretrain config (--pretrain-params or spirl)")  # fmt: skip
     assert not (out / SETTINGS_NAME).exists()
     # A bench.yml left by a call that made nothing (an older version, a crash) does not bind the next call.
     out.mkdir()
@@ -653,3 +656,73 @@ def test_pretrain_resume_of_a_finished_run_is_refused_and_leaves_its_files(
                        f"the run in {str(out)!r} already finished its 1 epochs (skill_model.pt is written); "
                        "pass --epochs larger than 1 to continue it")  # fmt: skip
     assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(out.rglob("*")) if p.is_file()} == before
+
+
+# --------------------------------------------------------------------------- found by hostile probes
+def test_env_kwargs_the_env_rejects_only_when_it_runs_are_one_line_before_any_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A maze map without a goal cell (the env asserts in reset) and a kwarg of the wrong type (Pendulum divides by it
+    in step): refused by the domain's reset-and-step check, for train and bench, with nothing on disk."""
+    logs = tmp_path / "logs"
+    maze = ["train", "--algo", "sac", "--env", "PointMaze_UMaze-v3", "-n", "100", "-f", str(logs), "--verbose", "0"]
+    # (a note first: sac's zoo config has no entry for these envs)
+    one_line_error([*maze, "--env-kwargs", "maze_map:[[1]]"], capsys,
+                   "PointMaze_UMaze-v3 fails with maze_map: [[1]] (AssertionError at 'assert ", notes=1)  # fmt: skip
+    one_line_error(["train", "--algo", "sac", "--env", "Pendulum-v1", "-n", "50", "-f", str(logs), "--verbose", "0",
+                    "--env-kwargs", "g:abc"], capsys, "Pendulum-v1 fails with g: 'abc' (TypeError: ", notes=1)  # fmt: skip
+    one_line_error(["bench", "--env", "PointMaze_UMaze-v3", "--methods", "sac", "--seeds", "0", "-n", "100", "--out",
+                    str(tmp_path / "bench"), "--env-kwargs", "maze_map:[[1]]"], capsys, "fails with", notes=1)  # fmt: skip
+    assert not logs.exists() and not (tmp_path / "bench").exists()
+
+
+def test_bench_refuses_up_front_what_its_workers_would_fail_on(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench"
+    base = ["bench", "--methods", "sac", "-n", "100", "--out", str(out), "--verbose", "0"]
+    one_line_error([*base, "--seeds", "99999999999"], capsys, "--seeds must be between 0 and 2**32 - 1")
+    one_line_error([*base, "--seeds", "0", "--env", "CartPole-v1"], capsys, "actions must be a continuous Box vector")
+    one_line_error(["bench", "--methods", "spirl", "-n", "100", "--out", str(out), "--pretrain-params", "optim.lr:-1"],
+                   capsys, "the spirl prior's pretrain config (--pretrain-params or spirl): optim.lr must be > 0")  # fmt: skip
+    assert not out.exists()
+    # --report-only of a folder no bench wrote: refused, nothing written (it once wrote an empty kitchen report).
+    one_line_error(["bench", "--report-only", "--out", str(out)], capsys, "holds no benchmark")
+    (tmp_path / "empty").mkdir()
+    one_line_error(["bench", "--report-only", "--out", str(tmp_path / "empty")], capsys, "holds no benchmark")
+    assert not out.exists() and not any((tmp_path / "empty").iterdir())
+
+
+def test_contradictory_data_and_env_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str], kitchen_dataset,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    # pretrain --env naming another env than the data's (the prior would be of the data's env, whatever --env said)
+    one_line_error(["pretrain", "--env", "PointMaze_UMaze-v3", "--dataset", str(kitchen_dataset.path), "--config", "kitchen",
+                    "--out", str(tmp_path / "p"), "--epochs", "1", "--no-progress"], capsys,
+                   "--env PointMaze_UMaze-v3 but the dataset")  # fmt: skip
+    # collect of one domain's data under another domain's play data id (a later pretrain would read it as that one's)
+    one_line_error(["collect", "--env", "PointMaze_Large-v3", "--out", "helios/kitchen-scripted-v2", "--episodes", "1"],
+                   capsys, "is a version of FrankaKitchen-v1's play data id")  # fmt: skip
+    one_line_error(["pretrain", "--dataset", str(kitchen_dataset.path), "--config", str(tmp_path), "--out",
+                    str(tmp_path / "p")], capsys, "is a directory; pass a YAML file")  # fmt: skip
+    assert not (tmp_path / "p").exists() and not (tmp_path / "datasets").exists()
+
+
+def test_bc_without_an_epoch_is_refused_as_a_hyperparameter_before_any_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kitchen_dataset
+) -> None:
+    logs = tmp_path / "logs"
+    one_line_error(["train", "--algo", "bc", "--dataset", str(kitchen_dataset.path), "-n", "100", "-f", str(logs),
+                    "-params", "bc_epochs:0"], capsys, "hyperparameter bc_epochs must be a whole number >= 1")  # fmt: skip
+    assert not logs.exists()
+
+
+def test_the_zoo_plugin_refuses_a_prior_of_another_domain_before_rl_zoo3_makes_folders(tmp_path: Path, prior: Path) -> None:
+    import subprocess
+
+    logs = tmp_path / "logs_zoo"
+    env = {**os.environ, "HELIOS_PRIOR": str(prior)}  # a kitchen-sized prior on the maze's skill env
+    done = subprocess.run([sys.executable, "-m", "sb3_helios.zoo", "train", "--algo", "helios", "--env",
+                           "HeliosPointMazeSkill-v0", "-f", str(logs), "-n", "5"], env=env, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and lines == [lines[-1]] and "obs_dim=59, action_dim=9 but the env has obs_dim=4" in lines[-1]
+    assert not logs.exists()

@@ -28,6 +28,7 @@ from sb3_helios.common.validate import (
     check_frequency,
     check_num_threads,
     check_output_dir,
+    check_seed,
     check_verbose,
     is_whole,
 )
@@ -327,11 +328,15 @@ def check_inputs(
     # The shared validation path (sb3_helios.common.validate): every input, before bench.yml or any folder is written.
     if not report_only:
         check_output_dir(out, "--out")
+    elif not any((out / name).exists() for name in (SETTINGS_NAME, "runs", "evaluations.csv")):
+        raise HeliosError(f"{str(out)!r} holds no benchmark (no {SETTINGS_NAME}, runs/ or evaluations.csv); --report-only "
+                          "rebuilds the report of a folder a bench wrote: pass that --out")  # fmt: skip
     device = check_device(device)
     checkpoint_freq = check_frequency(checkpoint_freq, "--checkpoint-freq")
     num_threads, verbose = check_num_threads(num_threads), check_verbose(verbose)
     train_kwargs, eval_kwargs = _env_kwargs(domain, tasks, eval_tasks, env_kwargs)
-    dims = domain.dims(train_kwargs) if given else None  # one env made for all the given priors
+    # One env made, reset and stepped: an env or kwargs no run could use fail here, and its dims check the given priors.
+    dims = domain.dims(train_kwargs) if given or not report_only else None
     for name, path in given.items():
         check_given_prior(name, path, domain.env_id, dims)
     per_method = {m: _checked_hyperparams(m, (hyperparams or {}).get(m), domain.env_id) for m in methods}
@@ -392,6 +397,8 @@ def _check_grid(methods: list[str], seeds: list[int], n_timesteps: int, workers:
         raise HeliosError(f"unknown method(s) {unknown}; choose from: {', '.join(method_names())}")
     if not seeds or min(seeds) < 0:
         raise HeliosError(f"--seeds must be one or more integers >= 0; got {seeds}")
+    for seed in seeds:
+        check_seed(seed, "--seeds")  # (below 2**32, numpy's limit)
     n_timesteps = int_like(n_timesteps, "-n")
     for name, value, low in (("-n", n_timesteps, 1), ("--workers", workers, 1), ("--eval-freq", eval_freq, 1),
                              ("--eval-episodes", eval_episodes, 1)):  # fmt: skip
@@ -439,10 +446,12 @@ def _check_pretrain_configs(domain: DomainSpec, priors: Sequence[str], overrides
     from sb3_helios.skills.pretrain import load_config
 
     for name in priors:
+        config = domain.prior_config(name)  # (no packaged config: its own error, which says what to do)
         try:
-            load_config(domain.prior_config(name), prior_overrides(overrides, name))
+            load_config(config, prior_overrides(overrides, name))
         except HeliosError as exc:
-            raise HeliosError(f"--pretrain-params for the {name} prior: {exc}") from None
+            source = "--pretrain-params or " if prior_overrides(overrides, name) else ""
+            raise HeliosError(f"the {name} prior's pretrain config ({source}{config}): {exc}") from None
 
 
 def check_given_prior(name: str, path: str, env_id: str | None = None, dims: tuple[int, int] | None = None) -> None:

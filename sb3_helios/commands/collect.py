@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -141,6 +142,10 @@ def collector_kwargs(domain: DomainSpec, args: argparse.Namespace) -> dict[str, 
     if refused:
         accepted = [name for name in args._collector_flags if takes(collector, name)]
         raise HeliosError(_refusal(domain, refused, accepted))
+    episodes, workers = given.get("episodes"), given.get("workers")
+    if isinstance(episodes, int) and isinstance(workers, int) and 1 <= episodes < workers:  # (more would only start idle)
+        print(f"note: --workers {workers} for {episodes} episode(s): using {episodes}", file=sys.stderr)
+        given["workers"] = episodes
     return given
 
 
@@ -161,14 +166,19 @@ def _refusal(domain: DomainSpec, refused: list[str], accepted: list[str]) -> str
 
 def run(args: argparse.Namespace) -> int:
     """Run the domain's collector."""
+    from sb3_helios.common.errors import HeliosError
     from sb3_helios.common.validate import check_seed
     from sb3_helios.domains import default_domain, domain_of_dataset, get_domain
 
     check_seed(args.seed)
+    owner = domain_of_dataset(str(args.out)) if args.out is not None else None
     if args.env is not None:
         domain = get_domain(args.env)
+        if owner is not None and owner.env_id != domain.env_id:  # a later pretrain would read it as the owner's data
+            raise HeliosError(f"--out {args.out} is a version of {owner.env_id}'s play data id; collect {domain.env_id} "
+                              f"data under another id (its default: {domain.dataset_id or 'none'})")  # fmt: skip
     else:
-        domain = (domain_of_dataset(str(args.out)) if args.out is not None else None) or default_domain()
+        domain = owner or default_domain()
     kwargs = collector_kwargs(domain, args) if domain.collector is not None else {}
     domain.collect(args.out, **kwargs)  # no collector: the domain's own one-line error
     return 0

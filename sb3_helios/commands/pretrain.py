@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         check_datasets(dataset, collected=domains.default_datasets())  # every other one is there before any is collected
     # A domain's default data, named (alone or in a list) or implied, is collected once if missing.
     dataset = domains.ensure_play_data(dataset, env_id=args.env)
+    _check_env_matches_data(args.env, dataset)
     if generic:
         print("note: the data is of no registered domain: the generic pretrain defaults (dims from the data); "
               "pass --config to choose one", file=sys.stderr)  # fmt: skip
@@ -117,11 +119,25 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(_interrupted_note(args.out, kind), file=sys.stderr)
         raise
-    print(
-        f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} "
-        f"(metrics.csv, plots/ beside it)"
-    )
+    beside = "metrics.csv, plots/" if (Path(args.out) / "plots").is_dir() else "metrics.csv"
+    print(f"skill model with {model.n_components} skill cluster(s) written to {args.out}/{MODEL_NAME} ({beside} beside it)")
     return 0
+
+
+def _check_env_matches_data(env_id: str | None, dataset: Any) -> None:
+    """Refuse ``--env`` naming another env than the one the data records (the prior is of the data's env, whatever
+    ``--env`` says)."""
+    from sb3_helios.common.errors import HeliosError
+    from sb3_helios.data.minari_data import dataset_env_id, is_several
+    from sb3_helios.domains import canonical_env_id
+
+    if env_id is None or dataset is None:
+        return
+    for one in dataset if is_several(dataset) else [dataset]:
+        recorded = dataset_env_id(one)
+        if recorded is not None and canonical_env_id(recorded) != canonical_env_id(env_id):
+            raise HeliosError(f"--env {env_id} but the dataset {str(one)!r} is {recorded} data; drop --env (the data "
+                              f"decides) or pass data of {env_id}")  # fmt: skip
 
 
 def _default_config(env_id: str | None, dataset: Any) -> str | None:

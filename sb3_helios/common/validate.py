@@ -104,14 +104,14 @@ def check_hyperparam_values(hyperparams: Mapping[str, Any]) -> None:
     for key in ("batch_size", "buffer_size", "n_envs", "target_update_interval", "bc_batch_size"):
         if key in hp:
             _positive_int(key, hp[key])
-    for key in ("learning_starts", "bc_epochs"):
+    for key, low in (("learning_starts", 0), ("bc_epochs", 1)):  # (no epoch of BC would leave SAC alone)
         if key in hp:
             if isinstance(hp[key], str):  # '1e4' from a YAML file
                 try:
                     hp[key] = float(hp[key])
                 except ValueError:
                     pass
-            _positive_int(key, hp[key], low=0)
+            _positive_int(key, hp[key], low=low)
     if "n_timesteps" in hp:
         value = hp["n_timesteps"]
         try:

@@ -27,8 +27,10 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(make_env: EnvMaker, play: EpisodePlayer, config: Any) -> None:
+    import signal
     import warnings
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle (see _born_ignoring_ctrl_c)
     warnings.filterwarnings("ignore")
     die_with_parent()
     _WORKER.update(env=make_env(config), play=play, config=config)
@@ -48,8 +50,32 @@ def generate_in_order(make_env: EnvMaker, play: EpisodePlayer, jobs: list[tuple[
             yield _worker_run(job)
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_worker_init, initargs=(make_env, play, config)) as pool:
+    with _born_ignoring_ctrl_c():
+        pool = ctx.Pool(workers, initializer=_worker_init, initargs=(make_env, play, config))
+    try:
         yield from pool.imap(_worker_run, jobs, chunksize=1)
+    finally:
+        pool.terminate()  # (on Ctrl-C too: the workers never saw it, so none died holding the pool's queue lock)
+        pool.join()
+
+
+@contextlib.contextmanager
+def _born_ignoring_ctrl_c() -> Iterator[None]:
+    """Ignore SIGINT while the workers are spawned: they inherit it and Python keeps it (it installs its
+    KeyboardInterrupt handler only over the default), so a Ctrl-C sent to the whole process group reaches the parent
+    alone, even in a worker still importing; the parent then stops the pool. A worker that took Ctrl-C itself printed
+    a traceback, and one that died holding the pool's queue lock could hang the parent's shutdown."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # (only the main thread may set handlers)
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def episode_seed(seed: int, index: int) -> int:

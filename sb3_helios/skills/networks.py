@@ -8,6 +8,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+#: The recurrent cells the skill encoder can use.
+ENCODER_CELLS = ("gru", "lstm")
+
 
 class ObsNormalizer(nn.Module):
     """Fixed affine map ``(obs - mean) / std`` with statistics of the pretraining data, then the
@@ -93,7 +96,7 @@ class SkillEncoder(nn.Module):
         obs_features: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
-        if cell not in ("gru", "lstm"):
+        if cell not in ENCODER_CELLS:
             raise ValueError(f"encoder cell must be 'gru' or 'lstm', not {cell!r}")
         self.use_states = use_states
         self.log_std_bounds = tuple(log_std_bounds)

@@ -125,6 +125,13 @@ class OptimConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise HeliosError(f"optim.{name} must be at least 1 (or null), not {value}")
+        # (torch takes a negative clip norm and flips the gradient: the loss then rises without an error)
+        checks = {"lr": (self.lr > 0, "> 0"), "batch_size": (self.batch_size >= 1, "at least 1"),
+                  "epochs": (self.epochs >= 1, "at least 1"), "weight_decay": (self.weight_decay >= 0, ">= 0"),
+                  "grad_clip_norm": (self.grad_clip_norm is None or self.grad_clip_norm > 0, "> 0 (or null: no clipping)")}  # fmt: skip
+        for name, (valid, bound) in checks.items():
+            if not valid:
+                raise HeliosError(f"optim.{name} must be {bound}, not {getattr(self, name)}")
 
     def gradient_steps_per_epoch(self, train_steps: int, horizon: int) -> int:
         """Gradient steps of one epoch on ``train_steps`` env steps of data with skills of ``horizon``."""
@@ -385,8 +392,9 @@ def _config_values(source: Any) -> dict[str, Any]:
         if not path.is_file() and (CONFIG_DIR / f"{source}.yml").is_file():
             path = CONFIG_DIR / f"{source}.yml"
         if not path.is_file():
+            found = "is a directory" if path.is_dir() else "not found"
             raise HeliosError(
-                f"pretrain config {str(source)!r} not found; pass a YAML file or one of: {', '.join(available_configs())}"
+                f"pretrain config {str(source)!r} {found}; pass a YAML file or one of: {', '.join(available_configs())}"
             )
         try:
             values = yaml.safe_load(path.read_text()) or {}

@@ -20,7 +20,7 @@ from torch import nn
 
 from sb3_helios.common.errors import HeliosError
 from sb3_helios.common.io import load_artifact, save_artifact
-from sb3_helios.skills.networks import SkillDecoder, SkillEncoder, SkillPrior
+from sb3_helios.skills.networks import ENCODER_CELLS, SkillDecoder, SkillEncoder, SkillPrior
 
 ARTIFACT_FORMAT = "sb3-helios-skill-model"
 FORMAT_VERSION = 1
@@ -43,6 +43,17 @@ class SkillNetConfig:
     #: observation entries the three networks see: None (all), a list of indices, or the name of a domain's
     #: subset (:attr:`sb3_helios.domains.DomainSpec.obs_feature_sets`, e.g. ``kitchen_positions``).
     obs_features: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        least = {"latent_dim": 1, "horizon": 1, "hidden_size": 1, "decoder_layers": 0, "prior_layers": 0}
+        for name, low in least.items():
+            if getattr(self, name) < low:
+                raise HeliosError(f"net.{name} must be at least {low}, not {getattr(self, name)}")
+        if self.encoder_cell not in ENCODER_CELLS:
+            raise HeliosError(f"net.encoder_cell must be one of {', '.join(ENCODER_CELLS)}, not {self.encoder_cell!r}")
+        low, high = self.log_std_bounds
+        if not low < high:
+            raise HeliosError(f"net.log_std_bounds must be [low, high] with low < high, not {list(self.log_std_bounds)}")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "SkillNetConfig":

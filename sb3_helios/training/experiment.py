@@ -54,7 +54,6 @@ from sb3_helios.methods import METHODS, get_method, prior_kind
 from sb3_helios.priors import prior_record
 from sb3_helios.training.callbacks import AtomicCheckpointCallback, SubtaskEvalCallback, make_logger
 from sb3_helios.training.envs import (
-    check_skill_model_dims,
     default_env_kwargs,
     env_dims,
     load_flat_prior,
@@ -252,16 +251,18 @@ def plan_run(config: RunConfig) -> RunPlan:
         if dataset is not None and trained_agent is not None and verbose >= 1 and spec.needs_dataset:
             print(f"note: -i {trained_agent} continues a cloned policy; --dataset is not used")
         model = load_algorithm(algo, start_from, device=device)
+        model_dims = (obs_dim, action_dim)  # (a sac or bc zip: SB3's load checks its spaces)
         if kind == "skill":
             skill_model = _skill_model_of(model)
-            check_skill_model_dims(skill_model, obs_dim, action_dim, str(start_from))
+            model_dims = (skill_model.obs_dim, skill_model.action_dim)
         elif kind == "flat":
             spec_dims = model.policy.flat_prior_spec  # type: ignore[attr-defined]
-            if (int(spec_dims["obs_dim"]), int(spec_dims["action_dim"])) != (obs_dim, action_dim):
-                raise HeliosError(
-                    f"{str(start_from)!r} acts on {spec_dims['obs_dim']}-D observations and "
-                    f"{spec_dims['action_dim']}-D actions but the env has {obs_dim} and {action_dim}"
-                )
+            model_dims = (int(spec_dims["obs_dim"]), int(spec_dims["action_dim"]))
+        if model_dims != (obs_dim, action_dim):
+            raise HeliosError(
+                f"{str(start_from)!r} acts on {model_dims[0]}-D observations and {model_dims[1]}-D actions but "
+                f"{env_id} has {obs_dim} and {action_dim}: continue it on the env it was trained on (--env), or start a new run"
+            )
     elif kind == "skill":
         skill_model = load_prior(prior, algo, obs_dim, action_dim)
     elif kind == "flat":

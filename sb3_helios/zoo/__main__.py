@@ -42,10 +42,13 @@ def _given_prior(argv: list[str]) -> str | None:
 
 
 def check_prior(argv: list[str]) -> None:
-    """Refuse a missing, unreadable or wrong-kind skill model before rl_zoo3 starts (and makes its folders)."""
+    """Refuse a missing, unreadable or wrong-kind skill model, or one of another env's dims, before rl_zoo3 starts (and
+    makes its folders)."""
     from sb3_helios.common.errors import HeliosError
+    from sb3_helios.domains import get_domain
     from sb3_helios.priors import shipped_names
     from sb3_helios.skills.skill_model import SkillModel
+    from sb3_helios.training.envs import check_skill_model_dims
 
     env = argv[argv.index("--env") + 1 :][:1] if "--env" in argv else []
     if not env or env[0] not in plugin.skill_env_ids():
@@ -57,7 +60,9 @@ def check_prior(argv: list[str]) -> None:
                 f"{env[0]} needs a skill model: set {plugin.PRIOR_ENV_VAR}=runs/prior/skill_model.pt "
                 f"(or a shipped prior: {shipped_names()}) or pass --env-kwargs prior:\"'runs/prior/skill_model.pt'\""
             )
-        SkillModel.load(prior)
+        model = SkillModel.load(prior)
+        obs_dim, action_dim = get_domain(plugin.skill_env_ids()[env[0]]).dims()  # a prior of another domain's data
+        check_skill_model_dims(model, obs_dim, action_dim, str(prior))
     except HeliosError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
