@@ -142,7 +142,11 @@ def test_ctrl_c_stops_a_collection_of_two_workers_in_one_line_and_leaves_nothing
             time.sleep(0.2)
         time.sleep(2.0)  # the workers spawned, importing or playing
         os.killpg(proc.pid, signal.SIGINT)
-        output, _ = proc.communicate(timeout=60)
+        try:
+            output, _ = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:  # it came in the milliseconds the workers start in (it is lost then): again
+            os.killpg(proc.pid, signal.SIGINT)
+            output, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -407,7 +407,7 @@ def test_a_bench_folder_has_one_writer_and_a_dead_writers_lock_is_taken_over(tmp
     finally:
         pid = kill(holder)
 
-    assert main([*bench, "--report-only"]) == 0
+    assert main(bench) == 0  # the lock of a bench that is gone is taken over
     line = one_line(capsys, "warning: bench folder")
     assert f"was locked by pid {pid} on {socket.gethostname()}, which ended without releasing it" in line, line
     assert not (out / LOCK_NAME).exists()

@@ -15,6 +15,7 @@ from sb3_helios.benchmark.report import BenchResult, write_report
 from sb3_helios.benchmark.settings import (
     BenchConfig,
     bench_domain,
+    check_bench_folder,
     check_inputs,
     check_settings,
     collected_datasets,
@@ -106,6 +107,8 @@ def run_learning_benchmark(
     inputs = dict(locals())  # the parameters: nothing else is bound yet
     del inputs["backend_options"]
     config = check_inputs(**inputs)
+    if report_only:
+        check_bench_folder(config.out)
     runner = None
     if not report_only:
         from sb3_helios.backends import make_backend

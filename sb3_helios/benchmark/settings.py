@@ -328,9 +328,6 @@ def check_inputs(
     # The shared validation path (sb3_helios.common.validate): every input, before bench.yml or any folder is written.
     if not report_only:
         check_output_dir(out, "--out")
-    elif not any((out / name).exists() for name in (SETTINGS_NAME, "runs", "evaluations.csv")):
-        raise HeliosError(f"{str(out)!r} holds no benchmark (no {SETTINGS_NAME}, runs/ or evaluations.csv); --report-only "
-                          "rebuilds the report of a folder a bench wrote: pass that --out")  # fmt: skip
     device = check_device(device)
     checkpoint_freq = check_frequency(checkpoint_freq, "--checkpoint-freq")
     num_threads, verbose = check_num_threads(num_threads), check_verbose(verbose)
@@ -408,6 +405,13 @@ def _check_grid(methods: list[str], seeds: list[int], n_timesteps: int, workers:
     if pretrain_epochs is not None and int(pretrain_epochs) < 1:
         raise HeliosError(f"--pretrain-epochs must be >= 1; got {pretrain_epochs}")
     return n_timesteps
+
+
+def check_bench_folder(out: Path) -> None:
+    """Refuse to report on a folder no bench wrote (``--report-only`` there once wrote an empty kitchen report)."""
+    if not any((out / name).exists() for name in (SETTINGS_NAME, "runs", "evaluations.csv")):
+        raise HeliosError(f"{str(out)!r} holds no benchmark (no {SETTINGS_NAME}, runs/ or evaluations.csv); --report-only "
+                          "rebuilds the report of a folder a bench wrote: pass that --out")  # fmt: skip
 
 
 def _needs_dataset(out: Path, methods: Sequence[str], needed: Sequence[str], given: Mapping[str, str]) -> bool:

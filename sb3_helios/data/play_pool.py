@@ -27,10 +27,16 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(make_env: EnvMaker, play: EpisodePlayer, config: Any) -> None:
+    """A pool worker's start: Ctrl-C is the parent's to handle (see :func:`_spawned_without_ctrl_c`), then the env."""
     import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _load_player(make_env, play, config)
+
+
+def _load_player(make_env: EnvMaker, play: EpisodePlayer, config: Any) -> None:
     import warnings
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle (see _born_ignoring_ctrl_c)
     warnings.filterwarnings("ignore")
     die_with_parent()
     _WORKER.update(env=make_env(config), play=play, config=config)
@@ -45,26 +51,29 @@ def generate_in_order(make_env: EnvMaker, play: EpisodePlayer, jobs: list[tuple[
                       workers: int = 1) -> Iterator[Any]:  # fmt: skip
     """Yield ``play``'s episode of each ``(index, seed)`` job, in the jobs' order, in ``workers`` spawned processes (1: here)."""
     if workers <= 1:
-        _worker_init(make_env, play, config)
+        _load_player(make_env, play, config)  # (here: Ctrl-C stays this process's)
         for job in jobs:
             yield _worker_run(job)
         return
     ctx = mp.get_context("spawn")
-    with _born_ignoring_ctrl_c():
-        pool = ctx.Pool(workers, initializer=_worker_init, initargs=(make_env, play, config))
+    pool = None
     try:
+        with _spawned_without_ctrl_c():
+            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(make_env, play, config))
         yield from pool.imap(_worker_run, jobs, chunksize=1)
-    finally:
-        pool.terminate()  # (on Ctrl-C too: the workers never saw it, so none died holding the pool's queue lock)
-        pool.join()
+    finally:  # on Ctrl-C too: the workers never took it, so none died holding the pool's queue lock
+        if pool is not None:
+            pool.terminate()
+            pool.join()
 
 
 @contextlib.contextmanager
-def _born_ignoring_ctrl_c() -> Iterator[None]:
-    """Ignore SIGINT while the workers are spawned: they inherit it and Python keeps it (it installs its
-    KeyboardInterrupt handler only over the default), so a Ctrl-C sent to the whole process group reaches the parent
-    alone, even in a worker still importing; the parent then stops the pool. A worker that took Ctrl-C itself printed
-    a traceback, and one that died holding the pool's queue lock could hang the parent's shutdown."""
+def _spawned_without_ctrl_c() -> Iterator[None]:
+    """Ignore SIGINT while the workers are spawned: they inherit the ignored signal and Python keeps it so (it installs
+    its KeyboardInterrupt handler only over the default), so a Ctrl-C sent to the whole process group reaches the
+    parent alone, even while a worker still imports, and the parent stops the pool. (A worker that took Ctrl-C itself
+    printed a traceback, and one that died holding the pool's queue lock could hang the parent's shutdown.) A Ctrl-C
+    in the milliseconds the workers take to start is lost; the next one stops the collection."""
     import signal
     import threading
 
