@@ -22,9 +22,9 @@ import sys
 from pathlib import Path
 
 from sb3_helios.benchmark import run_dir_of, run_finished
+from sb3_helios.benchmark.settings import UNRECORDED_ENV_ID, read_settings, recorded_env_id
 from sb3_helios.cli import main as cli_main
 from sb3_helios.common.machine import MACHINE_NAME
-from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from portable_records import parse_map, rebase_log_text, rebase_records  # noqa: E402  (bench/portable_records.py)
@@ -51,6 +51,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int], maps: list[tuple[str, str
     :param maps: ``(OLD, NEW)`` prefixes: where the files under OLD that the records name lie beside ``dst``
         (``SRC`` -> ``DST`` comes first).
     """
+    env_id = bench_env_id(src)
     zips = final_zips(src, zip_seeds)  # before any work: a missing zip is refused, not skipped
     if cli_main(["bench", "--out", str(src), "--report-only", "--verbose", "0"]) != 0:
         raise SystemExit(f"the report of {src} could not be made")
@@ -85,7 +86,7 @@ def publish(src: Path, dst: Path, zip_seeds: set[int], maps: list[tuple[str, str
     for folder in sorted((src / "runs").glob("*/seed_*")):
         method, seed = folder.parent.name, int(folder.name.split("_")[1])
         out = dst / "runs" / method / folder.name
-        run_dir = run_dir_of(folder, method)
+        run_dir = run_dir_of(folder, method, env_id)
         if (folder / "evaluations.csv").is_file():
             text(folder / "evaluations.csv", out / "evaluations.csv")
         if (run_dir / "progress.csv").is_file():
@@ -93,16 +94,21 @@ def publish(src: Path, dst: Path, zip_seeds: set[int], maps: list[tuple[str, str
         if (run_dir / "evaluations.npz").is_file():  # the episodes (and tasks) of every point: the report reads it
             binary(run_dir / "evaluations.npz", out / "evaluations.npz")
         for name in ("args.yml", "config.yml", MACHINE_NAME):
-            if (run_dir / KITCHEN_ENV_ID / name).is_file():
-                text(run_dir / KITCHEN_ENV_ID / name, out / "config" / name)
+            if (run_dir / env_id / name).is_file():
+                text(run_dir / env_id / name, out / "config" / name)
         if (method, seed) in zips:
-            binary(zips[method, seed], out / f"{KITCHEN_ENV_ID}.zip")
+            binary(zips[method, seed], out / f"{env_id}.zip")
     for log in sorted((src / "logs").glob("*.log")):
         lines = [line for line in log.read_text().splitlines() if line.startswith(LOG_MARKERS)]
         (dst / "logs").mkdir(parents=True, exist_ok=True)
         (dst / "logs" / log.name).write_text(rebase_log_text("\n".join(lines) + "\n", dst / "logs" / log.name, moves)[0])
         written.append(dst / "logs" / log.name)
     return written
+
+
+def bench_env_id(src: Path) -> str:
+    """The env the bench folder ``src`` ran on (its ``bench.yml``; one without an env id: the kitchen)."""
+    return recorded_env_id(read_settings(src)) or UNRECORDED_ENV_ID
 
 
 def final_zips(src: Path, seeds: set[int]) -> dict[tuple[str, int], Path]:
@@ -112,11 +118,12 @@ def final_zips(src: Path, seeds: set[int]) -> dict[tuple[str, int], Path]:
     report never says zips were published that were not.
     """
     found: dict[tuple[str, int], Path] = {}
+    env_id = bench_env_id(src)
     for folder in sorted((src / "runs").glob("*/seed_*")):
         method, seed = folder.parent.name, int(folder.name.split("_")[1])
-        run_dir = run_dir_of(folder, method)
-        if seed in seeds and run_finished(run_dir):
-            found[method, seed] = run_dir / f"{KITCHEN_ENV_ID}.zip"
+        run_dir = run_dir_of(folder, method, env_id)
+        if seed in seeds and run_finished(run_dir, env_id):
+            found[method, seed] = run_dir / f"{env_id}.zip"
     missing = sorted(seeds - {seed for _, seed in found})
     if missing:
         raise SystemExit(

@@ -36,24 +36,26 @@ def test_publish_learning_refuses_a_seed_without_a_finished_run(tmp_path: Path) 
     assert publish.final_zips(tmp_path, set()) == {}
 
 
-def test_publish_learning_finds_the_final_zip_of_a_finished_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("env_id", ["FrankaKitchen-v1", "PointMaze_Large-v3"])
+def test_publish_learning_finds_the_final_zip_of_a_finished_run(tmp_path: Path, env_id: str) -> None:
     import json
     import zipfile
 
     import yaml
 
     from sb3_helios.benchmark import run_dir_of
-    from sb3_helios.envs.kitchen import KITCHEN_ENV_ID
 
     publish = _load("publish_learning")
+    if env_id != "FrankaKitchen-v1":  # a bench of another domain records its env (one without: the kitchen)
+        (tmp_path / "bench.yml").write_text(yaml.safe_dump({"env_id": env_id, "methods": ["spirl"]}))
     for seed, steps in ((0, 100), (1, 40)):  # seed 1 stopped short of its budget
-        run_dir = run_dir_of(tmp_path / "runs" / "spirl" / f"seed_{seed}", "spirl")
-        (run_dir / KITCHEN_ENV_ID).mkdir(parents=True)
-        (run_dir / KITCHEN_ENV_ID / "args.yml").write_text(yaml.safe_dump({"agent_timesteps": 100}))
-        with zipfile.ZipFile(run_dir / f"{KITCHEN_ENV_ID}.zip", "w") as archive:
+        run_dir = run_dir_of(tmp_path / "runs" / "spirl" / f"seed_{seed}", "spirl", env_id)
+        (run_dir / env_id).mkdir(parents=True)
+        (run_dir / env_id / "args.yml").write_text(yaml.safe_dump({"agent_timesteps": 100}))
+        with zipfile.ZipFile(run_dir / f"{env_id}.zip", "w") as archive:
             archive.writestr("data", json.dumps({"num_timesteps": steps}))
     found = publish.final_zips(tmp_path, {0})
-    assert list(found) == [("spirl", 0)] and found["spirl", 0].name == f"{KITCHEN_ENV_ID}.zip"
+    assert list(found) == [("spirl", 0)] and found["spirl", 0].name == f"{env_id}.zip"
     with pytest.raises(SystemExit, match=r"seed\(s\) \[1\]"):
         publish.final_zips(tmp_path, {0, 1})
 
