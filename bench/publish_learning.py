@@ -2,7 +2,7 @@
 
 Regenerates the report of ``SRC`` (``helios-sb3 bench --out SRC --report-only``), then copies
 what a reader needs and git can hold: the report (results.md, evaluations.csv,
-learning_curves.png, bench.yml, phase1/), each prior (artifact, config, metrics, plots), each
+learning_curves.png, bench.yml, phase1/, final_evaluations.csv), each prior (artifact, config, metrics, plots), each
 run's evaluations.csv, evaluations.npz, progress.csv and config, the final zip of finished runs of the seeds in
 ``--zip-seeds`` (13 MB each), and the timestamp, evaluation and replay-buffer lines of every log. Paths to
 ``SRC`` in the copied text files are rewritten to ``DST``; the records (``bench.yml``, each ``config/args.yml``,
@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 from sb3_helios.benchmark import run_dir_of, run_finished
+from sb3_helios.benchmark.final import FINAL_CSV
 from sb3_helios.benchmark.settings import UNRECORDED_ENV_ID, read_settings, recorded_env_id
 from sb3_helios.cli import main as cli_main
 from sb3_helios.common.machine import MACHINE_NAME
@@ -30,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from portable_records import parse_map, rebase_log_text, rebase_records  # noqa: E402  (bench/portable_records.py)
 
 REPORT_FILES = ("results.md", "evaluations.csv", "learning_curves.png", "bench.yml")
-OPTIONAL_REPORT_FILES = ("task_rates.csv", "performance_profile.png")  # written when the runs have what they need
+#: Written when the runs have what they need (per-task arrays, several runs, finished runs' held-out scores).
+OPTIONAL_REPORT_FILES = ("task_rates.csv", "performance_profile.png", FINAL_CSV)
 PRIOR_FILES = ("skill_model.pt", "flat_prior.pt", "config.yml", "metrics.csv")
 LOG_MARKERS = ("===", "[bench]", "No replay buffer", "Loaded replay buffer")  # run stamps, evaluation points, buffers
 
