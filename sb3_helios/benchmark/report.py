@@ -105,17 +105,14 @@ def rows_without_runs(out: Path, table: str = "evaluations.csv") -> list[dict[st
     return [row for row in previous if not (out / "runs" / row["method"] / f"seed_{row['seed']}").is_dir()]
 
 
-def _kept_note(kept: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The runs whose points come from the folder's earlier table only (:func:`rows_without_runs`)."""
+def _kept_note(kept: Mapping[tuple[str, int], int]) -> list[str]:
+    """The runs whose points come from the folder's earlier table only (:func:`rows_without_runs`), with their last
+    env steps."""
     if not kept:
         return []
-    last: dict[tuple[str, int], int] = {}
-    for row in kept:
-        key = (row["method"], int(row["seed"]))
-        last[key] = max(last.get(key, 0), int(row["env_steps"]))
     return ["", "Not in the table or the figure, their run folders not being here: the points kept from this folder's "
             "earlier `evaluations.csv` (a run folder under `runs/` replaces them): "
-            + ", ".join(f"{m} seed {k} (to {step:,} env steps)" for (m, k), step in last.items()) + "."]  # fmt: skip
+            + ", ".join(f"{m} seed {k} (to {step:,} env steps)" for (m, k), step in kept.items()) + "."]  # fmt: skip
 
 
 def run_finished(run_dir: Path, env_id: str | None = None) -> bool:
@@ -313,7 +310,9 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     csv_path = out / "evaluations.csv"
     write_rows(all_rows, csv_path)  # every point, finished runs or not
     rows, in_progress = split_finished(out, all_rows, domain.env_id)  # the table and figure: finished runs only
+    # Runs known only from the earlier table are unfinished to split_finished (no run folder): said apart.
     kept_keys = {(row["method"], int(row["seed"])) for row in kept}
+    kept_runs = {key: step for key, step in in_progress.items() if key in kept_keys}
     in_progress = {key: step for key, step in in_progress.items() if key not in kept_keys}
     curves_path = plots.plot_learning_curves(rows, out / "learning_curves.png", scoring.panels(), MODES, method_colours())
     methods = list(dict.fromkeys([*(r["method"] for r in all_rows), *(o.method for o in outcomes)]))
@@ -324,7 +323,7 @@ def write_report(out: Path, outcomes: Sequence[RunOutcome], prior_paths: Mapping
     machines = machine_kinds(sorted({path.parent for path in out.glob(f"runs/*/seed_*/**/{MACHINE_NAME}")}))
     lines = _header(settings, methods, n_timesteps, eval_tasks, paper_tasks, domain, machines)
     lines += _final_table(rows, methods, paper_tasks, scoring)
-    lines += _table_notes(in_progress, paper_tasks, domain, kept)
+    lines += _table_notes(in_progress, paper_tasks, domain, kept_runs)
     finals = final_table(read_final_rows(out / FINAL_CSV), all_rows)
     lines += final_markdown(finals, len(eval_tasks), success_only=domain.task_key is None)
     lines += rliable_section(rows, methods, len(eval_tasks), out / "performance_profile.png", scoring.subtasks, domain.paper)
@@ -443,7 +442,7 @@ def _paper_text(domain: DomainSpec) -> str:
 
 
 def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool, domain: DomainSpec | None = None,
-                 kept: Sequence[Mapping[str, Any]] = ()) -> list[str]:  # fmt: skip
+                 kept: Mapping[tuple[str, int], int] | None = None) -> list[str]:  # fmt: skip
     """The runs left out (in progress, or only in the earlier table: ``kept``), the paper's figures in words, what the
     columns mean, the curves figure.
 
@@ -454,7 +453,7 @@ def _table_notes(in_progress: Mapping[tuple[str, int], int], paper_tasks: bool, 
         lines += ["", "Not in the table or the figure, because they have not reached their budget yet "
                   "(their points are in `evaluations.csv`; the same command resumes them): "
                   + ", ".join(f"{m} seed {k} (last point {step:,} env steps)" for (m, k), step in in_progress.items()) + "."]  # fmt: skip
-    lines += _kept_note(kept)
+    lines += _kept_note(kept or {})
     paper_text = _paper_text(bench_domain() if domain is None else domain) if paper_tasks else ""
     lines += ["", paper_text + "Wall time: training only (evaluations excluded), "
               f"summed over resumed invocations. \"Last {LATE_POINTS} points\": each seed's mean over its last "
