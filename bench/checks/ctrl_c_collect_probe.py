@@ -4,7 +4,12 @@ as they start, the exit code, the last lines of output and any staging folder le
     python bench/checks/ctrl_c_collect_probe.py 2.5
 """
 
-import os, signal, subprocess, sys, time, glob
+import glob
+import os
+import signal
+import subprocess
+import sys
+import time
 
 env = {**os.environ, "MINARI_DATASETS_PATH": "/tmp/probe3"}
 p = subprocess.Popen(
@@ -36,9 +41,9 @@ while time.time() - t0 < float(sys.argv[1]):
     for c in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split():
         try:
             st = {
-                l.split(":")[0]: l.split(":")[1].strip()
-                for l in open(f"/proc/{c}/status")
-                if l.startswith(("SigBlk", "SigIgn"))
+                line.split(":")[0]: line.split(":")[1].strip()
+                for line in open(f"/proc/{c}/status")
+                if line.startswith(("SigBlk", "SigIgn"))
             }
         except OSError:
             continue
